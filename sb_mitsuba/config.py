@@ -1,0 +1,186 @@
+"""One source of configuration: :class:`Config` holds every parameter with the paper's defaults.
+
+The CLI is generated from the dataclass fields (their ``metadata["help"]``); presets are
+named overrides of it; a TOML file can set any field and the effective config is written
+back into each run's output folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+
+
+def _f(default: Any, help: str, choices: tuple | None = None) -> Any:
+    meta = {"help": help}
+    if choices:
+        meta["choices"] = choices
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class Config:
+    """Parameters of a stylization run. Defaults are the paper's (§3, "Implementation Details")."""
+
+    # --- method -------------------------------------------------------------------------
+    method: str = _f("stylebrush", "loss: directional NNFM (stylebrush), undirected NNFM (nnfm), "
+                     "Gatys Gram + content (gram), or Wu et al. 2019 (wu2019)",
+                     ("stylebrush", "nnfm", "gram", "wu2019"))
+    # --- views and rendering -----------------------------------------------------------
+    n_views: int = _f(250, "viewpoints on the Fibonacci sphere")
+    render_size: int = _f(0, "render resolution in pixels; 0 = 512, or 1024 for elongated objects")
+    renderer: str = _f("fragments", "how the texture is rendered during optimization: precomputed "
+                       "fragment lookup (fast) or Mitsuba's differentiable render via dr.wrap",
+                       ("fragments", "mitsuba"))
+    spp: int = _f(4, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba)")
+    views_per_iter: int = _f(1, "views rendered per optimization step")
+    texture_size: int = _f(2048, "texture resolution optimized at the finest scale; 0 = input's")
+    # --- style dictionary ----------------------------------------------------------------
+    tau: float = _f(5.0, "angle-set tolerance in degrees (must divide 180)")
+    style_etf_radius: int = _f(10, "ETF kernel radius for style images")
+    style_etf_iterations: int = _f(10, "ETF iterations for style images")
+    feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
+    style_size: int = _f(512, "style images are downscaled so the long side is at most this")
+    # --- guidance ------------------------------------------------------------------------
+    contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")
+    contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
+    # --- optimization --------------------------------------------------------------------
+    lr: float = _f(0.01, "Adam learning rate")
+    iterations: int = _f(1000, "Adam iterations per scale")
+    scales: int = _f(2, "multiscale steps (each halves the resolution of the one after it)")
+    beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
+    tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
+    content_weight: float = _f(1.0, "content-loss weight (gram and wu2019 only)")
+    direction_weight: float = _f(1.0, "directional-loss weight (wu2019 only)")
+    init: str = _f("content", "initial texture", ("content", "random"))
+    color_match: bool = _f(True, "match texture colours to the style before optimizing")
+    seed: int = _f(0, "random seed (views, random init)")
+    # --- outputs -------------------------------------------------------------------------
+    preview_spp: int = _f(64, "samples per pixel of the path-traced previews")
+    preview_size: int = _f(384, "resolution of the path-traced previews")
+    checkpoint_every: int = _f(50, "iterations between checkpoints")
+
+    def validate(self) -> Config:
+        """Check ranges; raises :class:`InputError` naming the field, the value and the fix."""
+
+        def bad(name: str, expected: str) -> None:
+            raise InputError(
+                f"config: {name} = {getattr(self, name)!r} is out of range; expected {expected}"
+            )
+
+        for f in fields(self):
+            choices = f.metadata.get("choices")
+            if choices and getattr(self, f.name) not in choices:
+                bad(f.name, "one of " + ", ".join(choices))
+        if self.tau <= 0 or self.tau > 180 or abs(180 / self.tau - round(180 / self.tau)) > 1e-6:
+            bad("tau", "a positive angle in degrees that divides 180 (e.g. 5, 10, 45, 180)")
+        for name in ("n_views", "style_etf_radius", "contour_etf_radius", "feature_downsample",
+                     "style_size", "scales", "views_per_iter", "spp", "preview_spp",
+                     "preview_size", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                bad(name, "an integer >= 1")
+        for name in ("iterations", "style_etf_iterations", "contour_etf_iterations",
+                     "render_size", "texture_size"):
+            if getattr(self, name) < 0:
+                bad(name, "an integer >= 0")
+        if self.render_size and self.render_size < 32:
+            bad("render_size", "0 (auto) or >= 32 pixels")
+        if self.texture_size and self.texture_size < 16:
+            bad("texture_size", "0 (input's) or >= 16 texels")
+        if not self.lr > 0:
+            bad("lr", "a learning rate > 0")
+        if not 0 <= self.beta <= 1:
+            bad("beta", "a blend weight in [0, 1]")
+        for name in ("tv_weight", "content_weight", "direction_weight"):
+            if getattr(self, name) < 0:
+                bad(name, "a weight >= 0")
+        return self
+
+    @property
+    def n_sets(self) -> int:
+        """Number of angle sets, 180/τ."""
+        return int(round(180 / self.tau))
+
+    def replace(self, **kw: Any) -> Config:
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        lines = []
+        for k, v in self.to_dict().items():
+            if isinstance(v, bool):
+                lines.append(f"{k} = {'true' if v else 'false'}")
+            elif isinstance(v, str):
+                lines.append(f'{k} = "{v}"')
+            else:
+                lines.append(f"{k} = {v!r}")
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> dict[str, Any]:
+        """Read overrides from a TOML file (unknown keys are an error)."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(f"config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"config file {path} is not valid TOML: {e}") from None
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise InputError(f"config file {path}: unknown keys {unknown}; known: {sorted(known)}")
+        return data
+
+
+#: Named overrides of the paper's defaults.
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's settings (2048² texture, 250 views at 512², 2 × 1000 iterations).
+    "paper": {},
+    # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop.
+    "preview": {
+        "n_views": 64,
+        "render_size": 256,
+        "texture_size": 1024,
+        "iterations": 200,
+        "style_size": 384,
+        "feature_downsample": 4,
+        "preview_spp": 32,
+        "preview_size": 320,
+    },
+    # For tests: seconds, not minutes.
+    "tiny": {
+        "n_views": 8,
+        "render_size": 96,
+        "texture_size": 128,
+        "iterations": 6,
+        "scales": 2,
+        "style_size": 96,
+        "style_etf_radius": 3,
+        "style_etf_iterations": 2,
+        "contour_etf_radius": 2,
+        "contour_etf_iterations": 2,
+        "tau": 15.0,
+        "preview_spp": 4,
+        "preview_size": 64,
+        "checkpoint_every": 2,
+    },
+}
+
+
+def make_config(preset: str = "paper", **overrides: Any) -> Config:
+    """The config of a named preset with overrides applied, validated."""
+    if preset not in PRESETS:
+        raise InputError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    known = {f.name for f in fields(Config)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise InputError(f"unknown config fields {unknown}")
+    return Config(**{**PRESETS[preset], **overrides}).validate()

@@ -1,0 +1,401 @@
+"""Dictionary of rotated style features F^S_α (paper §3.2; partial styles §3.6).
+
+Pipeline of :func:`build_dictionary`: ETF of the grey style image → angle sets I_α → for each
+rotation θ_k = k·τ, k = 0 … 180/τ − 1, rotate the image (bilinear), I_α (nearest) and a
+validity mask (image extent ∧ partial-style mask, nearest) on an expanded canvas → VGG
+hypercolumns at 1/d resolution → each feature whose d×d block is entirely valid goes to the
+set of its *rotated* direction.
+
+Direction bookkeeping (image coordinates: x = columns to the right, y = rows *down*, angles
+from +x toward +y, as ``etf.edge_tangent_flow`` returns them). Rotating the picture by θ
+counter-clockwise *on screen* maps a vector (x, y) to (x cosθ + y sinθ, −x sinθ + y cosθ)
+(the usual CCW rotation written for a y-up frame, with y negated on both sides). The direction
+(cos a, sin a) becomes (cos(a − θ), sin(a − θ)): its angle is a − θ. With θ = kτ and sets
+centred on multiples of τ, set s maps exactly to set (s − k) mod 180/τ.
+
+Rotations cover [0°, 180°), not [0°, 360°): the paper says "in increments of τ" without a
+range. Since directions are axial, rotations kτ, k < 180/τ already send every source set to
+every target set exactly once; a further 180° rotation maps each set onto itself and would
+only add the point-reflected copies of the same patterns (twice the memory, and only a
+difference for styles that are not symmetric under a half turn, e.g. directional shading).
+
+Departures from the paper, all documented where they happen: the canvas outside the rotated
+image is filled with the style's mean colour (so border features see a neutral surround, not
+black); features whose d×d block touches the padding or the partial mask's outside are dropped;
+the ETF is computed on the whole style image even with a partial mask (directions near the
+mask's border continue the strokes outside it).
+
+Example sizes (τ = 5°, d = 4, fp16, 1152 channels): a 512×320 style (starry_night) has at most
+36 · 128 · 80 · (1152 · 2 + 8) ≈ 852 MB (:func:`estimate_dictionary_bytes`); the built
+dictionary holds ≈ 320 k features (see ``benchmarks/bench_loss.py`` for the measured figure).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .errors import InputError
+from .features import FeatureExtractor, feature_grid_labels, feature_grid_mask
+
+FORMAT_VERSION = 1
+
+
+class CorruptDictionaryError(RuntimeError):
+    """A saved dictionary is truncated, corrupt or of another format; rebuild it."""
+
+
+@dataclass
+class StyleDictionary:
+    """Style features grouped by rotated angle set.
+
+    features: (N, C) float16 (default) hypercolumns, sorted by set.
+    sets: (N,) int64 in [0, n_sets), non-decreasing.
+    offsets: (n_sets + 1,) int64; set α is ``features[offsets[α]:offsets[α + 1]]``.
+    mean: (C,) float32, per-channel mean over all N features (the per-layer means μ^S_L
+        concatenated), computed from the float32 features before the cast.
+    layer_slices: channel ranges of the VGG layers in C.
+    tau: angle-set width in degrees (n_sets = 180/τ).
+    """
+
+    features: torch.Tensor
+    sets: torch.Tensor
+    offsets: torch.Tensor
+    mean: torch.Tensor
+    layer_slices: tuple[slice, ...]
+    tau: float
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n_sets(self) -> int:
+        return int(self.offsets.numel() - 1)
+
+    @property
+    def counts(self) -> torch.Tensor:
+        """(n_sets,) int64 number of features per set."""
+        return self.offsets[1:] - self.offsets[:-1]
+
+    @property
+    def nbytes(self) -> int:
+        ts = (self.features, self.sets, self.offsets, self.mean)
+        return int(sum(t.numel() * t.element_size() for t in ts))
+
+    def set_features(self, alpha: int) -> torch.Tensor:
+        """(n_α, C) features of set α."""
+        return self.features[int(self.offsets[alpha]): int(self.offsets[alpha + 1])]
+
+    def search_keys(self, device: torch.device | str, dtype: torch.dtype) -> torch.Tensor:
+        """(N, C) centred (minus ``mean``), L2-normalised features in ``dtype`` on ``device``.
+
+        Cached per (device, dtype): the nearest-neighbour search reuses it every iteration.
+        """
+        key = (str(torch.device(device)), dtype)
+        if key not in self._cache:
+            out = torch.empty(self.features.shape, dtype=dtype, device=device)
+            mean = self.mean.to(device)
+            step = 65536  # convert in blocks: no full float32 copy of the dictionary
+            for i in range(0, self.features.shape[0], step):
+                x = self.features[i: i + step].to(device).float() - mean
+                out[i: i + step] = F.normalize(x, dim=1).to(dtype)
+            self._cache[key] = out
+        return self._cache[key]
+
+    def to(self, device: torch.device | str) -> StyleDictionary:
+        """A copy on ``device`` (key cache not carried over)."""
+        return StyleDictionary(self.features.to(device), self.sets.to(device),
+                               self.offsets.to(device), self.mean.to(device),
+                               self.layer_slices, self.tau)
+
+    # --- persistence -----------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """torch.save with a sha256 of the feature bytes; written atomically (tmp + rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        state = {
+            "format": FORMAT_VERSION,
+            "features": self.features.cpu(),
+            "sets": self.sets.cpu(),
+            "offsets": self.offsets.cpu(),
+            "mean": self.mean.cpu(),
+            "layer_slices": [[s.start, s.stop] for s in self.layer_slices],
+            "tau": float(self.tau),
+            "sha256": _tensor_sha256(self.features),
+        }
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(state, f)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path, device: torch.device | str = "cpu") -> StyleDictionary:
+        """Load a saved dictionary; raises :class:`CorruptDictionaryError` on any damage."""
+        path = Path(path)
+        try:
+            data = path.read_bytes()
+            state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise
+        except Exception as e:  # truncated zip, bad pickle, ...
+            raise CorruptDictionaryError(f"{path}: unreadable dictionary ({e})") from e
+        try:
+            if state.get("format") != FORMAT_VERSION:
+                raise ValueError(f"format {state.get('format')!r} != {FORMAT_VERSION}")
+            feats, sets, offsets, mean = (state[k] for k in ("features", "sets", "offsets",
+                                                             "mean"))
+            n, c = feats.shape
+            if sets.shape != (n,) or mean.shape != (c,) or int(offsets[-1]) != n:
+                raise ValueError("inconsistent shapes")
+            if bool((offsets[1:] < offsets[:-1]).any()) or int(offsets[0]) != 0:
+                raise ValueError("offsets are not monotone")
+            if _tensor_sha256(feats) != state["sha256"]:
+                raise ValueError("feature checksum mismatch")
+            slices = tuple(slice(int(a), int(b)) for a, b in state["layer_slices"])
+        except Exception as e:
+            raise CorruptDictionaryError(f"{path}: corrupt dictionary ({e})") from e
+        return cls(feats, sets, offsets, mean, slices, float(state["tau"])).to(device)
+
+
+def _tensor_sha256(t: torch.Tensor) -> str:
+    t = t.detach().cpu().contiguous()
+    raw = t.view(torch.uint8) if t.element_size() == 1 else t.view(
+        {2: torch.int16, 4: torch.int32, 8: torch.int64}[t.element_size()])
+    return hashlib.sha256(raw.numpy().tobytes()).hexdigest()
+
+
+# --- pure helpers ----------------------------------------------------------------------------
+def n_sets_for(tau: float) -> int:
+    """180/τ as an int; :class:`InputError` unless τ divides 180."""
+    n = 180.0 / tau
+    if tau <= 0 or abs(n - round(n)) > 1e-6:
+        raise InputError(f"tau = {tau} must be a positive angle in degrees that divides 180")
+    return int(round(n))
+
+
+def to_gray(rgb: torch.Tensor) -> torch.Tensor:
+    """(…, H, W, 3) RGB in [0, 1] → (…, H, W) Rec. 601 luma in [0, 1]."""
+    w = torch.tensor([0.299, 0.587, 0.114], dtype=rgb.dtype, device=rgb.device)
+    return (rgb * w).sum(-1)
+
+
+def rotated_canvas_size(h: int, w: int, theta_deg: float) -> tuple[int, int]:
+    """(H', W') of the smallest canvas holding an h×w image rotated by θ."""
+    c, s = abs(math.cos(math.radians(theta_deg))), abs(math.sin(math.radians(theta_deg)))
+    return (max(1, math.ceil(h * c + w * s - 1e-6)), max(1, math.ceil(w * c + h * s - 1e-6)))
+
+
+def rotate_image(x: torch.Tensor, theta_deg: float, mode: str = "bilinear",
+                 size: tuple[int, int] | None = None) -> torch.Tensor:
+    """Rotate (C, H, W) by θ counter-clockwise on screen onto an expanded canvas (C, H', W').
+
+    Pixel centres are rotated about the image centre; samples outside the source are 0.
+    ``mode`` is grid_sample's ("bilinear" or "nearest"). θ = 0 returns ``x`` unchanged.
+    """
+    c, h, w = x.shape
+    hh, ww = size or rotated_canvas_size(h, w, theta_deg)
+    if theta_deg % 360 == 0 and (hh, ww) == (h, w):
+        return x
+    t = math.radians(theta_deg)
+    ct, st = math.cos(t), math.sin(t)
+    dev = x.device
+    v_, u_ = torch.meshgrid(torch.arange(hh, device=dev, dtype=torch.float64) - (hh - 1) / 2,
+                            torch.arange(ww, device=dev, dtype=torch.float64) - (ww - 1) / 2,
+                            indexing="ij")
+    # inverse of the forward map u' = u cosθ + v sinθ, v' = −u sinθ + v cosθ (y down)
+    u = u_ * ct - v_ * st
+    v = u_ * st + v_ * ct
+    gx = u / max((w - 1) / 2, 0.5) if w > 1 else u * 0
+    gy = v / max((h - 1) / 2, 0.5) if h > 1 else v * 0
+    grid = torch.stack([gx, gy], -1).to(x.dtype)[None]
+    return F.grid_sample(x[None], grid, mode=mode, padding_mode="zeros", align_corners=True)[0]
+
+
+def estimate_dictionary_bytes(h: int, w: int, tau: float, downsample: int = 4,
+                              dtype: torch.dtype = torch.float16, channels: int = 1152) -> int:
+    """Upper bound of a dictionary's size for an h×w style.
+
+    Each rotation keeps only d×d blocks entirely inside the rotated image, at most h·w/d² of
+    them (disjoint blocks in an area h·w); each costs C·itemsize + 8 (its int64 set).
+    """
+    n_rot = n_sets_for(tau)
+    per = channels * torch.empty((), dtype=dtype).element_size() + 8
+    return int(n_rot * math.ceil(h * w / downsample**2) * per + channels * 4)
+
+
+def _as_tensor(x, dtype=None) -> torch.Tensor:
+    t = torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else x
+    return t if dtype is None else t.to(dtype)
+
+
+# --- building --------------------------------------------------------------------------------
+def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor, k: int,
+                     tau: float, extractor: FeatureExtractor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Features of the style rotated by θ = kτ (CCW on screen) and their rotated angle sets.
+
+    img (3, H, W) RGB in [0, 1]; sets (H, W) int64 angle sets of the unrotated image; valid
+    (H, W) bool. Returns (n_k, C) float32 features of the feature-grid cells whose d×d block
+    is entirely valid, and their (n_k,) int64 sets (s − k) mod 180/τ.
+    """
+    n = n_sets_for(tau)
+    d = extractor.downsample
+    h, w = img.shape[-2:]
+    theta = k * tau
+    size = rotated_canvas_size(h, w, theta)
+    c = extractor.channels
+    if size[0] < d or size[1] < d:
+        return img.new_zeros(0, c), sets.new_zeros(0)
+    dev = img.device
+    # Departure: the canvas around the rotated image is the style's mean colour, not black.
+    fill = img[:, valid].mean(1).view(3, 1, 1)
+    cover = rotate_image(torch.ones(1, h, w, device=dev), theta, "bilinear", size)
+    img_r = rotate_image(img, theta, "bilinear", size) + (1 - cover) * fill
+    set_r = rotate_image(sets[None].float(), theta, "nearest", size)[0].round().long()
+    val_r = rotate_image(valid[None].float(), theta, "nearest", size)[0] > 0.5
+    with torch.no_grad():
+        feats = extractor(img_r[None].clamp(0, 1))[0]  # (C, H'/d, W'/d)
+    keep = feature_grid_mask(val_r, d)
+    fs = feats[:, keep].T.contiguous()
+    s = (feature_grid_labels(set_r, d)[keep] - k) % n  # a CCW turn by θ maps angle a to a − θ
+    return fs, s
+
+
+def build_dictionary(
+    style,
+    mask=None,
+    *,
+    tau: float = 5.0,
+    etf_radius: int = 10,
+    etf_iterations: int = 10,
+    extractor: FeatureExtractor,
+    dtype: torch.dtype = torch.float16,
+    progress: Callable[[int, int], None] | None = None,
+    max_bytes: int | None = None,
+) -> StyleDictionary:
+    """Build F^S_α from a style image.
+
+    style: (H, W, 3) float32 RGB in [0, 1], numpy or torch. mask: (H, W) bool partial-style
+    mask or None (whole image). ``extractor`` gives the device and the downsampling d.
+    progress(done, total) is called after each of the 180/τ rotations. ``max_bytes``: refuse
+    (InputError) before building when :func:`estimate_dictionary_bytes` exceeds it.
+    """
+    from .etf import angle_sets, edge_tangent_flow
+
+    style = _as_tensor(style, torch.float32)
+    if style.ndim != 3 or style.shape[-1] != 3:
+        raise InputError(f"style image must be (H, W, 3), got {tuple(style.shape)}")
+    h, w = style.shape[:2]
+    d = extractor.downsample
+    n = n_sets_for(tau)
+    if max_bytes is not None:
+        est = estimate_dictionary_bytes(h, w, tau, d, dtype, extractor.channels)
+        if est > max_bytes:
+            raise InputError(f"style dictionary for a {w}×{h} style at τ = {tau}° would take up "
+                             f"to {est / 2**20:.0f} MiB > limit {max_bytes / 2**20:.0f} MiB; "
+                             "lower style_size or raise tau")
+    try:
+        device = next(extractor.parameters()).device
+    except StopIteration:
+        device = torch.device("cpu")
+    style = style.to(device)
+    valid = torch.ones(h, w, dtype=torch.bool, device=device)
+    if mask is not None:
+        mask = _as_tensor(mask).to(device).bool()
+        if mask.shape != (h, w):
+            raise InputError(f"style mask {tuple(mask.shape)} does not match style {(h, w)}")
+        if not bool(mask.any()):
+            raise InputError("style mask is empty: no style pixels selected")
+        valid = valid & mask
+
+    angle, _ = edge_tangent_flow(to_gray(style), radius=etf_radius, iterations=etf_iterations)
+    sets = angle_sets(torch.as_tensor(angle).to(device), tau_deg=tau).long()
+
+    img = style.permute(2, 0, 1).contiguous()  # (3, H, W)
+    chunks, chunk_sets = [], []
+    total = torch.zeros(extractor.channels, dtype=torch.float64, device=device)
+    count = 0
+    for k in range(n):
+        fs, s = rotated_features(img, sets, valid, k, tau, extractor)
+        total += fs.sum(0, dtype=torch.float64)
+        count += fs.shape[0]
+        chunks.append(fs.to(dtype))
+        chunk_sets.append(s)
+        if progress is not None:
+            progress(k + 1, n)
+    if count == 0:
+        raise InputError("style dictionary is empty: the (masked) style is smaller than the "
+                         f"feature grid ({d}×{d} pixels)")
+    feats = torch.cat(chunks)
+    all_sets = torch.cat(chunk_sets)
+    order = torch.argsort(all_sets, stable=True)
+    feats, all_sets = feats[order], all_sets[order]
+    counts = torch.bincount(all_sets, minlength=n)
+    offsets = torch.zeros(n + 1, dtype=torch.int64, device=device)
+    offsets[1:] = torch.cumsum(counts, 0)
+    mean = (total / count).float()
+    return StyleDictionary(feats, all_sets, offsets, mean, extractor.layer_slices, float(tau))
+
+
+def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
+              etf_iterations: int = 10, downsample: int = 4,
+              dtype: torch.dtype = torch.float16, extra: str = "") -> str:
+    """sha256 hex of the style bytes, mask, every build parameter and the package version.
+
+    ``extra`` names anything else that changes the features (e.g. the backbone's dtype).
+    """
+    from . import __version__
+
+    h = hashlib.sha256()
+    s = np.ascontiguousarray(_as_tensor(style, torch.float32).cpu().numpy())
+    h.update(str(s.shape).encode())
+    h.update(s.tobytes())
+    if mask is not None:
+        m = np.ascontiguousarray(_as_tensor(mask).cpu().numpy().astype(bool))
+        h.update(b"mask" + str(m.shape).encode() + np.packbits(m).tobytes())
+    params = (f"tau={float(tau)};r={etf_radius};it={etf_iterations};d={downsample};"
+              f"dtype={dtype};fmt={FORMAT_VERSION};v={__version__};{extra}")
+    h.update(params.encode())
+    return h.hexdigest()
+
+
+def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
+                  etf_radius: int = 10, etf_iterations: int = 10,
+                  extractor: FeatureExtractor, dtype: torch.dtype = torch.float16,
+                  progress: Callable[[int, int], None] | None = None,
+                  max_bytes: int | None = None) -> StyleDictionary:
+    """Load the cached dictionary for these inputs, or build and save it.
+
+    A corrupt or truncated cache file is rebuilt (and overwritten).
+    """
+    bb_dtype = getattr(extractor.backbone, "compute_dtype", "")
+    key = cache_key(style, mask, tau=tau, etf_radius=etf_radius, etf_iterations=etf_iterations,
+                    downsample=extractor.downsample, dtype=dtype,
+                    extra=f"{type(extractor.backbone).__name__}:{bb_dtype}")
+    path = Path(cache_dir) / f"style_dict_{key[:32]}.pt"
+    try:
+        device = next(extractor.parameters()).device
+    except StopIteration:
+        device = torch.device("cpu")
+    if path.exists():
+        try:
+            return StyleDictionary.load(path, device)
+        except CorruptDictionaryError:
+            pass
+    d = build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
+                         etf_iterations=etf_iterations, extractor=extractor, dtype=dtype,
+                         progress=progress, max_bytes=max_bytes)
+    d.save(path)
+    return d

@@ -1,0 +1,19 @@
+"""User-facing errors.
+
+Everything the user can get wrong raises :class:`InputError` at the entry point (CLI or
+:func:`sb_mitsuba.stylize`). The CLI prints its message on one line and exits with status 2;
+``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    """Bad input: a missing file, a corrupt image, a parameter out of range.
+
+    The message says what is wrong (expected vs. actual) and how to fix it.
+    """
+
+
+class SetupError(RuntimeError):
+    """The machine lacks something the program needs (libLLVM, a CUDA device ...)."""

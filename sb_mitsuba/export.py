@@ -1,0 +1,293 @@
+"""Writing the stylized result: texture padding, OBJ (+MTL+PNG) and GLB export.
+
+UV convention
+-------------
+UVs passed here follow the OBJ / trimesh convention: ``u`` grows to the right, ``v`` grows
+**upwards**, ``(0, 0)`` is the bottom-left corner of the image. A texture array's row 0 is the
+top row of the image file, so ``uv`` lands on pixel ``(row, col) = ((1 - v) * H, u * W)``
+(continuous coordinates, pixel centres at half-integers). OBJ stores these UVs unchanged; for
+GLB (whose ``v`` points down) trimesh flips ``v`` on export and back on import.
+
+Every file is written atomically (see :mod:`sb_mitsuba.imageio`); in OBJ export the texture and
+MTL are written before the OBJ, so an OBJ on disk never names a file that is not there.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import ndimage
+
+from .errors import InputError
+from .imageio import PathLike, atomic_write_bytes, atomic_write_text, save_image, to_uint8
+
+if TYPE_CHECKING:
+    import trimesh
+
+__all__ = ["export_mesh", "pad_texture", "write_glb", "write_obj"]
+
+# Flat-index neighbourhood offsets are built per image; these are the 8 (drow, dcol) moves.
+_NEIGHBOURS = np.array(
+    [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], dtype=np.int64
+)
+
+
+# --------------------------------------------------------------------------------------------
+# padding
+# --------------------------------------------------------------------------------------------
+
+
+def pad_texture(
+    texture: np.ndarray, used: np.ndarray, iterations: int | None = None
+) -> np.ndarray:
+    """Fill the texels outside the UV islands by repeated dilation, so mipmaps show no seams.
+
+    Each step fills every still-empty texel that touches a filled one with the mean of its
+    filled 8-neighbours (all texels of one step are computed from the previous step's state,
+    i.e. a Jacobi-style dilation ring by ring). Steps repeat until everything is filled or
+    ``iterations`` rings are done; texels still empty then get the mean colour of the used
+    texels. Only the frontier is touched at each step, so the total cost is O(H*W) whatever
+    the number of rings.
+
+    Args:
+        texture: (H, W, C) float (C = 3 usually) or (H, W) float; values of unused texels are
+            ignored.
+        used: (H, W) bool, True on texels covered by a UV island (at least one must be True).
+        iterations: maximum number of dilation rings (>= 0); ``None`` = until filled.
+
+    Returns:
+        float32 array of ``texture``'s shape; used texels are bit-for-bit ``texture``'s (as
+        float32).
+    """
+    tex = np.asarray(texture, dtype=np.float32)
+    used = np.asarray(used, dtype=bool)
+    if tex.shape[:2] != used.shape or tex.ndim not in (2, 3):
+        raise ValueError(
+            f"pad_texture: texture {tex.shape} and used {used.shape} must share (H, W)"
+        )
+    if iterations is not None and iterations < 0:
+        raise ValueError(f"pad_texture: iterations must be >= 0 or None, got {iterations}")
+    if not used.any():
+        raise ValueError("pad_texture: 'used' is all False; there is nothing to dilate from")
+    out = tex.copy()
+    if used.all():
+        return out
+    H, W = used.shape
+    C = 1 if tex.ndim == 2 else tex.shape[2]
+    # Work on a one-texel padded, flattened copy: the padding ring is never filled and never
+    # enters the frontier, so neighbour offsets need no bounds checks.
+    Wp = W + 2
+    filled = np.zeros((H + 2, Wp), dtype=bool)
+    filled[1:-1, 1:-1] = used
+    inside = np.zeros((H + 2, Wp), dtype=bool)
+    inside[1:-1, 1:-1] = True
+    vals = np.zeros(((H + 2) * Wp, C), dtype=np.float64)
+    vals.reshape(H + 2, Wp, C)[1:-1, 1:-1] = tex.reshape(H, W, C)
+    filled = filled.ravel()
+    inside = inside.ravel()
+    offsets = _NEIGHBOURS[:, 0] * Wp + _NEIGHBOURS[:, 1]
+
+    frontier_2d = ndimage.binary_dilation(used, structure=np.ones((3, 3), bool)) & ~used
+    rr, cc = np.nonzero(frontier_2d)
+    frontier = (rr + 1) * Wp + (cc + 1)
+    ring = 0
+    while frontier.size and (iterations is None or ring < iterations):
+        nb = frontier[:, None] + offsets[None, :]  # (k, 8)
+        nb_filled = filled[nb]
+        count = nb_filled.sum(axis=1)
+        sums = np.einsum("kn,knc->kc", nb_filled.astype(np.float64), vals[nb])
+        vals[frontier] = sums / count[:, None]
+        filled[frontier] = True
+        cand = nb[~filled[nb] & inside[nb]]
+        frontier = np.unique(cand)
+        ring += 1
+
+    result = vals.reshape(H + 2, Wp, C)[1:-1, 1:-1]
+    rest = ~filled.reshape(H + 2, Wp)[1:-1, 1:-1]
+    fill = out.reshape(H, W, C)
+    fill[~used] = result[~used].astype(np.float32)
+    if rest.any():
+        fill[rest] = tex.reshape(H, W, C)[used].mean(axis=0, dtype=np.float64)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# mesh files
+# --------------------------------------------------------------------------------------------
+
+
+def _check_mesh_arrays(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    uvs: np.ndarray,
+    normals: np.ndarray | None,
+    texture: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """Validate and normalise the mesh arrays (float64 / int64); ValueError on bad input."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    uv = np.asarray(uvs, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise ValueError(f"vertices must be (N, 3) with N > 0, got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be integer (F, 3) with F > 0, got {f.shape} {f.dtype}")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"faces index vertices 0..{len(v) - 1}, got {f.min()}..{f.max()}")
+    if uv.shape != (len(v), 2):
+        raise ValueError(f"uvs must be per-vertex ({len(v)}, 2), got {uv.shape}")
+    n = None
+    if normals is not None:
+        n = np.asarray(normals, dtype=np.float64)
+        if n.shape != v.shape:
+            raise ValueError(f"normals must be ({len(v)}, 3), got {n.shape}")
+    for name, a in (("vertices", v), ("uvs", uv), ("normals", n)):
+        if a is not None and not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contain NaN or infinite values")
+    t = np.asarray(texture)
+    if t.ndim != 3 or t.shape[2] != 3 or 0 in t.shape:
+        raise ValueError(f"texture must be (H, W, 3), got {t.shape}")
+    return v, f, uv, n, t
+
+
+def _savetxt(arr: np.ndarray, fmt: str) -> str:
+    buf = io.StringIO()
+    np.savetxt(buf, arr, fmt=fmt)
+    return buf.getvalue()
+
+
+def write_obj(
+    path_obj: PathLike,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    uvs: np.ndarray,
+    normals: np.ndarray | None,
+    texture: np.ndarray,
+    material_name: str = "stylized",
+    *,
+    texture_name: str | None = None,
+) -> list[Path]:
+    """Write a textured mesh as OBJ + MTL + PNG (or JPEG) texture, each atomically.
+
+    Args:
+        path_obj: destination ``.obj``; the MTL is ``<stem>.mtl`` next to it.
+        vertices: (N, 3) float positions.
+        faces: (F, 3) integer triangle indices into ``vertices`` (0-based).
+        uvs: (N, 2) float per-vertex UVs, OBJ convention (v = 0 is the bottom image row).
+        normals: (N, 3) float per-vertex normals, or None to write none.
+        texture: (H, W, 3) float in [0, 1] (or uint8); row 0 = top of the image.
+        material_name: name of the single material (``newmtl`` / ``usemtl``).
+        texture_name: file name of the texture, in the OBJ's folder; default
+            ``<stem>_texture.png``. Must end in .png, .jpg or .jpeg and contain no whitespace
+            (MTL readers split ``map_Kd`` on whitespace).
+
+    Returns:
+        ``[obj_path, mtl_path, texture_path]``.
+    """
+    v, f, uv, n, tex = _check_mesh_arrays(vertices, faces, uvs, normals, texture)
+    obj = Path(path_obj)
+    if obj.suffix.lower() != ".obj":
+        raise InputError(f"OBJ output '{obj}' must end in .obj; got suffix '{obj.suffix}'")
+    tex_name = texture_name or f"{obj.stem}_texture.png"
+    if Path(tex_name).name != tex_name or any(c.isspace() for c in tex_name):
+        raise InputError(
+            f"texture name '{tex_name}' must be a plain file name without folders or spaces"
+        )
+    if any(c.isspace() for c in obj.stem + material_name):
+        raise InputError(
+            f"OBJ name '{obj.stem}' and material name '{material_name}' must not contain spaces"
+        )
+    mtl = obj.with_suffix(".mtl")
+    tex_path = obj.with_name(tex_name)
+
+    save_image(tex_path, tex)
+    atomic_write_text(
+        mtl,
+        f"# written by sb_mitsuba\nnewmtl {material_name}\n"
+        "Ka 1 1 1\nKd 1 1 1\nKs 0 0 0\nNs 1\nd 1\nillum 1\n"
+        f"map_Kd {tex_name}\n",
+    )
+    fi = f + 1
+    header = f"# written by sb_mitsuba\nmtllib {mtl.name}\no {obj.stem}\n"
+    parts = [header, _savetxt(v, "v %.9g %.9g %.9g"), _savetxt(uv, "vt %.9g %.9g")]
+    if n is not None:
+        parts.append(_savetxt(n, "vn %.9g %.9g %.9g"))
+        cols = np.repeat(fi, 3, axis=1)  # a a a b b b c c c
+        face_fmt = "f %d/%d/%d %d/%d/%d %d/%d/%d"
+    else:
+        cols = np.repeat(fi, 2, axis=1)
+        face_fmt = "f %d/%d %d/%d %d/%d"
+    parts.append(f"usemtl {material_name}\ns off\n")
+    parts.append(_savetxt(cols, face_fmt))
+    atomic_write_text(obj, "".join(parts))
+    return [obj, mtl, tex_path]
+
+
+def write_glb(
+    path: PathLike,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    uvs: np.ndarray,
+    texture: np.ndarray,
+    *,
+    normals: np.ndarray | None = None,
+) -> Path:
+    """Write a textured mesh as a binary glTF (.glb) with the texture embedded as PNG.
+
+    Args:
+        path: destination ``.glb``.
+        vertices, faces, uvs: as in :func:`write_obj` (OBJ UV convention; trimesh flips v
+            for glTF).
+        texture: (H, W, 3) float in [0, 1] or uint8.
+        normals: optional (N, 3) per-vertex normals (otherwise trimesh computes them).
+
+    Returns:
+        ``Path(path)``.
+    """
+    import trimesh
+    from PIL import Image
+
+    v, f, uv, n, tex = _check_mesh_arrays(vertices, faces, uvs, normals, texture)
+    p = Path(path)
+    if p.suffix.lower() != ".glb":
+        raise InputError(f"GLB output '{p}' must end in .glb; got suffix '{p.suffix}'")
+    image = Image.fromarray(np.ascontiguousarray(to_uint8(tex)))
+    visual = trimesh.visual.TextureVisuals(uv=uv, image=image)
+    mesh = trimesh.Trimesh(
+        vertices=v, faces=f, vertex_normals=n, visual=visual, process=False, validate=False
+    )
+    data = mesh.export(file_type="glb")
+    return atomic_write_bytes(p, data)
+
+
+def export_mesh(
+    out_dir: PathLike, stem: str, mesh: trimesh.Trimesh, texture: np.ndarray
+) -> dict[str, Path]:
+    """Write ``mesh`` with ``texture`` as ``<stem>.obj/.mtl/_texture.png`` and ``<stem>.glb``.
+
+    Args:
+        out_dir: output folder (created if needed).
+        stem: base file name, without suffix or spaces.
+        mesh: ``trimesh.Trimesh`` with per-vertex UVs in ``mesh.visual.uv`` (OBJ convention).
+            Its vertex normals (as stored, or computed by trimesh) are written too.
+        texture: (H, W, 3) float in [0, 1] or uint8, already padded.
+
+    Returns:
+        ``{"obj": ..., "mtl": ..., "texture": ..., "glb": ...}`` paths.
+    """
+    uv = getattr(getattr(mesh, "visual", None), "uv", None)
+    if uv is None or len(uv) != len(mesh.vertices):
+        raise InputError(
+            "the mesh has no per-vertex UVs to export; load a UV-mapped mesh or unwrap it first"
+        )
+    out = Path(out_dir)
+    v = np.asarray(mesh.vertices)
+    fcs = np.asarray(mesh.faces)
+    normals = np.asarray(mesh.vertex_normals)
+    obj, mtl, tex = write_obj(out / f"{stem}.obj", v, fcs, uv, normals, texture)
+    glb = write_glb(out / f"{stem}.glb", v, fcs, uv, texture, normals=normals)
+    return {"obj": obj, "mtl": mtl, "texture": tex, "glb": glb}
+

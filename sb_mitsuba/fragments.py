@@ -1,0 +1,167 @@
+"""Precomputed fragments (paper §3.7): per view, the texture coordinate of every pixel centre.
+
+Fragments are rendered once with the ``sb_fragments`` integrator (1 sample at the pixel
+centre, box filter) and reused for every optimization step, for sampling the guidance and
+style-mask textures, and for the used-texel mask.
+
+Storage: UVs as 16-bit fixed point over [-0.5, 1.5) (3e-5 UV units, 0.06 texel at 2048²;
+float16 would be off by up to a texel near u = 1 at 2048²) plus a bit-packed coverage mask:
+4.1 bytes per pixel, 66 MiB for the paper's 250 views at 512².
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .scene import MeshData
+from .views import Views
+
+_UV_LO, _UV_SPAN = -0.5, 2.0
+FORMAT_VERSION = 1
+
+
+def quantize_uv(uv: np.ndarray) -> np.ndarray:
+    """float UVs → uint16 fixed point over [-0.5, 1.5) (clamped)."""
+    q = np.round((np.asarray(uv, np.float64) - _UV_LO) / _UV_SPAN * 65535.0)
+    return np.clip(q, 0, 65535).astype(np.uint16)
+
+
+def dequantize_uv(q: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """uint16 fixed point → float32 UVs (torch)."""
+    q = torch.as_tensor(np.asarray(q).astype(np.int32) if isinstance(q, np.ndarray) else q)
+    return q.float() * (_UV_SPAN / 65535.0) + _UV_LO
+
+
+@dataclass
+class Fragments:
+    """Fragments of ``V`` views at resolution ``R``.
+
+    Attributes:
+        uv_q: ``(V, R, R, 2)`` uint16 fixed-point UVs (0 where not covered).
+        mask_bits: ``(V, R*R/8)`` uint8 bit-packed coverage (pixel covered by the mesh).
+        resolution: ``R``.
+    """
+
+    uv_q: np.ndarray
+    mask_bits: np.ndarray
+    resolution: int
+
+    def __len__(self) -> int:
+        return len(self.uv_q)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.uv_q.nbytes + self.mask_bits.nbytes)
+
+    def uv(self, i: int) -> torch.Tensor:
+        """``(R, R, 2)`` float32 UVs of view ``i``."""
+        return dequantize_uv(self.uv_q[i])
+
+    def mask(self, i: int) -> torch.Tensor:
+        """``(R, R)`` bool coverage of view ``i``."""
+        r = self.resolution
+        bits = np.unpackbits(self.mask_bits[i], count=r * r)
+        return torch.from_numpy(bits.reshape(r, r).astype(bool))
+
+    def masks(self) -> torch.Tensor:
+        """``(V, R, R)`` bool coverage of all views."""
+        r = self.resolution
+        bits = np.unpackbits(self.mask_bits, axis=1, count=r * r)
+        return torch.from_numpy(bits.reshape(-1, r, r).astype(bool))
+
+    def sample(self, texture: torch.Tensor, i: int) -> torch.Tensor:
+        """``texture (H, W, C)`` sampled at view ``i``'s fragments → ``(R, R, C)`` (0 off-mesh)."""
+        from .render import render_from_fragments
+
+        return render_from_fragments(texture, self.uv(i).to(texture.device),
+                                     self.mask(i).to(texture.device), 0.0)
+
+    def used_texels(self, h: int, w: int) -> np.ndarray:
+        """``(h, w)`` bool: texels that any view's bilinear lookups touch."""
+        from .render import used_texel_mask
+
+        used = np.zeros((h, w), bool)
+        for i in range(len(self)):
+            used |= used_texel_mask(self.uv(i), self.mask(i), h, w)
+        return used
+
+    def save(self, path: str | Path) -> None:
+        from .imageio import atomic_path
+
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, uv_q=self.uv_q, mask_bits=self.mask_bits,
+                     resolution=np.int64(self.resolution), version=np.int64(FORMAT_VERSION))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Fragments:
+        """Load a cache file; raises ``ValueError`` if it is truncated, corrupt or stale."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if int(z["version"]) != FORMAT_VERSION:
+                    raise ValueError("old format")
+                frag = cls(z["uv_q"], z["mask_bits"], int(z["resolution"]))
+        except (OSError, KeyError, EOFError, zipfile.BadZipFile, io.UnsupportedOperation) as e:
+            raise ValueError(f"corrupt fragment cache {path}: {e}") from None
+        r = frag.resolution
+        if frag.uv_q.shape[1:] != (r, r, 2) or frag.mask_bits.shape[1] != (r * r + 7) // 8:
+            raise ValueError(f"corrupt fragment cache {path}: inconsistent shapes")
+        return frag
+
+
+def cache_key(mesh: MeshData, views: Views) -> str:
+    """Content hash of the mesh, the views and the format/package versions."""
+    import mitsuba as mi
+
+    from . import __version__
+
+    h = hashlib.sha256()
+    h.update(mesh.content_hash())
+    h.update(views.key())
+    h.update(f"{FORMAT_VERSION}/{__version__}/{mi.__version__}/{mi.variant()}".encode())
+    return h.hexdigest()[:24]
+
+
+def render_fragments(mesh: MeshData, views: Views, *, cache_dir: str | Path | None = None,
+                     progress: Callable[[int, int], None] | None = None,
+                     renderer=None) -> Fragments:
+    """Render (or load from ``cache_dir``) the fragments of all ``views`` of ``mesh``.
+
+    A corrupt or truncated cache file is detected and rebuilt.
+    """
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"fragments-{cache_key(mesh, views)}.npz"
+        if path.exists():
+            try:
+                frag = Fragments.load(path)
+                if len(frag) == len(views) and frag.resolution == views.resolution:
+                    if progress is not None:
+                        progress(len(views), len(views))
+                    return frag
+            except ValueError:
+                pass  # rebuilt below
+    if renderer is None:
+        from .render import TextureRenderer
+
+        renderer = TextureRenderer(mesh, views)
+    r = views.resolution
+    uv_q = np.zeros((len(views), r, r, 2), np.uint16)
+    bits = np.zeros((len(views), (r * r + 7) // 8), np.uint8)
+    for i in range(len(views)):
+        uv, mask = renderer.fragments(i)
+        uv_q[i] = quantize_uv(uv) * mask[..., None]
+        bits[i] = np.packbits(mask.ravel())
+        if progress is not None:
+            progress(i + 1, len(views))
+    frag = Fragments(uv_q, bits, r)
+    if path is not None:
+        frag.save(path)
+    return frag

@@ -1,0 +1,455 @@
+"""Image files in and out: loading with clear errors, atomic saving, resizing, hashing.
+
+Conventions
+-----------
+* In memory an image is ``float32`` in ``[0, 1]``, shaped ``(H, W, 3)`` (RGB) or ``(H, W)``
+  (grey or mask). Row 0 is the top row of the file.
+* Loading accepts whatever Pillow reads (PNG, JPEG, TIFF, BMP, WebP, GIF ...; no EXR) in the
+  modes ``1``, ``L``, ``LA``, ``La``, ``P``, ``PA``, ``RGB``, ``RGBA``, ``RGBa``, ``RGBX``,
+  ``CMYK``, ``YCbCr``, ``LAB``, ``HSV``, ``I;16*`` (scaled by 1/65535), ``I`` (clipped to
+  ``[0, 65535]`` and scaled by 1/65535) and ``F`` (clipped to ``[0, 1]``). Pillow reads 16-bit
+  *colour* PNGs as 8-bit RGB, so those lose their low byte.
+* Alpha is composited, never kept: over **white** for ``mode="rgb"`` and ``mode="gray"``, and
+  over **black** for ``mode="mask"`` (transparent pixels are outside the mask, so strokes
+  painted on a transparent layer select what was painted).
+* Colour to grey uses the ITU-R 601 luma weights (0.299, 0.587, 0.114), as Pillow's ``L`` does.
+* Every conversion is reported as a one-line notice when a ``notices`` list is passed.
+* Every user mistake raises :class:`~sb_mitsuba.errors.InputError` with a one-line message
+  naming the input (``what``, e.g. ``"style image"``) and the file.
+
+Every file written here is written atomically: to a temporary file in the destination folder,
+then ``os.replace``-d over the destination, so a crash or an exception never leaves a partial
+file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import struct
+import tempfile
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageOps, UnidentifiedImageError
+
+from .errors import InputError
+
+__all__ = [
+    "array_sha256",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "file_sha256",
+    "load_image",
+    "load_mask",
+    "resize_image",
+    "save_image",
+    "to_uint8",
+]
+
+PathLike = str | os.PathLike
+
+_MODES = ("rgb", "gray", "mask")
+_LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+_SAVE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG"}
+# Exceptions Pillow's decoders raise for corrupt or truncated data.
+_DECODE_ERRORS = (
+    OSError,
+    SyntaxError,
+    ValueError,
+    EOFError,
+    IndexError,
+    KeyError,
+    TypeError,
+    struct.error,
+    zlib.error,
+    Image.DecompressionBombError,
+)
+
+
+# --------------------------------------------------------------------------------------------
+# pure array helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _composite(color: np.ndarray, alpha: np.ndarray, background: float) -> np.ndarray:
+    """Composite ``color`` ((H,W) or (H,W,C), [0,1]) with ``alpha`` ((H,W), [0,1]) over a
+    uniform ``background`` grey level. Returns float32 of ``color``'s shape."""
+    a = alpha if color.ndim == 2 else alpha[..., None]
+    return (color * a + background * (1.0 - a)).astype(np.float32)
+
+
+def _to_gray(rgb: np.ndarray) -> np.ndarray:
+    """(H,W,3) float in [0,1] -> (H,W) float32 luma (ITU-R 601)."""
+    return np.clip(rgb.astype(np.float32) @ _LUMA, 0.0, 1.0).astype(np.float32)
+
+
+def resize_image(
+    img: np.ndarray, size: tuple[int, int], *, nearest: bool = False
+) -> np.ndarray:
+    """Resize an image to ``size = (H, W)``.
+
+    Args:
+        img: (h, w) or (h, w, C) array. For the default filter any real dtype (returned as
+            float32); for ``nearest=True`` any dtype, including bool (returned unchanged in
+            dtype).
+        size: target (H, W), both >= 1.
+        nearest: nearest-neighbour sampling at pixel centres (for masks and labels).
+
+    Returns:
+        (H, W) or (H, W, C) array. The default filter is antialiased along every axis that
+        shrinks (a triangle filter widened to the scale factor, like Pillow's reduce, so it
+        averages areas) and bilinear (half-pixel centres) along every axis that grows. It is a
+        convex combination, so the output stays within the input's range and a constant image
+        stays constant.
+    """
+    H, W = int(size[0]), int(size[1])
+    if H < 1 or W < 1:
+        raise ValueError(f"resize_image: target size must be positive, got {size}")
+    if img.ndim not in (2, 3):
+        raise ValueError(f"resize_image: expected (H,W) or (H,W,C), got shape {img.shape}")
+    h, w = img.shape[:2]
+    if nearest:
+        rows = np.minimum(((np.arange(H) + 0.5) * (h / H)).astype(np.int64), h - 1)
+        cols = np.minimum(((np.arange(W) + 0.5) * (w / W)).astype(np.int64), w - 1)
+        return np.ascontiguousarray(img[rows][:, cols])
+    x = np.asarray(img, dtype=np.float32)
+    if (h, w) == (H, W):
+        return x.copy()
+    import torch
+    import torch.nn.functional as F
+
+    t = torch.from_numpy(np.ascontiguousarray(x))
+    t = t[None, None] if x.ndim == 2 else t.permute(2, 0, 1)[None]
+    with torch.no_grad():
+        out = F.interpolate(t, size=(H, W), mode="bilinear", align_corners=False, antialias=True)
+    out = out[0, 0] if x.ndim == 2 else out[0].permute(1, 2, 0)
+    return np.ascontiguousarray(out.numpy(), dtype=np.float32)
+
+
+def array_sha256(arr: np.ndarray) -> str:
+    """Hex SHA-256 of an array's dtype, shape and C-order bytes.
+
+    Two arrays hash equal iff they have the same dtype, shape and values (so a reshaped or
+    re-typed array hashes differently).
+    """
+    a = np.ascontiguousarray(arr)
+    h = hashlib.sha256()
+    h.update(f"{a.dtype.str}|{a.shape}|".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def file_sha256(path: PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# loading
+# --------------------------------------------------------------------------------------------
+
+
+def _check_file(path: Path, what: str) -> None:
+    """Raise InputError unless ``path`` is an existing, non-empty regular file."""
+    if not path.exists():
+        raise InputError(
+            f"{what} file '{path}' does not exist; check the path "
+            f"(relative paths start at {Path.cwd()})"
+        )
+    if path.is_dir():
+        raise InputError(f"{what} '{path}' is a directory, not an image file; name a file in it")
+    if path.stat().st_size == 0:
+        raise InputError(f"{what} '{path}' is empty (0 bytes); re-export the image")
+
+
+def _decode(img: Image.Image, mode: str, notes: list[str]) -> np.ndarray:
+    """Pillow image (loaded) -> float32 (H,W,3) or (H,W) in [0,1], per the module rules."""
+    m = img.mode
+    background = 0.0 if mode == "mask" else 1.0
+    bg_name = "black" if mode == "mask" else "white"
+
+    if m in ("RGBa", "La"):
+        img = img.convert(m[0:-1] + "A")
+        notes.append(f"un-premultiplied {m} to {img.mode}")
+        m = img.mode
+    if m == "P":
+        target = "RGBA" if "transparency" in img.info else "RGB"
+        img = img.convert(target)
+        notes.append(f"converted palette image to {target}")
+        m = target
+    elif m == "PA":
+        img = img.convert("RGBA")
+        notes.append("converted palette image to RGBA")
+        m = "RGBA"
+    elif m == "1":
+        img = img.convert("L")
+        m = "L"
+    elif m in ("CMYK", "YCbCr", "LAB", "HSV", "RGBX"):
+        img = img.convert("RGB")
+        notes.append(f"converted {m} to RGB")
+
+    m = img.mode
+    a = np.asarray(img)
+    if m.startswith("I;16"):
+        data = a.astype(np.float32) / 65535.0
+        notes.append(f"scaled 16-bit {m} by 1/65535")
+    elif m == "I":
+        if a.min() < 0 or a.max() > 65535:
+            notes.append("clipped 32-bit integer values to [0, 65535]")
+        data = np.clip(a, 0, 65535).astype(np.float32) / 65535.0
+        notes.append("scaled 32-bit integer image by 1/65535")
+    elif m == "F":
+        if not np.all(np.isfinite(a)):
+            raise ValueError("float image contains NaN or infinite values")
+        if a.min() < 0 or a.max() > 1:
+            notes.append("clipped float values to [0, 1]")
+        data = np.clip(a, 0.0, 1.0).astype(np.float32)
+    elif m in ("L", "RGB"):
+        data = a.astype(np.float32) / 255.0
+    elif m in ("LA", "RGBA"):
+        f = a.astype(np.float32) / 255.0
+        color, alpha = f[..., :-1], f[..., -1]
+        if color.shape[-1] == 1:
+            color = color[..., 0]
+        if np.all(alpha >= 1.0):
+            notes.append(f"dropped the fully opaque alpha channel of {m}")
+            data = color
+        else:
+            data = _composite(color, alpha, background)
+            notes.append(f"converted {m} to {m[:-1]} (alpha composited over {bg_name})")
+    else:
+        img = img.convert("RGB")
+        notes.append(f"converted {m} to RGB")
+        data = np.asarray(img).astype(np.float32) / 255.0
+
+    if mode == "rgb" and data.ndim == 2:
+        data = np.repeat(data[..., None], 3, axis=2)
+        notes.append("converted grayscale to RGB")
+    elif mode != "rgb" and data.ndim == 3:
+        if not (np.array_equal(data[..., 0], data[..., 1])
+                and np.array_equal(data[..., 0], data[..., 2])):
+            notes.append("converted RGB to grayscale (ITU-R 601 luma)")
+        data = _to_gray(data)
+    return np.ascontiguousarray(np.clip(data, 0.0, 1.0), dtype=np.float32)
+
+
+def load_image(
+    path: PathLike,
+    *,
+    what: str = "image",
+    mode: str = "rgb",
+    notices: list[str] | None = None,
+) -> np.ndarray:
+    """Load an image file as float32 in [0, 1].
+
+    Args:
+        path: image file (anything Pillow reads; see the module docstring for modes).
+        what: which input this is ("style image", "texture", "guidance texture" ...); every
+            error message starts with it.
+        mode: ``"rgb"`` -> (H, W, 3); ``"gray"`` or ``"mask"`` -> (H, W). They differ only in
+            the compositing background of alpha (white for rgb/gray, black for mask).
+        notices: if given, one line per conversion applied is appended, each prefixed with
+            ``"{what} '{name}': "`` (e.g. ``"converted RGBA to RGB (alpha composited over
+            white)"``).
+
+    Returns:
+        float32 array in [0, 1], C-contiguous, row 0 = top of the image. EXIF orientation is
+        applied; of a multi-frame file only the first frame is read.
+
+    Raises:
+        InputError: the file is missing, a directory, empty, unreadable, corrupt, or has zero
+            width or height.
+        ValueError: ``mode`` is not one of "rgb", "gray", "mask" (a programming error).
+    """
+    if mode not in _MODES:
+        raise ValueError(f"load_image: mode must be one of {_MODES}, got {mode!r}")
+    p = Path(path)
+    _check_file(p, what)
+    notes: list[str] = []
+    try:
+        with Image.open(p) as img:
+            n_frames = getattr(img, "n_frames", 1)
+            img.load()
+            if n_frames > 1:
+                notes.append(f"file has {n_frames} frames; using the first")
+            if img.width == 0 or img.height == 0:
+                raise InputError(
+                    f"{what} '{p}' has zero size ({img.width}x{img.height} pixels); "
+                    "re-export the image"
+                )
+            orientation = img.getexif().get(0x0112, 1)
+            if orientation not in (1, None):
+                img = ImageOps.exif_transpose(img)
+                notes.append(f"applied EXIF orientation {orientation}")
+            data = _decode(img, mode, notes)
+    except InputError:
+        raise
+    except PermissionError as e:
+        raise InputError(
+            f"{what} '{p}' cannot be read ({e.strerror or 'permission denied'}); "
+            "check the file's permissions"
+        ) from e
+    except UnidentifiedImageError as e:
+        raise InputError(
+            f"{what} '{p}' is not a readable image (unknown format or corrupt header); "
+            "save it as PNG or JPEG"
+        ) from e
+    except _DECODE_ERRORS as e:
+        reason = " ".join(str(e).split()) or type(e).__name__
+        raise InputError(
+            f"{what} '{p}' is not a readable image ({reason}); re-export it as PNG or JPEG"
+        ) from e
+    if notices is not None:
+        notices.extend(f"{what} '{p.name}': {n}" for n in notes)
+    return data
+
+
+def load_mask(
+    path: PathLike, *, what: str = "mask", notices: list[str] | None = None
+) -> np.ndarray:
+    """Load a mask: ``load_image(mode="mask") > 0.5``, shape (H, W), dtype bool.
+
+    Transparent pixels count as black (outside the mask); colour is converted to luma first.
+    Raises InputError as :func:`load_image` does.
+    """
+    return load_image(path, what=what, mode="mask", notices=notices) > 0.5
+
+
+# --------------------------------------------------------------------------------------------
+# atomic writing
+# --------------------------------------------------------------------------------------------
+
+
+def _umask() -> int:
+    """The process umask (read from /proc where possible, to avoid changing it)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def _prepare_destination(path: Path) -> None:
+    """Create the parent folders of ``path``; refuse a destination that is a directory."""
+    if path.is_dir():
+        raise InputError(f"output '{path}' is a directory; give a file name instead")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as e:
+        raise InputError(
+            f"cannot create the folder for output '{path}': a part of the path is a file; "
+            "choose another output path"
+        ) from e
+
+
+@contextlib.contextmanager
+def atomic_path(path: PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success it replaces ``path`` atomically.
+
+    The temporary file is in the same folder (so ``os.replace`` is atomic), is hidden
+    (``.{name}.XXXX.tmp{suffix}``) and keeps ``path``'s suffix, so writers that pick the format
+    from the extension work. It exists (empty) when yielded; the writer may overwrite it. On
+    success it is fsync-ed, given the usual permissions (0o666 minus the umask, not mkstemp's
+    0o600) and renamed over ``path``; if the body raises (including KeyboardInterrupt), it is
+    deleted and ``path`` is left untouched. Parent folders are created.
+    """
+    dest = Path(path)
+    _prepare_destination(dest)
+    fd, tmp_name = tempfile.mkstemp(
+        dir=dest.parent, prefix=f".{dest.stem}.", suffix=f".tmp{dest.suffix}"
+    )
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`). Returns ``Path(path)``."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+    return Path(path)
+
+
+def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically (``\\n`` newlines kept as is). Returns the path."""
+    return atomic_write_bytes(path, text.encode(encoding))
+
+
+def to_uint8(img: np.ndarray) -> np.ndarray:
+    """float [0,1] / uint8 / bool image -> uint8 of the same shape.
+
+    Floats are clipped to [0, 1] and rounded (x * 255); bool becomes 0/255; uint8 passes
+    through. Raises ValueError on NaN/inf and TypeError on other dtypes.
+    """
+    a = np.asarray(img)
+    if a.dtype == np.uint8:
+        return a
+    if a.dtype == np.bool_:
+        return a.astype(np.uint8) * 255
+    if np.issubdtype(a.dtype, np.floating):
+        if not np.all(np.isfinite(a)):
+            raise ValueError("save_image: image contains NaN or infinite values")
+        return np.round(np.clip(a, 0.0, 1.0) * 255.0).astype(np.uint8)
+    raise TypeError(f"save_image: expected a float, uint8 or bool array, got dtype {a.dtype}")
+
+
+def save_image(path: PathLike, img: np.ndarray, *, quality: int = 95) -> Path:
+    """Save an image as an 8-bit PNG or JPEG (picked by the suffix), atomically.
+
+    Args:
+        path: destination ending in ``.png``, ``.jpg`` or ``.jpeg``; parent folders are made.
+        img: (H, W), (H, W, 1), (H, W, 3) or, for PNG, (H, W, 4); float in [0, 1] (clipped,
+            rounded to 8 bits), uint8, or bool (0/255).
+        quality: JPEG quality (ignored for PNG).
+
+    Returns:
+        ``Path(path)``.
+
+    Raises:
+        InputError: unsupported suffix, or the destination is a directory.
+        ValueError / TypeError: bad shape, dtype or non-finite values (programming errors).
+    """
+    p = Path(path)
+    fmt = _SAVE_FORMATS.get(p.suffix.lower())
+    if fmt is None:
+        raise InputError(
+            f"output image '{p}' has suffix '{p.suffix}'; expected one of "
+            f"{', '.join(_SAVE_FORMATS)}"
+        )
+    a = to_uint8(img)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[..., 0]
+    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))) or 0 in a.shape:
+        raise ValueError(f"save_image: expected (H,W), (H,W,3) or (H,W,4), got {a.shape}")
+    if fmt == "JPEG" and a.ndim == 3 and a.shape[2] == 4:
+        raise ValueError("save_image: JPEG has no alpha; pass (H,W,3) or save as PNG")
+    pil = Image.fromarray(np.ascontiguousarray(a))
+    with atomic_path(p) as tmp:
+        if fmt == "JPEG":
+            pil.save(tmp, format=fmt, quality=quality)
+        else:
+            pil.save(tmp, format=fmt)
+    return p

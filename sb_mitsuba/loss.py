@@ -1,0 +1,290 @@
+"""Losses: directional NNFM (paper eq. 3), masked total variation, and Gram/content baselines.
+
+Directional NNFM: render features are zero-centred by their own per-channel mean (μ^R_L over
+the N foreground features, for every layer L at once), style features by the dictionary's
+``mean`` (μ^S_L); for each render feature of angle set α the nearest neighbour by cosine
+distance is searched exactly among the style features of set α only (no gradient), and the
+loss is the mean over all N of 1 − cos to that neighbour, differentiable in the render
+features (through the centring too).
+
+Departures / choices not fixed by the paper:
+* An angle set without style features falls back to the nearest non-empty set, circularly
+  (directions are axial, so set 0 neighbours set n−1); ties go to the lower set index side
+  (α − δ before α + δ).
+* The search runs in ``search_dtype`` (float32 by default; bfloat16/float16 optional). With a
+  low-precision search the best ``rerank`` candidates per feature are re-scored in float32,
+  so the chosen neighbour equals the float32 one unless the true best is not among them
+  (measured in tests/test_loss.py). Final distances are always float32 (float64 for float64
+  inputs, e.g. gradcheck).
+* Multiple styles: each style region is centred by its own mean (it is matched against its own
+  style, whose dictionary is centred by its own mean); features with a negative style id are
+  ignored.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .dictionary import StyleDictionary
+
+DEFAULT_CHUNK = 1 << 24  # similarity-block elements (64 MiB in float32)
+
+
+# --- nearest-neighbour search ----------------------------------------------------------------
+def nonempty_set_map(counts: torch.Tensor) -> torch.Tensor:
+    """(n_sets,) counts → (n_sets,) int64: each set, or its nearest non-empty set circularly."""
+    n = counts.numel()
+    counts = counts.cpu()
+    nonempty = torch.nonzero(counts > 0).flatten()
+    if nonempty.numel() == 0:
+        raise ValueError("style dictionary has no features")
+    out = torch.empty(n, dtype=torch.int64)
+    for a in range(n):
+        for delta in range(n):
+            if counts[(a - delta) % n] > 0:
+                out[a] = (a - delta) % n
+                break
+            if counts[(a + delta) % n] > 0:
+                out[a] = (a + delta) % n
+                break
+    return out
+
+
+def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT_CHUNK,
+              rerank: int = 0, keys_exact: torch.Tensor | None = None,
+              queries_exact: torch.Tensor | None = None) -> torch.Tensor:
+    """Index of the max dot product key for each query, exactly and in bounded memory.
+
+    queries (n, C), keys (m, C), same dtype (the search dtype), both L2-normalised.
+    Similarity blocks of at most ``chunk`` elements (rows × key columns) are formed at a time.
+    ``rerank`` > 0 (with ``keys_exact`` (m, C), ``queries_exact`` (n, C), float32): keep the top
+    ``rerank`` candidates per query and re-score them exactly — for low-precision search
+    dtypes. Returns (n,) int64 in [0, m).
+    """
+    n, m = queries.shape[0], keys.shape[0]
+    cols = min(m, max(1, chunk))
+    rows = max(1, chunk // cols)
+    k = min(rerank, m) if rerank else 1
+    idx = torch.empty(n, dtype=torch.int64, device=queries.device)
+    for r0 in range(0, n, rows):
+        q = queries[r0: r0 + rows]
+        best_v = best_i = None
+        for c0 in range(0, m, cols):
+            sim = q @ keys[c0: c0 + cols].T
+            if k == 1:
+                v, i = sim.max(dim=1, keepdim=True)
+            else:
+                v, i = sim.topk(min(k, sim.shape[1]), dim=1)
+            i = i + c0
+            if best_v is None:
+                best_v, best_i = v, i
+            else:
+                v, i = torch.cat([best_v, v], 1), torch.cat([best_i, i], 1)
+                best_v, sel = v.topk(min(k, v.shape[1]), dim=1)
+                best_i = i.gather(1, sel)
+        if k > 1 and keys_exact is not None and queries_exact is not None:
+            qe = queries_exact[r0: r0 + rows]
+            cand = keys_exact[best_i]  # (rows, k, C)
+            exact = torch.einsum("rc,rkc->rk", qe, cand)
+            best_i = best_i.gather(1, exact.argmax(1, keepdim=True))
+        idx[r0: r0 + rows] = best_i[:, 0]
+    return idx
+
+
+def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDictionary,
+                    search_dtype: torch.dtype, chunk: int, rerank: int,
+                    mode: str) -> torch.Tensor:
+    """Global dictionary index of the nearest same-set style feature for each query row."""
+    dev = q.device
+    keys = dictionary.search_keys(dev, search_dtype)
+    exact_dtype = torch.float64 if q.dtype == torch.float64 else torch.float32
+    exact = None
+    if rerank and search_dtype != exact_dtype:
+        exact = dictionary.search_keys(dev, exact_dtype)
+    else:
+        rerank = 0
+    offsets = dictionary.offsets.cpu().tolist()
+    qs = q.to(search_dtype)
+    order = torch.argsort(eff_sets, stable=True)
+    counts = torch.bincount(eff_sets, minlength=dictionary.n_sets).cpu().tolist()
+    idx_sorted = torch.empty_like(order)
+    if mode == "batched":
+        return _batched_search(qs, eff_sets, keys, offsets, chunk)
+    start = 0
+    for a, cnt in enumerate(counts):  # one matmul block per present set
+        if cnt == 0:
+            continue
+        rows = order[start: start + cnt]
+        lo, hi = offsets[a], offsets[a + 1]
+        local = nn_search(qs[rows], keys[lo:hi], chunk=chunk, rerank=rerank,
+                          keys_exact=None if exact is None else exact[lo:hi],
+                          queries_exact=q[rows])
+        idx_sorted[start: start + cnt] = local + lo
+        start += cnt
+    idx = torch.empty_like(order)
+    idx[order] = idx_sorted
+    return idx
+
+
+def _batched_search(qs: torch.Tensor, eff_sets: torch.Tensor, keys: torch.Tensor,
+                    offsets: list[int], chunk: int) -> torch.Tensor:
+    """Padded batched variant of the per-set search (one bmm over all present sets).
+
+    Queries and keys are zero-padded per set; padded keys score −inf. Kept for benchmarking:
+    padding to the largest set wastes work when set sizes differ.
+    """
+    dev = qs.device
+    present = torch.unique(eff_sets).cpu().tolist()
+    sizes = [offsets[a + 1] - offsets[a] for a in present]
+    max_m = max(sizes)
+    n_p = len(present)
+    kp = torch.zeros(n_p, max_m, keys.shape[1], dtype=keys.dtype, device=dev)
+    kvalid = torch.zeros(n_p, max_m, dtype=torch.bool, device=dev)
+    for j, a in enumerate(present):
+        kp[j, : sizes[j]] = keys[offsets[a]: offsets[a + 1]]
+        kvalid[j, : sizes[j]] = True
+    slot = torch.full((int(eff_sets.max()) + 1,), -1, dtype=torch.int64, device=dev)
+    slot[torch.tensor(present, device=dev)] = torch.arange(n_p, device=dev)
+    js = slot[eff_sets]
+    order = torch.argsort(js, stable=True)
+    counts = torch.bincount(js, minlength=n_p)
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(js.numel(), device=dev) - starts[js[order]]
+    max_n = int(counts.max())
+    rows = max(1, chunk // max(1, n_p * max_m))
+    qp = torch.zeros(n_p, max_n, qs.shape[1], dtype=qs.dtype, device=dev)
+    qp[js[order], rank] = qs[order]
+    best = torch.empty(n_p, max_n, dtype=torch.int64, device=dev)
+    for r0 in range(0, max_n, rows):
+        sim = torch.bmm(qp[:, r0: r0 + rows], kp.transpose(1, 2))
+        sim.masked_fill_(~kvalid[:, None, :], float("-inf"))
+        best[:, r0: r0 + rows] = sim.argmax(2)
+    off = torch.tensor([offsets[a] for a in present], device=dev)
+    idx = torch.empty_like(order)
+    idx[order] = best[js[order], rank] + off[js[order]]
+    return idx
+
+
+# --- NNFM ------------------------------------------------------------------------------------
+def _nnfm_sum(render_feats: torch.Tensor, render_sets: torch.Tensor,
+              dictionary: StyleDictionary, *, directional: bool, chunk: int,
+              search_dtype: torch.dtype | None, rerank: int,
+              mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """Σ_i (1 − cos) over the N rows, and the chosen global dictionary indices (N,)."""
+    if render_feats.ndim != 2 or render_feats.shape[1] != dictionary.features.shape[1]:
+        raise ValueError(f"render_feats must be (N, {dictionary.features.shape[1]}), "
+                         f"got {tuple(render_feats.shape)}")
+    dev = render_feats.device
+    exact_dtype = torch.float64 if render_feats.dtype == torch.float64 else torch.float32
+    if search_dtype is None:
+        search_dtype = exact_dtype
+    if render_feats.shape[0] == 0:
+        return render_feats.sum() * 0, torch.empty(0, dtype=torch.int64, device=dev)
+    r = render_feats.to(exact_dtype)
+    r_hat = F.normalize(r - r.mean(0, keepdim=True), dim=1)
+    with torch.no_grad():
+        if directional and dictionary.n_sets > 1:
+            eff = nonempty_set_map(dictionary.counts).to(dev)[render_sets.to(dev).long()]
+            idx = _search_in_sets(r_hat.detach(), eff, dictionary, search_dtype, chunk,
+                                  rerank, mode)
+        else:
+            keys = dictionary.search_keys(dev, search_dtype)
+            lowp = rerank and search_dtype != exact_dtype
+            exact = dictionary.search_keys(dev, exact_dtype) if lowp else None
+            idx = nn_search(r_hat.detach().to(search_dtype), keys, chunk=chunk,
+                            rerank=rerank if lowp else 0, keys_exact=exact,
+                            queries_exact=r_hat.detach())
+    fdev = dictionary.features.device
+    s = dictionary.features[idx.to(fdev)].to(dev, exact_dtype)
+    s_hat = F.normalize(s - dictionary.mean.to(dev, exact_dtype), dim=1)
+    cos = (r_hat * s_hat).sum(1)
+    return (1 - cos).sum(), idx
+
+
+def nnfm_loss(render_feats: torch.Tensor, render_sets: torch.Tensor,
+              dictionary: StyleDictionary, *, directional: bool = True,
+              chunk: int = DEFAULT_CHUNK, search_dtype: torch.dtype | None = None,
+              rerank: int = 8, mode: str = "loop", return_indices: bool = False):
+    """Directional NNFM loss (paper eq. 3).
+
+    render_feats: (N, C) float hypercolumns of the N foreground render pixels (feature grid).
+    render_sets: (N,) int64 angle sets R_α in [0, n_sets) (ignored if not ``directional``).
+    directional=False, or a one-set dictionary, gives the undirected NNFM (ARF/NNST; τ = 180°).
+    search_dtype: None = float32 (float64 for float64 inputs); torch.bfloat16 is ~5× faster
+    on AMX CPUs, torch.float16 on GPUs; ``rerank`` float32 re-scoring then applies.
+    mode: "loop" (one matmul per present set) or "batched" (padded bmm; no rerank).
+    Returns a scalar tensor in [0, 2] (and the (N,) int64 chosen dictionary indices).
+    """
+    total, idx = _nnfm_sum(render_feats, render_sets, dictionary, directional=directional,
+                           chunk=chunk, search_dtype=search_dtype, rerank=rerank, mode=mode)
+    loss = total / max(1, render_feats.shape[0])
+    return (loss, idx) if return_indices else loss
+
+
+def multi_style_nnfm_loss(render_feats: torch.Tensor, render_sets: torch.Tensor,
+                          style_ids: torch.Tensor, dictionaries: list[StyleDictionary],
+                          **kw) -> torch.Tensor:
+    """NNFM with one dictionary per style region (paper §3.6).
+
+    style_ids: (N,) int64, the dictionary of each render feature; negative ids are ignored.
+    Each region is centred by its own mean. Mean over all features with a valid id.
+    ``kw`` as for :func:`nnfm_loss` (``return_indices`` excluded).
+    """
+    style_ids = style_ids.to(render_feats.device).long()
+    valid = (style_ids >= 0) & (style_ids < len(dictionaries))
+    total = render_feats.sum() * 0
+    for s in torch.unique(style_ids[valid]).tolist():
+        sel = style_ids == s
+        part, _ = _nnfm_sum(render_feats[sel], render_sets[sel], dictionaries[s],
+                            directional=kw.get("directional", True),
+                            chunk=kw.get("chunk", DEFAULT_CHUNK),
+                            search_dtype=kw.get("search_dtype"), rerank=kw.get("rerank", 8),
+                            mode=kw.get("mode", "loop"))
+        total = total + part
+    return total / max(1, int(valid.sum()))
+
+
+# --- total variation -------------------------------------------------------------------------
+def tv_loss(img: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Masked total variation: Σ of squared differences of horizontally and vertically
+    neighbouring pixel pairs that are *both* foreground, over channels; mean over the batch.
+
+    img: (3, H, W) or (B, 3, H, W) float; mask: (H, W) or (B, H, W) bool.
+    A *sum* (not a mean) over pixels: with the paper's λ = 2e-5 a mean would be negligible
+    next to the NNFM term (~0.1–1), while a 512² render with typical squared neighbour
+    differences ~1e-3 sums to ~1e3, i.e. λ·L_TV ~ 0.02 — the regularising scale intended.
+    The batch mean keeps λ independent of the number of views per step.
+    """
+    x = img if img.ndim == 4 else img[None]
+    m = mask if mask.ndim == 3 else mask[None]
+    m = m.to(x.device).bool()
+    mh = (m[..., :, 1:] & m[..., :, :-1]).unsqueeze(1).to(x.dtype)
+    mv = (m[..., 1:, :] & m[..., :-1, :]).unsqueeze(1).to(x.dtype)
+    dh = (x[..., :, 1:] - x[..., :, :-1]).square() * mh
+    dv = (x[..., 1:, :] - x[..., :-1, :]).square() * mv
+    return (dh.sum() + dv.sum()) / x.shape[0]
+
+
+# --- baselines -------------------------------------------------------------------------------
+def gram_matrix(feat: torch.Tensor) -> torch.Tensor:
+    """(C, N) features → (C, C) Gram matrix F Fᵀ / N."""
+    return feat @ feat.T / max(1, feat.shape[1])
+
+
+def gram_loss(render_layers: list[torch.Tensor], style_grams: list[torch.Tensor]) -> torch.Tensor:
+    """Gatys et al.: Σ over layers of the mean squared difference of Gram matrices.
+
+    render_layers: list of (C_l, N_l) features; style_grams: list of (C_l, C_l).
+    """
+    if len(render_layers) != len(style_grams):
+        raise ValueError("render_layers and style_grams differ in length")
+    total = render_layers[0].new_zeros(())
+    for f, g in zip(render_layers, style_grams, strict=True):
+        total = total + (gram_matrix(f) - g.to(f)).square().mean()
+    return total
+
+
+def content_loss(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Mean squared difference of two same-shape feature tensors."""
+    return (a - b).square().mean()

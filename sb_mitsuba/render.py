@@ -1,0 +1,300 @@
+"""Rendering the texture: Mitsuba's differentiable albedo render and the fast fragment lookup,
+plus physically lit previews.
+
+Two ways to render the optimized texture ``(H, W, 3)`` from a view, both differentiable
+with respect to the texture:
+
+(a) :meth:`TextureRenderer.render_mitsuba`: Mitsuba renders the unlit albedo with the
+    ``sb_fragments`` integrator (several jittered samples per pixel, box filter, so
+    antialiased), the texture tensor enters the scene's bitmap through ``dr.wrap`` and the
+    gradients flow back through Mitsuba's AD;
+(b) :func:`sample_texture` / :func:`render_from_fragments`: bilinear lookup of the texture at
+    the precomputed fragments (pixel-centre UVs) in torch. Identical to Mitsuba's bitmap
+    lookup (same texel centres, ``repeat`` wrapping), without antialiasing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .scene import MeshData
+from .views import Views
+
+TEXTURE_KEY = "mesh.bsdf.reflectance.data"
+
+
+def _mi():
+    import mitsuba as mi
+
+    from . import plugins
+
+    plugins.register()
+    return mi
+
+
+def look_at(origin: np.ndarray, target: np.ndarray, up: np.ndarray):
+    mi = _mi()
+    return mi.ScalarTransform4f().look_at(origin=[float(x) for x in origin],
+                                          target=[float(x) for x in target],
+                                          up=[float(x) for x in up])
+
+
+def mitsuba_mesh(mesh: MeshData, bsdf=None, name: str = "mesh"):
+    """A ``mi.Mesh`` built from arrays (so XML and bare-mesh input render identically)."""
+    mi = _mi()
+    props = mi.Properties()
+    if bsdf is not None:
+        props["bsdf"] = bsdf
+    m = mi.Mesh(name, len(mesh.vertices), len(mesh.faces), props=props,
+                has_vertex_normals=mesh.normals is not None, has_vertex_texcoords=True)
+    p = mi.traverse(m)
+    p["vertex_positions"] = mi.Float(np.ascontiguousarray(mesh.vertices, np.float32).ravel())
+    p["faces"] = mi.UInt32(np.ascontiguousarray(mesh.faces, np.uint32).ravel())
+    p["vertex_texcoords"] = mi.Float(np.ascontiguousarray(mesh.uvs, np.float32).ravel())
+    if mesh.normals is not None:
+        p["vertex_normals"] = mi.Float(np.ascontiguousarray(mesh.normals, np.float32).ravel())
+    p.update()
+    return m
+
+
+def _bitmap(texture: np.ndarray, raw: bool = True):
+    mi = _mi()
+    return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(texture, np.float32)),
+            "raw": raw, "filter_type": "bilinear", "wrap_mode": "repeat"}
+
+
+class TextureRenderer:
+    """The stylization's Mitsuba scene: the mesh, an ``sb_fragments`` integrator, two sensors.
+
+    Sensor 0 renders fragments (1 sample at the pixel centre, box filter); sensor 1 renders
+    the antialiased albedo (``spp`` jittered samples, box filter). Views are switched by
+    updating the sensors' ``to_world``.
+    """
+
+    def __init__(self, mesh: MeshData, views: Views, texture: np.ndarray | None = None,
+                 background: float = 0.0) -> None:
+        mi = _mi()
+        self.views = views
+        self.mesh = mesh
+        res = views.resolution
+        tex = texture if texture is not None else np.full((4, 4, 3), 0.5, np.float32)
+        bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(tex)})
+
+        def sensor(sampler, view=0):
+            return {"type": "perspective", "fov": views.fov, "fov_axis": "x",
+                    "to_world": look_at(views.origins[view], views.center, views.ups[view]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res,
+                             "rfilter": {"type": "box"}, "pixel_format": "rgb",
+                             "sample_border": False},
+                    "sampler": sampler}
+
+        self._sensor_dict = sensor
+        # One sensor object per view for the differentiable render: mi.render's backward pass
+        # re-renders with the sensor it was given, so re-posing one shared sensor before the
+        # backward pass of an earlier view would send that view's gradients to wrong texels.
+        self._ad_sensors: dict[tuple[int, bool], object] = {}
+        self.scene = mi.load_dict({
+            "type": "scene",
+            "integrator": {"type": "sb_fragments", "background": background},
+            "frag_sensor": sensor({"type": "stratified", "sample_count": 1, "jitter": False}),
+            "ad_sensor": sensor({"type": "independent", "sample_count": 4}),
+            "mesh": mitsuba_mesh(mesh, bsdf),
+        })
+        self.params = mi.traverse(self.scene)
+        self._view = 0
+        self._shape_ids: set[int] | None = None
+
+    def set_view(self, i: int) -> None:
+        """Pose the fragment sensor (sensor 0) at view ``i``."""
+        if i == self._view:
+            return
+        t = look_at(self.views.origins[i], self.views.center, self.views.ups[i])
+        self.params["frag_sensor.to_world"] = t
+        self.params.update()
+        self._view = i
+
+    def ad_sensor(self, i: int, centered: bool = False):
+        """The (cached) sensor of view ``i`` for the differentiable render."""
+        key = (i, centered)
+        if key not in self._ad_sensors:
+            mi = _mi()
+            sampler = ({"type": "stratified", "sample_count": 1, "jitter": False} if centered
+                       else {"type": "independent", "sample_count": 4})
+            self._ad_sensors[key] = mi.load_dict(self._sensor_dict(sampler, i))
+        return self._ad_sensors[key]
+
+    def fragments(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel-centre UVs ``(R, R, 2)`` float32 and coverage ``(R, R)`` bool of view ``i``."""
+        mi = _mi()
+        self.set_view(i)
+        img = np.array(mi.render(self.scene, sensor=0, spp=1, seed=0))
+        uv = img[..., 3:5].astype(np.float32)
+        mask = img[..., 5] > 0.5
+        uv[~mask] = 0.0
+        return uv, mask
+
+    def render_mitsuba(self, texture: torch.Tensor, view: int, spp: int = 4,
+                       seed: int = 0, centered: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Differentiable antialiased albedo render through Mitsuba (path (a)).
+
+        Args:
+            texture: ``(H, W, 3)`` float32 torch tensor in [0, 1] (sRGB values, used raw).
+            view: view index; spp: jittered samples per pixel; seed: sampler seed.
+            centered: render 1 sample at each pixel centre (the fragment sensor) instead.
+
+        Returns:
+            ``(rgb (R, R, 3), coverage (R, R))``; rgb is premultiplied (background 0), coverage
+            in [0, 1] is the antialiased silhouette. Gradients flow to ``texture``.
+
+        Call ``backward()`` on a loss of this render before the next ``render_mitsuba`` call:
+        Mitsuba's backward pass re-renders the scene with the texture parameter as it is at
+        that time, and the next call replaces it (the optimizer backpropagates per view).
+        """
+        import drjit as dr
+
+        mi = _mi()
+        scene, params = self.scene, self.params
+        sensor = self.ad_sensor(view, centered)
+
+        @dr.wrap(source="torch", target="drjit")
+        def _render(tex, spp, seed):
+            params[TEXTURE_KEY] = tex
+            params.update()
+            return mi.render(scene, params, sensor=sensor, spp=spp, seed=seed)
+
+        out = _render(texture.contiguous(), 1 if centered else spp, seed)
+        return out[..., :3], out[..., 5]
+
+
+def _bilinear_taps(uv: torch.Tensor, h: int, w: int):
+    """Texel indices and weights of Mitsuba's bilinear lookup with ``repeat`` wrapping."""
+    x = uv[..., 0] * w - 0.5
+    y = uv[..., 1] * h - 0.5
+    x0 = torch.floor(x)
+    y0 = torch.floor(y)
+    fx, fy = x - x0, y - y0
+    x0 = x0.long()
+    y0 = y0.long()
+    xs = (torch.remainder(x0, w), torch.remainder(x0 + 1, w))
+    ys = (torch.remainder(y0, h), torch.remainder(y0 + 1, h))
+    wx = (1 - fx, fx)
+    wy = (1 - fy, fy)
+    return xs, ys, wx, wy
+
+
+def sample_texture(texture: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear texture lookup at UVs, differentiable w.r.t. ``texture`` (path (b)).
+
+    Args:
+        texture: ``(H, W, C)`` float tensor.
+        uv: ``(..., 2)`` float UVs in Mitsuba's convention (``v`` down the image); values
+            outside [0, 1] wrap (``repeat``), as Mitsuba's bitmap does.
+
+    Returns:
+        ``(..., C)`` sampled values, identical to Mitsuba's bilinear bitmap lookup.
+    """
+    h, w, c = texture.shape
+    xs, ys, wx, wy = _bilinear_taps(uv.to(texture.dtype), h, w)
+    flat = texture.reshape(h * w, c)
+    out = 0
+    for j in range(2):
+        for i in range(2):
+            idx = ys[j] * w + xs[i]
+            out = out + flat[idx.reshape(-1)].reshape(*idx.shape, c) * (wx[i] * wy[j])[..., None]
+    return out
+
+
+def used_texel_mask(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarray,
+                    h: int, w: int) -> np.ndarray:
+    """``(h, w)`` bool: texels that the bilinear lookups of the covered fragments touch."""
+    uv = torch.as_tensor(np.asarray(uv, np.float32) if isinstance(uv, np.ndarray) else uv)
+    mask = torch.as_tensor(mask).bool()
+    uv = uv[mask].float()
+    used = torch.zeros(h * w, dtype=torch.bool)
+    if len(uv):
+        xs, ys, wx, wy = _bilinear_taps(uv, h, w)
+        for j in range(2):
+            for i in range(2):
+                used[ys[j] * w + xs[i]] = True
+    return used.reshape(h, w).numpy()
+
+
+def render_from_fragments(texture: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
+                          background: float | torch.Tensor = 0.0) -> torch.Tensor:
+    """Render a view from its fragments: ``(R, R, 3)``, background where ``mask`` is False."""
+    rgb = sample_texture(texture, uv)
+    m = mask[..., None].to(rgb.dtype)
+    return rgb * m + (1 - m) * background
+
+
+# --------------------------------------------------------------------------------------
+# Physically lit previews
+# --------------------------------------------------------------------------------------
+
+
+def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0, 1)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0, None)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.clip(y, 0, 1).astype(np.float32)
+
+
+def turntable_views(mesh: MeshData, n: int = 4, size: int = 384,
+                    elevation: float = 20.0) -> Views:
+    """``n`` views around the vertical axis at ``elevation`` degrees, for previews."""
+    from .views import bounding_sphere
+
+    center, radius = bounding_sphere(mesh.vertices)
+    dist = 2.5 * radius
+    az = np.radians(np.arange(n) * 360.0 / n + 30.0)
+    el = np.radians(elevation)
+    dirs = np.stack([np.cos(el) * np.sin(az), np.full(n, np.sin(el)), np.cos(el) * np.cos(az)], 1)
+    fov = float(2 * np.degrees(np.arcsin(1.02 / 2.5)))
+    return Views(center + dist * dirs, np.tile([0.0, 1.0, 0.0], (n, 1)), center, fov, size)
+
+
+def render_lit(mesh: MeshData, texture: np.ndarray, views: Views, spp: int = 64,
+               seed: int = 0, progress=None) -> list[np.ndarray]:
+    """Path-traced previews: sRGB ``(R, R, 3)`` float32 images in [0, 1], one per view.
+
+    Diffuse BSDF with the (sRGB → linear) texture, a dim constant environment and a key
+    light from above the camera's right shoulder; ``path`` integrator, ``spp`` samples.
+    """
+    mi = _mi()
+    bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(srgb_to_linear(texture))})
+    res = views.resolution
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": 4},
+        "sensor": {"type": "perspective", "fov": views.fov, "fov_axis": "x",
+                   "to_world": look_at(views.origins[0], views.center, views.ups[0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res,
+                            "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": spp}},
+        "env": {"type": "constant", "radiance": {"type": "rgb", "value": 0.45}},
+        "key": {"type": "directional", "direction": [0.0, 0.0, 0.0],
+                "irradiance": {"type": "rgb", "value": 2.2}},
+        "mesh": mitsuba_mesh(mesh, bsdf),
+    })
+    params = mi.traverse(scene)
+    out = []
+    for i in range(len(views)):
+        o = views.origins[i] - views.center
+        fwd = -o / np.linalg.norm(o)
+        right = np.cross(fwd, views.ups[i])
+        right /= max(np.linalg.norm(right), 1e-9)
+        light_dir = fwd - 0.6 * views.ups[i] + 0.5 * right  # light travels from upper right
+        params["sensor.to_world"] = look_at(views.origins[i], views.center, views.ups[i])
+        params["key.to_world"] = mi.ScalarTransform4f().look_at(
+            origin=[0, 0, 0], target=[float(x) for x in light_dir], up=[0, 1, 0.01])
+        params.update()
+        img = np.array(mi.render(scene, spp=spp, seed=seed + i))
+        out.append(linear_to_srgb(img[..., :3]))
+        if progress is not None:
+            progress(i + 1, len(views))
+    return out
