@@ -10,8 +10,8 @@ The flow starts from the Sobel gradient rotated by 90° and is smoothed ``iterat
 
 followed by normalisation of t' to unit length. The result is returned as an axial angle in [0, π).
 
-Implementation (``method="fft"``, the default) is an exact algebraic rewrite of the formula above, not
-an approximation of the filter: since ``φ w_d = t(x)·t(y)``,
+Implementation (``method="fft"``, the default) is an exact algebraic rewrite of the formula above,
+not an approximation of the filter: since ``φ w_d = t(x)·t(y)``,
 
     t'(x) ∝ Σ_y w_m(x, y) (t(y) t(y)ᵀ) t(x) = A(x) t(x),   A(x) = Σ_y w_m(x, y) M(y),  M = t tᵀ.
 
@@ -25,8 +25,9 @@ literal formula; it is the reference the tests compare against.
 Departures / choices not fixed by Kang 2007:
 * Sobel uses replicate padding at the image border (zero padding would invent border edges); the
   smoothing ignores out-of-image neighbours (they contribute nothing).
-* Pixels with an exactly zero gradient have t = 0 and, as in Kang's formula (w_d = 0), stay 0; their
-  returned angle is 0 and their magnitude is 0, so callers can detect them (``magnitude == 0``).
+* Pixels with a zero gradient (|∇| ≤ 1e-6 · max|gray|, i.e. zero up to float32 rounding) have
+  t = 0 and, as in Kang's formula (w_d = 0), stay 0; their returned angle is 0 and their magnitude
+  is 0, so callers can detect them (``magnitude == 0``).
 * ĝ is normalised by its maximum over the mask (per image); ĝ = 0 outside the mask.
 """
 
@@ -44,6 +45,8 @@ __all__ = ["angle_sets", "edge_tangent_flow", "set_angles"]
 # Rank of the separable split of w_m and number of Chebyshev nodes it is built from.
 _WM_RANK = 6
 _WM_NODES = 16
+# Gradient magnitudes up to this times the image's max |value| count as zero (rounding noise).
+_ZERO_GRADIENT = 1e-6
 # Bound on B·H·W pixels processed at once by the FFT method (peak memory ≈ 350 bytes per pixel).
 _CHUNK_PIXELS = 1 << 20
 
@@ -268,6 +271,13 @@ def edge_tangent_flow(
 def _etf_chunk(img, fg, radius, iterations, method):
     gx, gy = _sobel(img)
     gmag = torch.sqrt(gx * gx + gy * gy) * fg
+    # Gradients at float32 rounding level (e.g. 1e-7 on a symmetric ridge instead of 0) have a
+    # meaningless direction; treat them as exactly zero (t = 0, ĝ = 0).
+    scale = img.abs().flatten(1).amax(dim=1)[:, None, None]
+    flat = gmag <= _ZERO_GRADIENT * scale
+    gmag = torch.where(flat, torch.zeros_like(gmag), gmag)
+    gx = torch.where(flat, torch.zeros_like(gx), gx)
+    gy = torch.where(flat, torch.zeros_like(gy), gy)
     gmax = gmag.flatten(1).amax(dim=1).clamp_min(1e-30)[:, None, None]
     ghat = (gmag / gmax).clamp(0, 1)
     tx, ty = _normalize(-gy, gx)  # gradient rotated by 90°

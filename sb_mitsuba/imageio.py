@@ -171,8 +171,11 @@ def _check_file(path: Path, what: str) -> None:
         raise InputError(f"{what} '{path}' is empty (0 bytes); re-export the image")
 
 
-def _decode(img: Image.Image, mode: str, notes: list[str]) -> np.ndarray:
-    """Pillow image (loaded) -> float32 (H,W,3) or (H,W) in [0,1], per the module rules."""
+def _decode(img: Image.Image, mode: str, notes: list[str], label: str) -> np.ndarray:
+    """Pillow image (loaded) -> float32 (H,W,3) or (H,W) in [0,1], per the module rules.
+
+    Appends one line per conversion to ``notes``; ``label`` names the input in errors.
+    """
     m = img.mode
     background = 0.0 if mode == "mask" else 1.0
     bg_name = "black" if mode == "mask" else "white"
@@ -209,7 +212,9 @@ def _decode(img: Image.Image, mode: str, notes: list[str]) -> np.ndarray:
         notes.append("scaled 32-bit integer image by 1/65535")
     elif m == "F":
         if not np.all(np.isfinite(a)):
-            raise ValueError("float image contains NaN or infinite values")
+            raise InputError(
+                f"{label} contains NaN or infinite values; replace them before loading"
+            )
         if a.min() < 0 or a.max() > 1:
             notes.append("clipped float values to [0, 1]")
         data = np.clip(a, 0.0, 1.0).astype(np.float32)
@@ -275,39 +280,40 @@ def load_image(
     p = Path(path)
     _check_file(p, what)
     notes: list[str] = []
-    try:
-        with Image.open(p) as img:
+    label = f"{what} '{p}'"
+    with contextlib.ExitStack() as stack:
+        # Only Pillow's reading is guarded, so a bug in the conversion below is not reported
+        # as a corrupt file.
+        try:
+            img = stack.enter_context(Image.open(p))
             n_frames = getattr(img, "n_frames", 1)
             img.load()
             if n_frames > 1:
                 notes.append(f"file has {n_frames} frames; using the first")
-            if img.width == 0 or img.height == 0:
-                raise InputError(
-                    f"{what} '{p}' has zero size ({img.width}x{img.height} pixels); "
-                    "re-export the image"
-                )
             orientation = img.getexif().get(0x0112, 1)
             if orientation not in (1, None):
                 img = ImageOps.exif_transpose(img)
                 notes.append(f"applied EXIF orientation {orientation}")
-            data = _decode(img, mode, notes)
-    except InputError:
-        raise
-    except PermissionError as e:
-        raise InputError(
-            f"{what} '{p}' cannot be read ({e.strerror or 'permission denied'}); "
-            "check the file's permissions"
-        ) from e
-    except UnidentifiedImageError as e:
-        raise InputError(
-            f"{what} '{p}' is not a readable image (unknown format or corrupt header); "
-            "save it as PNG or JPEG"
-        ) from e
-    except _DECODE_ERRORS as e:
-        reason = " ".join(str(e).split()) or type(e).__name__
-        raise InputError(
-            f"{what} '{p}' is not a readable image ({reason}); re-export it as PNG or JPEG"
-        ) from e
+        except PermissionError as e:
+            raise InputError(
+                f"{label} cannot be read ({e.strerror or 'permission denied'}); "
+                "check the file's permissions"
+            ) from e
+        except UnidentifiedImageError as e:
+            raise InputError(
+                f"{label} is not a readable image (unknown format or corrupt header); "
+                "save it as PNG or JPEG"
+            ) from e
+        except _DECODE_ERRORS as e:
+            reason = " ".join(str(e).split()) or type(e).__name__
+            raise InputError(
+                f"{label} is not a readable image ({reason}); re-export it as PNG or JPEG"
+            ) from e
+        if img.width == 0 or img.height == 0:
+            raise InputError(
+                f"{label} has zero size ({img.width}x{img.height} pixels); re-export the image"
+            )
+        data = _decode(img, mode, notes, label)
     if notices is not None:
         notices.extend(f"{what} '{p.name}': {n}" for n in notes)
     return data

@@ -167,6 +167,12 @@ def test_float_tiff(tmp_path):
     np.testing.assert_allclose(g, [[0.25, 0.0, 1.0]])
 
 
+def test_float_tiff_with_nan_is_rejected(tmp_path):
+    Image.fromarray(np.array([[0.5, np.nan]], np.float32), mode="F").save(tmp_path / "n.tif")
+    with pytest.raises(InputError, match=r"guidance texture .*n\.tif.* NaN"):
+        load_image(tmp_path / "n.tif", what="guidance texture", mode="gray")
+
+
 def test_palette_png(tmp_path):
     p = Image.fromarray(RGB8).convert("P", palette=Image.Palette.ADAPTIVE, colors=8)
     p.save(tmp_path / "p.png")

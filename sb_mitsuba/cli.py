@@ -1,0 +1,429 @@
+"""``stylebrush``: the command line. Owns progress bars, saving and Ctrl-C; the library reports
+progress through callbacks.
+
+Commands:
+  run        stylize a scene's texture (flags generated from :class:`~sb_mitsuba.config.Config`)
+  render     fragments, unlit views and lit previews of a scene (no stylization)
+  guidance   ``preview``: what the guidance says, per view; ``generate``: a guidance texture
+  eval       metrics of a finished run (direction alignment, style and content distance)
+
+Errors on bad input print one line (``error: ...``) and exit with status 2; ``--debug``
+shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from .config import PRESETS, Config, make_config
+from .errors import InputError, SetupError
+
+EXIT_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+# ------------------------------------------------------------------------------------------
+# Argument parsing, generated from the Config dataclass
+# ------------------------------------------------------------------------------------------
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("parameters (defaults: the paper's; see --preset)")
+    for f in dataclasses.fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        help_ = f.metadata.get("help", "") + f" (paper: {f.default})"
+        kw: dict[str, Any] = {"dest": f.name, "default": None, "help": help_}
+        if f.type in (bool, "bool"):
+            kw["action"] = argparse.BooleanOptionalAction
+        else:
+            kw["type"] = {"int": int, "float": float, "str": str}.get(str(f.type), str)
+            if f.metadata.get("choices"):
+                kw["choices"] = f.metadata["choices"]
+        g.add_argument(flag, **kw)
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    overrides: dict[str, Any] = {}
+    if getattr(args, "config", None):
+        overrides.update(Config.from_toml(args.config))
+    for f in dataclasses.fields(Config):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            overrides[f.name] = v
+    return make_config(args.preset, **overrides)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="stylebrush",
+        description="Guided neural style transfer for textured meshes (Style Brush, on Mitsuba 3).")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("--variant", default="auto",
+                   help="Mitsuba variant: auto (cuda_ad_rgb if a GPU is usable, else "
+                        "llvm_ad_rgb), or any variant name")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def scene_args(q: argparse.ArgumentParser, scene_required: bool = True) -> None:
+        q.add_argument("scene", nargs=None if scene_required else "?",
+                       help="Mitsuba scene .xml, or a mesh (.obj/.ply/.glb) with UVs")
+        q.add_argument("--mesh", help="mesh file instead of a scene (same as SCENE)")
+        q.add_argument("--texture", help="content texture (default: the scene's/material's)")
+        q.add_argument("--guide", help="guidance texture with painted contour lines")
+        q.add_argument("--unwrap", action="store_true",
+                       help="unwrap a mesh without UVs automatically (xatlas)")
+
+    r = sub.add_parser("run", help="stylize a texture")
+    scene_args(r, scene_required=False)
+    r.add_argument("--style", action="append", default=[], metavar="S.jpg",
+                   help="style image; repeat for several styles (needs a style-mask texture)")
+    r.add_argument("--style-mask-texture", metavar="M.png",
+                   help="texture choosing the style per region (one flat colour per style, "
+                        "darkest = first --style)")
+    r.add_argument("--style-image-mask", action="append", default=[], metavar="P.png",
+                   help="partial-style mask on a style image (one per --style, in order)")
+    r.add_argument("--out", help="output folder")
+    r.add_argument("--force", action="store_true", help="overwrite an existing output folder")
+    r.add_argument("--resume", metavar="DIR", help="continue an interrupted run in DIR")
+    r.add_argument("--preset", default="paper", choices=sorted(PRESETS),
+                   help="named parameter overrides (default: paper)")
+    r.add_argument("--config", metavar="C.toml", help="TOML file of parameters")
+    r.add_argument("--cache", default=".cache/sb_mitsuba", help="cache folder")
+    r.add_argument("--no-previews", action="store_true", help="skip the path-traced previews")
+    add_config_arguments(r)
+
+    v = sub.add_parser("render", help="render views and lit previews of a scene")
+    scene_args(v)
+    v.add_argument("--out", required=True)
+    v.add_argument("--views", type=int, default=8, help="Fibonacci views to show")
+    v.add_argument("--size", type=int, default=256)
+    v.add_argument("--spp", type=int, default=64)
+    v.add_argument("--force", action="store_true")
+
+    gd = sub.add_parser("guidance", help="preview or generate guidance")
+    gsub = gd.add_subparsers(dest="guidance_command", required=True, metavar="ACTION")
+    gp = gsub.add_parser("preview", help="direction field over a few views, and angle sets")
+    scene_args(gp)
+    gp.add_argument("--out", required=True)
+    gp.add_argument("--views", type=int, default=4)
+    gp.add_argument("--size", type=int, default=384)
+    gp.add_argument("--tau", type=float, default=5.0)
+    gp.add_argument("--force", action="store_true")
+    gg = gsub.add_parser("generate", help="write a guidance texture from a field on the surface")
+    scene_args(gg)
+    gg.add_argument("--kind", choices=("stripes", "rings", "spirals"), default="rings")
+    gg.add_argument("--axis", type=float, nargs=3, default=(0.0, 1.0, 0.0))
+    gg.add_argument("--spacing", type=float, default=None, help="line spacing (mesh units)")
+    gg.add_argument("--line-width", type=float, default=3.0, help="in texels")
+    gg.add_argument("--size", type=int, default=1024)
+    gg.add_argument("--output", "-o", required=True, help="PNG to write")
+    gg.add_argument("--force", action="store_true")
+
+    e = sub.add_parser("eval", help="metrics of a finished run (writes them into run.json)")
+    e.add_argument("run_dir")
+    e.add_argument("--views", type=int, default=16, help="held-out views to evaluate")
+    return p
+
+
+# ------------------------------------------------------------------------------------------
+# Progress bars
+# ------------------------------------------------------------------------------------------
+
+
+class Bars:
+    """One tqdm bar per phase, created when its first event arrives."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.bars: dict[str, Any] = {}
+
+    def __call__(self, ev) -> None:
+        from tqdm import tqdm
+
+        if ev.message:
+            tqdm.write(f"note: {ev.message}")
+        if not self.enabled:
+            return
+        bar = self.bars.get(ev.phase)
+        if bar is None:
+            bar = tqdm(total=ev.total, desc=f"{ev.phase:>16}", leave=True, dynamic_ncols=True,
+                       file=sys.stderr)
+            self.bars[ev.phase] = bar
+        bar.n = ev.done
+        if ev.loss:
+            bar.set_postfix({k: f"{v:.4g}" for k, v in ev.loss.items() if k != "tv"},
+                            refresh=False)
+        bar.refresh()
+        if ev.done >= ev.total:
+            bar.close()
+
+    def close(self) -> None:
+        for b in self.bars.values():
+            b.close()
+
+
+# ------------------------------------------------------------------------------------------
+# Commands
+# ------------------------------------------------------------------------------------------
+
+
+def _out_dir(path: str | None, force: bool, what: str = "output folder") -> Path:
+    if not path:
+        raise InputError("no output folder given; pass --out DIR")
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{what} {out} exists and is not a folder")
+    if out.exists() and any(out.iterdir()) and not force:
+        raise InputError(f"{what} {out} already exists and is not empty; pass --force to "
+                         "overwrite it, --resume to continue it, or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _load_scene(args: argparse.Namespace, style_mask: str | None = None):
+    from .scene import load_scene
+
+    src = args.scene or args.mesh
+    if not src:
+        raise InputError("no scene given; pass SCENE.xml or --mesh M.obj")
+    if args.scene and args.mesh:
+        raise InputError("give either SCENE or --mesh, not both")
+    return load_scene(src, texture=args.texture, guide=args.guide, style_mask=style_mask,
+                      unwrap=args.unwrap)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .imageio import load_image, load_mask, save_image
+    from .optimize import Style, load_checkpoint, stylize
+    from .outputs import contact_sheet, final_texture, lit_previews, loss_plot, write_run_json
+
+    resume = None
+    if args.resume:
+        out = Path(args.resume)
+        state_path = out / "checkpoint.pt"
+        resume = load_checkpoint(state_path)
+        saved = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else {}
+        inv = saved.get("invocation", {})
+        # The invocation is restored from the run folder; flags given now are ignored.
+        for k, val in inv.items():
+            if k not in ("resume", "force", "debug"):
+                setattr(args, k, val)
+        cfg = Config(**resume["config"]).validate()
+    else:
+        cfg = config_from_args(args)
+        out = None
+    if not args.style:
+        raise InputError("no style image given; pass --style S.jpg")
+    if args.style_image_mask and len(args.style_image_mask) != len(args.style):
+        raise InputError(f"{len(args.style_image_mask)} --style-image-mask for "
+                         f"{len(args.style)} --style; give one mask per style, in order")
+    # Read every input before touching the output folder: bad input loses nothing.
+    scene = _load_scene(args, args.style_mask_texture)
+    styles = []
+    for i, s in enumerate(args.style):
+        img = load_image(s, what="style image", notices=scene.notices)
+        if min(img.shape[:2]) < 4 * cfg.feature_downsample:
+            raise InputError(f"style image {s} is {img.shape[1]}x{img.shape[0]}: too small "
+                             f"for the feature grid; expected at least "
+                             f"{4 * cfg.feature_downsample} px on each side")
+        mask = None
+        if args.style_image_mask:
+            mask = load_mask(args.style_image_mask[i], what="style-image mask")
+            if mask.shape != img.shape[:2]:
+                from .imageio import resize_image
+
+                scene.notices.append(f"style-image mask {args.style_image_mask[i]} resampled "
+                                     f"to its style's size {img.shape[1]}x{img.shape[0]}")
+                mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
+            kept = float(mask.mean())
+            if kept * img.shape[0] * img.shape[1] < (8 * cfg.feature_downsample) ** 2:
+                raise InputError(f"style-image mask {args.style_image_mask[i]} keeps only "
+                                 f"{kept:.1%} of {s}; too few pixels for style features")
+        styles.append(Style(img, mask, Path(s).stem))
+    if out is None:
+        out = _out_dir(args.out, args.force)
+    for n in scene.notices:
+        print(f"note: {n}", file=sys.stderr)
+
+    invocation = {k: getattr(args, k) for k in
+                  ("scene", "mesh", "texture", "guide", "unwrap", "style", "style_mask_texture",
+                   "style_image_mask", "cache", "no_previews", "preset")}
+    invocation["out"] = str(out)
+    from .imageio import atomic_write_text
+
+    atomic_write_text(out / "config.toml", cfg.to_toml())
+
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):
+        if stop["flag"]:  # second Ctrl-C: give up immediately
+            raise KeyboardInterrupt
+        stop["flag"] = True
+        print("\ninterrupt: saving the current texture and a checkpoint "
+              f"(resume with: stylebrush run --resume {out})", file=sys.stderr)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    bars = Bars(enabled=not getattr(args, "quiet", False))
+    t0 = time.perf_counter()
+    write_run_json(out / "run.json", cfg, scene=scene, styles=args.style, timings={},
+                   history=[], extra={"invocation": invocation, "status": "running"})
+    try:
+        result = stylize(scene, styles, cfg, callback=bars, cache_dir=args.cache,
+                         should_stop=lambda: stop["flag"], checkpoint_path=out / "checkpoint.pt",
+                         resume=resume)
+    finally:
+        bars.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    tex = final_texture(result.texture, result.used, scene.texture.shape[:2])
+    save_image(out / "texture.png", tex)
+    status = "interrupted" if result.interrupted else "done"
+    timings = dict(result.timings)
+    if not result.interrupted:
+        t1 = time.perf_counter()
+        from .export import export_mesh
+
+        export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex)
+        orig = final_texture(result.original, result.used, scene.texture.shape[:2])
+        save_image(out / "texture_color_matched.png", orig)
+        loss_plot(result.history, out / "loss.png")
+        contact_sheet(scene, orig, tex, out / "views.png")
+        if not args.no_previews:
+            lit_previews(scene, {"before": scene.texture, "after": tex}, out, cfg)
+        timings["outputs"] = time.perf_counter() - t1
+    timings["total"] = time.perf_counter() - t0
+    write_run_json(out / "run.json", cfg, scene=scene, styles=args.style, timings=timings,
+                   history=result.history,
+                   extra={"invocation": invocation, "status": status,
+                          "notices": scene.notices + result.notices})
+    if result.interrupted:
+        print(f"interrupted: texture so far in {out / 'texture.png'}; resume with "
+              f"`stylebrush run --resume {out}`", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"done in {timings['total']:.0f} s: {out / 'texture.png'}, {out / 'stylized.glb'}, "
+          f"previews in {out}")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from .fragments import render_fragments
+    from .imageio import save_image
+    from .outputs import lit_previews
+    from .render import render_from_fragments
+    from .views import make_views
+
+    scene = _load_scene(args)
+    out = _out_dir(args.out, args.force)
+    views = make_views(scene.mesh.vertices, args.views, args.size)
+    frags = render_fragments(scene.mesh, views)
+    tex = torch.from_numpy(scene.texture)
+    row = [render_from_fragments(tex, frags.uv(i), frags.mask(i), 1.0).numpy()
+           for i in range(len(views))]
+    save_image(out / "views.png", np.concatenate(row, axis=1))
+    uvs = [np.concatenate([frags.uv(i).numpy(), np.zeros((args.size, args.size, 1))], -1)
+           * frags.mask(i).numpy()[..., None] for i in range(len(views))]
+    save_image(out / "fragments_uv.png", np.clip(np.concatenate(uvs, axis=1), 0, 1))
+    cfg = Config(preview_spp=args.spp, preview_size=args.size)
+    lit_previews(scene, {"lit": scene.texture}, out, cfg)
+    print(f"wrote {out / 'views.png'}, {out / 'fragments_uv.png'}, {out / 'preview_lit.png'}")
+    return 0
+
+
+def cmd_guidance(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from .imageio import save_image
+
+    if args.guidance_command == "generate":
+        from .guidance import generate_guidance
+
+        scene = _load_scene(args)
+        outp = Path(args.output)
+        if outp.exists() and not args.force:
+            raise InputError(f"{outp} exists; pass --force to overwrite it")
+        g = generate_guidance(scene.mesh.to_trimesh(), args.kind, size=args.size,
+                              axis=tuple(args.axis), spacing=args.spacing,
+                              line_width=args.line_width)
+        save_image(outp, g)
+        print(f"wrote {outp} ({args.kind}, {args.size}x{args.size})")
+        return 0
+
+    from .fragments import render_fragments
+    from .guidance import angle_hue_image, contour_fields, direction_overlay
+    from .render import render_from_fragments, sample_texture
+    from .views import make_views
+
+    scene = _load_scene(args)
+    if scene.guide is None:
+        raise InputError("no guidance texture: pass --guide G.png or declare a bitmap with "
+                         "id 'guide' in the scene")
+    out = _out_dir(args.out, args.force)
+    views = make_views(scene.mesh.vertices, max(args.views * 6, 12), args.size)
+    views = views.subset(np.linspace(0, len(views) - 1, args.views).round().astype(int))
+    frags = render_fragments(scene.mesh, views)
+    guide = torch.from_numpy(scene.guide.astype(np.float32))[..., None]
+    masks = frags.masks()
+    guides = torch.stack([sample_texture(guide, frags.uv(i))[..., 0] for i in range(len(views))])
+    guides = torch.where(masks, guides, torch.ones(()))
+    angle, sets = contour_fields(guides, masks, tau_deg=args.tau)
+    tex = torch.from_numpy(scene.texture)
+    rows = []
+    for i in range(len(views)):
+        img = render_from_fragments(tex, frags.uv(i), frags.mask(i), 1.0).numpy()
+        g = np.repeat(guides[i].numpy()[..., None], 3, -1)
+        m = masks[i].numpy()
+        over = direction_overlay(0.5 + 0.5 * img, angle[i].numpy(), m, tau_deg=args.tau)
+        hue = angle_hue_image(sets[i].numpy(), m, tau_deg=args.tau)
+        rows.append(np.concatenate([g, over, hue], axis=1))
+    save_image(out / "guidance_preview.png", np.concatenate(rows, axis=0))
+    print(f"wrote {out / 'guidance_preview.png'} (columns: rendered guide, direction field, "
+          "angle sets on a hue wheel)")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    try:
+        from .metrics import evaluate_run
+    except ImportError:
+        raise InputError("metrics are not available in this build") from None
+    metrics = evaluate_run(args.run_dir, n_views=args.views)
+    for k, v in metrics.items():
+        print(f"{k:>28}: {v:.4f}" if isinstance(v, float) else f"{k:>28}: {v}")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "render": cmd_render, "guidance": cmd_guidance, "eval": cmd_eval}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        from .variant import choose_variant
+
+        choose_variant(args.variant)
+        return COMMANDS[args.command](args)
+    except (InputError, SetupError) as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""Colour matching of the texture to the style (paper §3.4, as in ARF, Zhang et al. 2022).
+
+An affine map x ↦ A x + b with A = Σ_dst^{1/2} Σ_src^{-1/2} (symmetric square roots by
+eigendecomposition) gives A·src + b the mean and covariance of dst exactly. Computed in
+float64. Covariance eigenvalues are clamped to ≥ ``eps`` (1e-6 by default, i.e. a standard
+deviation of 1e-3 on the [0, 1] scale) so singular covariances (flat or grey textures) do not
+blow up: directions without variance in src stay flat instead of being amplified from noise.
+The result is clipped to [0, 1] (as ARF does), which alters the statistics of texels pushed
+out of gamut; without clipping they match exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .errors import InputError
+
+
+def _sqrtm(cov: torch.Tensor, eps: float, inverse: bool = False) -> torch.Tensor:
+    """Symmetric (inverse) square root of a (3, 3) covariance, eigenvalues clamped to ≥ eps."""
+    w, v = torch.linalg.eigh(cov)
+    w = w.clamp_min(eps)
+    s = w.rsqrt() if inverse else w.sqrt()
+    return (v * s) @ v.T
+
+
+def color_transfer_matrix(src, dst, eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
+    """A (3, 3), b (3,) float64 such that A·src + b has dst's mean and covariance.
+
+    src (N, 3), dst (M, 3) float colours (numpy or torch); population covariances (÷N).
+    """
+    src = torch.as_tensor(src).to(torch.float64).reshape(-1, 3)
+    dst = torch.as_tensor(dst).to(torch.float64).reshape(-1, 3).to(src.device)
+    if src.shape[0] == 0 or dst.shape[0] == 0:
+        raise InputError("colour matching needs at least one source and one style pixel")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    cs = (src - mu_s).T @ (src - mu_s) / src.shape[0]
+    cd = (dst - mu_d).T @ (dst - mu_d) / dst.shape[0]
+    a = _sqrtm(cd, eps) @ _sqrtm(cs, eps, inverse=True)
+    return a, mu_d - a @ mu_s
+
+
+def _to_torch(x) -> tuple[torch.Tensor, bool]:
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(x)), True
+    return torch.as_tensor(x), False
+
+
+def _apply(tex: torch.Tensor, sel: torch.Tensor, style_pixels, clip: bool) -> None:
+    if not bool(sel.any()):
+        return
+    a, b = color_transfer_matrix(tex[sel], style_pixels)
+    a, b = a.to(tex.device), b.to(tex.device)
+    y = tex[sel].to(torch.float64) @ a.T + b
+    tex[sel] = (y.clamp(0, 1) if clip else y).to(tex.dtype)
+
+
+def match_colors(texture, used, style_pixels, *, clip: bool = True):
+    """Match the colour statistics of the used texels to the style's.
+
+    texture (H, W, 3) float RGB in [0, 1]; used (H, W) bool (texels the renderer may sample);
+    style_pixels (M, 3) float RGB (e.g. the style image's, or its partial-mask pixels).
+    Returns (H, W, 3), same type (numpy/torch) and dtype as ``texture``; unused texels are
+    untouched; used ones are clipped to [0, 1] unless ``clip=False``.
+    """
+    tex, was_np = _to_torch(texture)
+    used_t, _ = _to_torch(used)
+    out = tex.clone()
+    _apply(out, used_t.to(out.device).bool(), style_pixels, clip)
+    return out.numpy() if was_np else out
+
+
+def match_colors_regions(texture, used, region, style_pixels: list, *, clip: bool = True):
+    """Per-region colour matching for multiple styles (paper §3.6).
+
+    region (H, W) int64: style index per texel, −1 for none. Texels that are used and in
+    region s are matched to ``style_pixels[s]``; all others are untouched.
+    """
+    tex, was_np = _to_torch(texture)
+    used_t = _to_torch(used)[0].to(tex.device).bool()
+    reg = _to_torch(region)[0].to(tex.device).long()
+    out = tex.clone()
+    for s, pix in enumerate(style_pixels):
+        _apply(out, used_t & (reg == s), pix, clip)
+    return out.numpy() if was_np else out

@@ -1,0 +1,153 @@
+"""What a run leaves in its output folder: texture, meshes, previews, plots, run.json.
+
+Every file is written atomically (temporary file + rename), so an interrupted run never
+leaves a half-written output behind.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import Config
+from .imageio import atomic_path, atomic_write_text, resize_image, save_image
+from .scene import SceneInput
+
+
+def final_texture(result_texture: np.ndarray, used: np.ndarray,
+                  shape: tuple[int, int]) -> np.ndarray:
+    """Resize to the input texture's resolution and pad gutters outside UV islands by
+    dilation, so no seams show with mipmapping. ``(H, W, 3)`` float32 in [0, 1]."""
+    from .export import pad_texture
+
+    tex = np.clip(result_texture, 0, 1).astype(np.float32)
+    if used.any():
+        tex = pad_texture(tex, used, iterations=16)
+    if tex.shape[:2] != tuple(shape):
+        tex = resize_image(tex, shape)
+    return np.clip(tex, 0, 1).astype(np.float32)
+
+
+def package_versions() -> dict[str, str]:
+    import drjit
+    import mitsuba
+    import torch
+
+    from . import __version__
+
+    return {"sb_mitsuba": __version__, "mitsuba": mitsuba.__version__,
+            "drjit": drjit.__version__, "torch": torch.__version__,
+            "numpy": np.__version__, "python": platform.python_version()}
+
+
+def machine() -> dict[str, Any]:
+    import os
+
+    import torch
+
+    info = {"platform": platform.platform(), "processor": platform.processor(),
+            "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()}
+    if torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def loss_plot(history: list[dict[str, Any]], path: Path) -> None:
+    """Loss curves (style term and total) per step, one colour per scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    if history:
+        scales = sorted({h["scale"] for h in history})
+        step = 0
+        for s in scales:
+            hs = [h for h in history if h["scale"] == s]
+            x = np.arange(step, step + len(hs))
+            y = np.array([h.get("style", h.get("total", np.nan)) for h in hs])
+            ax.plot(x, y, lw=0.6, alpha=0.35, color=f"C{s}")
+            k = max(1, len(y) // 25)
+            if len(y) >= k:
+                sm = np.convolve(y, np.ones(k) / k, mode="valid")
+                ax.plot(x[k - 1:], sm, lw=1.5, color=f"C{s}", label=f"scale {s + 1}")
+            step += len(hs)
+        ax.legend()
+    ax.set_xlabel("step")
+    ax.set_ylabel("style loss")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path: Path,
+                  n: int = 4, size: int = 256) -> None:
+    """A few Fibonacci views, unlit: top row before (colour-matched original), bottom after."""
+    import torch
+
+    from .fragments import render_fragments
+    from .render import render_from_fragments
+    from .views import make_views
+
+    views = make_views(scene.mesh.vertices, max(n * 5, 20), size)
+    pick = np.linspace(0, len(views) - 1, n).round().astype(int)
+    frags = render_fragments(scene.mesh, views.subset(pick))
+    rows = []
+    for tex in (before, after):
+        t = torch.from_numpy(np.ascontiguousarray(tex, np.float32))
+        rows.append(np.concatenate(
+            [render_from_fragments(t, frags.uv(i), frags.mask(i), 1.0).numpy()
+             for i in range(len(frags))], axis=1))
+    save_image(path, np.concatenate(rows, axis=0))
+
+
+def lit_previews(scene: SceneInput, textures: dict[str, np.ndarray], out: Path, cfg: Config,
+                 n: int = 4) -> list[Path]:
+    """Path-traced turntables (``n`` views side by side), one PNG per texture."""
+    from .render import render_lit, turntable_views
+
+    views = turntable_views(scene.mesh, n=n, size=cfg.preview_size)
+    paths = []
+    for name, tex in textures.items():
+        imgs = render_lit(scene.mesh, tex, views, spp=cfg.preview_spp)
+        p = out / f"preview_{name}.png"
+        save_image(p, np.concatenate(imgs, axis=1))
+        paths.append(p)
+    return paths
+
+
+def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[str],
+                   timings: dict[str, float], history: list[dict[str, Any]],
+                   extra: dict[str, Any] | None = None) -> None:
+    last = history[-1] if history else {}
+    tail = [h for h in history[-20:]]
+    final = {k: float(np.mean([h[k] for h in tail])) for k in last if k not in
+             ("scale", "iteration")} if tail else {}
+    data = {
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "scene": str(scene.source), "texture": str(scene.texture_path),
+        "styles": styles, "input_hashes": scene.hashes,
+        "config": cfg.to_dict(), "versions": package_versions(), "machine": machine(),
+        "seconds": {k: round(v, 3) for k, v in timings.items()},
+        "final_losses": final, "steps": len(history),
+        "notices": scene.notices,
+    }
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+            if "metrics" in old:
+                data["metrics"] = old["metrics"]
+        except (OSError, ValueError):
+            pass
+    if extra:
+        data.update(extra)
+    atomic_write_text(path, json.dumps(data, indent=2, default=str) + "\n")
+    atomic_write_text(path.with_name("loss_history.json"), json.dumps(history) + "\n")

@@ -1,0 +1,138 @@
+"""Rotated style dictionary: direction bookkeeping, layout, masks, persistence and caching."""
+
+import math
+
+import pytest
+import torch
+
+from sb_mitsuba.dictionary import (
+    CorruptDictionaryError,
+    StyleDictionary,
+    build_dictionary,
+    build_or_load,
+    cache_key,
+    estimate_dictionary_bytes,
+    rotate_image,
+    rotated_features,
+)
+from sb_mitsuba.errors import InputError
+from sb_mitsuba.etf import angle_sets, edge_tangent_flow
+from sb_mitsuba.features import get_extractor
+
+TAU = 15.0  # 12 sets: keeps the tests fast
+
+
+def stripes(h, w, a_deg, period=8.0):
+    """Grey stripes running along direction a (from +x toward +y, rows down), values in [.1, .9]."""
+    y, x = torch.meshgrid(torch.arange(h, dtype=torch.float32),
+                          torch.arange(w, dtype=torch.float32), indexing="ij")
+    a = math.radians(a_deg)
+    return 0.5 + 0.4 * torch.sin(2 * math.pi * (-x * math.sin(a) + y * math.cos(a)) / period)
+
+
+@pytest.fixture(scope="module")
+def ex():
+    return get_extractor("cpu", downsample=4)
+
+
+def test_ccw_rotation_subtracts_angle():
+    """Rotating the picture by θ CCW on screen turns direction a into a − θ."""
+    g = stripes(64, 64, 45)
+    for theta, expected in [(0, 3), (15, 2), (30, 1), (60, 11)]:
+        r = rotate_image(g[None], theta)[0]
+        inside = rotate_image(torch.ones(1, 64, 64), theta)[0] > 0.999
+        sets = angle_sets(edge_tangent_flow(r, 3, 2)[0], TAU)[inside]
+        assert torch.bincount(sets, minlength=12).argmax() == expected
+        assert (sets == expected).float().mean() > 0.8
+
+
+def test_stripe_features_land_in_rotated_sets(ex):
+    g = stripes(64, 64, 45)
+    img = torch.stack([g, g, g]).contiguous()
+    sets = angle_sets(edge_tangent_flow(g, 3, 2)[0], TAU)
+    valid = torch.ones(64, 64, dtype=torch.bool)
+    for k in (0, 1, 2, 5):
+        fs, s = rotated_features(img, sets, valid, k, TAU, ex)
+        assert fs.shape[1] == 1152 and fs.shape[0] == s.shape[0] > 0
+        frac = (s == (3 - k) % 12).float().mean()
+        assert frac > 0.8, (k, torch.bincount(s, minlength=12))
+
+
+def test_layout_mean_and_estimate(ex):
+    g = stripes(48, 40, 30)
+    style = torch.stack([g, 1 - g, g * 0.5], -1)
+    calls = []
+    d = build_dictionary(style, tau=TAU, etf_radius=3, etf_iterations=2, extractor=ex,
+                         progress=lambda a, b: calls.append((a, b)))
+    assert calls[-1] == (12, 12) and len(calls) == 12
+    n = d.features.shape[0]
+    assert d.features.dtype == torch.float16 and d.features.shape[1] == 1152
+    assert d.sets.shape == (n,) and bool((d.sets[1:] >= d.sets[:-1]).all())
+    assert d.offsets[0] == 0 and d.offsets[-1] == n and d.n_sets == 12
+    for a in range(12):
+        assert bool((d.sets[d.offsets[a]: d.offsets[a + 1]] == a).all())
+    assert torch.allclose(d.mean, d.features.float().mean(0), rtol=1e-3, atol=1e-2)
+    assert d.nbytes <= estimate_dictionary_bytes(48, 40, TAU, 4, torch.float16)
+    # at most (48·40/16) cells per rotation; the unrotated image gives exactly 12·10
+    assert n <= 12 * 120
+    with pytest.raises(InputError):
+        build_dictionary(style, tau=TAU, etf_radius=3, etf_iterations=2, extractor=ex,
+                         max_bytes=1000)
+
+
+def test_partial_mask_keeps_only_masked_features(ex):
+    g = stripes(48, 48, 90)
+    style = torch.stack([g, g, g], -1)
+    mask = torch.zeros(48, 48, dtype=torch.bool)
+    mask[:, :24] = True
+    full = build_dictionary(style, tau=45.0, etf_radius=3, etf_iterations=1, extractor=ex)
+    half = build_dictionary(style, mask, tau=45.0, etf_radius=3, etf_iterations=1, extractor=ex)
+    assert 0.3 < half.features.shape[0] / full.features.shape[0] < 0.6
+    # rotation 0: the kept cells are exactly the masked half's 12×6 blocks
+    sets = angle_sets(edge_tangent_flow(g, 3, 1)[0], 45.0)
+    fs, _ = rotated_features(style.permute(2, 0, 1), sets, mask, 0, 45.0, ex)
+    assert fs.shape[0] == 12 * 6
+
+
+def test_save_load_and_corruption(tmp_path, ex):
+    g = stripes(32, 32, 0)
+    d = build_dictionary(torch.stack([g, g, g], -1), tau=45.0, etf_radius=2, etf_iterations=1,
+                         extractor=ex)
+    p = tmp_path / "d.pt"
+    d.save(p)
+    e = StyleDictionary.load(p)
+    assert torch.equal(e.features, d.features) and torch.equal(e.offsets, d.offsets)
+    assert e.layer_slices == d.layer_slices and e.tau == d.tau
+    raw = p.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CorruptDictionaryError):
+        StyleDictionary.load(tmp_path / "trunc.pt")
+    # flip bytes inside the feature payload (the zip stays readable)
+    data = bytearray(raw)
+    pos = raw.find(d.features.numpy().tobytes()[:64])
+    assert pos > 0
+    data[pos + 10: pos + 20] = bytes(10)
+    (tmp_path / "flip.pt").write_bytes(bytes(data))
+    with pytest.raises(CorruptDictionaryError):
+        StyleDictionary.load(tmp_path / "flip.pt")
+
+
+def test_cache_key_and_build_or_load(tmp_path, ex):
+    g = stripes(32, 32, 0)
+    style = torch.stack([g, g, g], -1)
+    kw = dict(tau=45.0, etf_radius=2, etf_iterations=1)
+    k0 = cache_key(style, **kw)
+    assert k0 == cache_key(style.numpy(), **kw)
+    assert k0 != cache_key(style, **{**kw, "tau": 90.0})
+    assert k0 != cache_key(style, torch.ones(32, 32, dtype=torch.bool), **kw)
+    style2 = style.clone()
+    style2[0, 0, 0] += 0.01
+    assert k0 != cache_key(style2, **kw)
+    d1 = build_or_load(style, cache_dir=tmp_path, extractor=ex, **kw)
+    files = list(tmp_path.glob("*.pt"))
+    assert len(files) == 1
+    d2 = build_or_load(style, cache_dir=tmp_path, extractor=ex, **kw)
+    assert torch.equal(d1.features, d2.features)
+    files[0].write_bytes(b"garbage")  # corrupt cache is rebuilt
+    d3 = build_or_load(style, cache_dir=tmp_path, extractor=ex, **kw)
+    assert torch.equal(d1.features, d3.features)
