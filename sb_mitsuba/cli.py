@@ -60,8 +60,15 @@ def config_from_args(args: argparse.Namespace) -> Config:
     return make_config(args.preset, **overrides)
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors raise :class:`InputError` (one line, exit 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise InputError(f"{self.prog}: {message}; see `{self.prog} --help`")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="stylebrush",
         description="Guided neural style transfer for textured meshes (Style Brush, on Mitsuba 3).")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -248,8 +255,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                 raise InputError(f"style-image mask {args.style_image_mask[i]} keeps only "
                                  f"{kept:.1%} of {s}; too few pixels for style features")
         styles.append(Style(img, mask, Path(s).stem))
+    from .optimize import preflight
+
+    preflight(scene, styles, cfg)
+    created: list[Path] = []  # what this run made, removed again if its input is refused late
     if out is None:
+        existed = Path(args.out).exists() if args.out else False
         out = _out_dir(args.out, args.force)
+        if not existed:
+            created.append(out)
     for n in scene.notices:
         print(f"note: {n}", file=sys.stderr)
 
@@ -279,6 +293,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = stylize(scene, styles, cfg, callback=bars, cache_dir=args.cache,
                          should_stop=lambda: stop["flag"], checkpoint_path=out / "checkpoint.pt",
                          resume=resume)
+    except InputError:
+        if resume is None and not (out / "checkpoint.pt").exists():
+            for name in ("config.toml", "run.json", "loss_history.json"):
+                (out / name).unlink(missing_ok=True)
+            for d in created:
+                if not any(d.iterdir()):
+                    d.rmdir()
+        raise
     finally:
         bars.close()
         for s, h in old.items():
@@ -394,13 +416,21 @@ def cmd_guidance(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    try:
-        from .metrics import evaluate_run
-    except ImportError:
-        raise InputError("metrics are not available in this build") from None
+    from .metrics import evaluate_run
+
     metrics = evaluate_run(args.run_dir, n_views=args.views)
-    for k, v in metrics.items():
-        print(f"{k:>28}: {v:.4f}" if isinstance(v, float) else f"{k:>28}: {v}")
+
+    def show(d: dict, indent: str = "") -> None:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                print(f"{indent}{k}:")
+                show(v, indent + "  ")
+            else:
+                print(f"{indent}{k:>24}: {v:.4f}" if isinstance(v, float)
+                      else f"{indent}{k:>24}: {v}")
+
+    show(metrics)
+    print(f"metrics written to {Path(args.run_dir) / 'run.json'}")
     return 0
 
 
@@ -409,7 +439,11 @@ COMMANDS = {"run": cmd_run, "render": cmd_render, "guidance": cmd_guidance, "eva
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_INPUT
     try:
         from .variant import choose_variant
 

@@ -75,6 +75,17 @@ class Config:
             )
 
         for f in fields(self):
+            val, typ = getattr(self, f.name), str(f.type)
+            ok = {"bool": isinstance(val, bool),
+                  "int": isinstance(val, int) and not isinstance(val, bool),
+                  "float": isinstance(val, (int, float)) and not isinstance(val, bool),
+                  "str": isinstance(val, str)}.get(typ, True)
+            if not ok:
+                expected = {"bool": "true or false", "int": "an integer", "float": "a number",
+                            "str": "a string"}[typ]
+                raise InputError(f"config: {f.name} = {val!r} has the wrong type; expected "
+                                 f"{expected}")
+        for f in fields(self):
             choices = f.metadata.get("choices")
             if choices and getattr(self, f.name) not in choices:
                 bad(f.name, "one of " + ", ".join(choices))

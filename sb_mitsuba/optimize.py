@@ -13,6 +13,7 @@ and Ctrl-C (``should_stop``).
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -145,6 +146,64 @@ def random_texture(shape: tuple[int, int], seed: int) -> np.ndarray:
     return g.random((*shape, 3), dtype=np.float32)
 
 
+def preflight(scene: SceneInput, styles: list[Style], cfg: Config) -> None:
+    """Cheap checks of a run's inputs, before anything is computed or written.
+
+    The CLI calls this before it creates the output folder, so that bad input leaves nothing
+    behind; :func:`prepare` calls it again. Checks: styles vs. style-mask texture, guidance
+    present and with dark contour lines for the directional methods, style images large
+    enough for the feature pyramid at the coarsest scale, and dictionaries within
+    :data:`MAX_DICTIONARY_BYTES` at the finest scale.
+
+    Raises:
+        InputError: with what is wrong, expected vs. actual, and how to fix it.
+    """
+    from .dictionary import estimate_dictionary_bytes
+    from .guidance import LINE_THRESHOLD
+
+    if not styles:
+        raise InputError("no style image given; pass at least one --style")
+    directional = cfg.method in ("stylebrush", "wu2019")
+    if len(styles) > 1:
+        if scene.style_mask is None:
+            raise InputError(f"{len(styles)} styles need a style-mask texture saying which goes "
+                             "where; pass --style-mask-texture M.png (one flat colour per style)")
+        style_regions(scene.style_mask, len(styles))
+    if directional:
+        if scene.guide is None:
+            raise InputError(f"method {cfg.method} needs a guidance texture (--guide G.png, or a "
+                             "bitmap with id 'guide' in the scene); use --method nnfm for "
+                             "undirected style")
+        darkest = float(np.min(scene.guide))
+        if not darkest < LINE_THRESHOLD:
+            raise InputError(f"the guidance texture has no contour lines: its darkest value is "
+                             f"{darkest:.2f}, lines must be darker than {LINE_THRESHOLD}; paint "
+                             "dark lines on a light background, or use --method nnfm")
+    d = cfg.feature_downsample
+    tau = cfg.tau if directional else 180.0
+    factors = scale_factors(cfg.scales)
+    limit = MAX_DICTIONARY_BYTES  # read at call time (tests lower it)
+    for st in styles:
+        h, w = st.image.shape[:2]
+        sizes = [scaled_size((h, w), min(max(h, w), max(16, int(round(cfg.style_size * f)))))
+                 for f in factors]
+        ch, cw = sizes[0]
+        if min(ch, cw) < 4 * d:
+            raise InputError(f"style image {st.name!r} ({w}x{h}) is resized to {cw}x{ch} at the "
+                             f"coarsest of {cfg.scales} scales: too small for the feature "
+                             f"pyramid; expected at least {4 * d} px on each side. Use a larger "
+                             "style image, raise --style-size or lower --scales")
+        if cfg.method in GRAM_METHODS:  # the Gram baselines build no dictionary
+            continue
+        fh, fw = sizes[-1]
+        est = estimate_dictionary_bytes(fh, fw, tau, d)
+        if est > limit:
+            raise InputError(f"style image {st.name!r}: its dictionary at {fw}x{fh} px and "
+                             f"tau = {tau:g} would take up to {est / 2**20:.0f} MiB, over the "
+                             f"limit of {limit / 2**20:.0f} MiB; lower --style-size or raise "
+                             "--tau")
+
+
 # ------------------------------------------------------------------------------------------
 # Per-scale precomputation
 # ------------------------------------------------------------------------------------------
@@ -163,6 +222,10 @@ class ScaleData:
     dictionaries: list  # one StyleDictionary per style
     original: np.ndarray  # colour-matched content texture at this scale
     used: np.ndarray
+    # Style images (H, W, 3) float32 [0, 1] at this scale and their partial-style masks
+    # (H, W) bool or None, one per style: what the Gram baselines (gram, wu2019) read.
+    style_images: list = field(default_factory=list)
+    style_masks: list = field(default_factory=list)
 
 
 def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
@@ -181,18 +244,18 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
         h = hashlib.sha256()
         h.update(frags.uv_q.tobytes()[:: 97])  # strided: the fragments' own key covers them
         h.update(frags.mask_bits.tobytes())
-        h.update(np.ascontiguousarray(scene.guide).tobytes())
-        h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}".encode())
-        path = cache_dir / f"contours-{h.hexdigest()[:24]}.npy"
+        guide_np = np.ascontiguousarray(scene.guide, np.float32)
+        h.update(f"{guide_np.shape}".encode())
+        h.update(guide_np.tobytes())
+        h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
+                 f"v{_CONTOURS_FORMAT}".encode())
+        path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
         if path.exists():
-            try:
-                sets = np.load(path, allow_pickle=False)
-                if sets.shape == (v, r, r):
-                    if progress:
-                        progress(v, v)
-                    return torch.from_numpy(sets)
-            except (OSError, ValueError):
-                pass
+            sets_np = _load_contour_cache(path, (v, r, r), cfg.n_sets)
+            if sets_np is not None:
+                if progress:
+                    progress(v, v)
+                return torch.from_numpy(sets_np)
     guide = torch.from_numpy(np.asarray(scene.guide, np.float32))[..., None]
     guides = torch.zeros(v, r, r)
     for i in range(v):
@@ -206,8 +269,33 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
     if path is not None:
         from .imageio import atomic_path
 
+        arr = np.ascontiguousarray(sets.numpy())
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.save(fh, sets.numpy())
+            np.savez(fh, sets=arr, sha256=np.array(hashlib.sha256(arr.tobytes()).hexdigest()))
+    return sets
+
+
+#: Version of the contour-set cache files (``contours-*.npz``).
+_CONTOURS_FORMAT = 2
+
+
+def _load_contour_cache(path: Path, shape: tuple[int, int, int],
+                        n_sets: int) -> np.ndarray | None:
+    """The cached (V, R, R) int8 sets, or None when the file is truncated, corrupt or stale
+    (checked: zip CRCs, a sha256 of the sets, the shape and the value range)."""
+    import hashlib
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            sets = z["sets"]
+            digest = str(z["sha256"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    if (sets.dtype != np.int8 or sets.shape != shape
+            or hashlib.sha256(np.ascontiguousarray(sets).tobytes()).hexdigest() != digest
+            or sets.size and (int(sets.min()) < -1 or int(sets.max()) >= n_sets)):
+        return None
     return sets
 
 
@@ -219,6 +307,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
     from .dictionary import build_or_load
     from .features import get_extractor
 
+    preflight(scene, styles, cfg)
     cache = Path(cache_dir) if cache_dir is not None else None
     timings: dict[str, float] = {}
     notices: list[str] = []
@@ -236,9 +325,10 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                          "where; pass --style-mask-texture M.png (one flat colour per style)")
     if not multi and scene.style_mask is not None:
         notices.append("a style-mask texture was given but only one style: the mask is unused")
-    if cfg.method == "stylebrush" and scene.guide is None:
-        raise InputError("method stylebrush needs a guidance texture (--guide G.png, or a bitmap "
-                         "with id 'guide' in the scene); use --method nnfm for undirected style")
+    if cfg.method in ("stylebrush", "wu2019") and scene.guide is None:
+        raise InputError(f"method {cfg.method} needs a guidance texture (--guide G.png, or a "
+                         "bitmap with id 'guide' in the scene); use --method nnfm for "
+                         "undirected style")
 
     full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     tex_long = cfg.texture_size or max(scene.texture.shape[:2])
@@ -274,7 +364,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                                    for i in range(len(frags))]).to(torch.int8)
 
         t0 = time.perf_counter()
-        dicts = []
+        dicts, style_images, style_masks = [], [], []
         for k, st in enumerate(styles):
             img = st.image
             shape = scaled_size(img.shape[:2], min(max(img.shape[:2]),
@@ -282,6 +372,10 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             img_s = resize_image(img, shape)
             mask_s = (resize_image(st.mask.astype(np.float32), shape) > 0.5
                       if st.mask is not None else None)
+            style_images.append(np.asarray(img_s, np.float32))
+            style_masks.append(mask_s)
+            if cfg.method in GRAM_METHODS:  # Gram baselines need no dictionary
+                continue
             d = build_or_load(img_s, mask_s, cache_dir=cache or Path(".cache/sb_mitsuba"),
                               tau=tau, etf_radius=cfg.style_etf_radius,
                               etf_iterations=cfg.style_etf_iterations, extractor=extractor,
@@ -307,7 +401,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 content = match_colors_regions(content, used, reg, pix)
         timings[f"color{tag}"] = time.perf_counter() - t0
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
-                             np.asarray(content, np.float32), used))
+                             np.asarray(content, np.float32), used,
+                             style_images=style_images, style_masks=style_masks))
     return out, timings, notices
 
 
@@ -358,6 +453,223 @@ class Objective:
         loss = style + cfg.tv_weight * tv
         terms["total"] = float(loss.detach())
         return loss, terms
+
+
+# --- Baselines: Gatys et al. (gram) and Wu et al. 2019 (wu2019) --------------------------------
+
+#: Methods optimized with Gram-matrix style losses (no style dictionary is built for them).
+GRAM_METHODS = ("gram", "wu2019")
+#: Gatys style layers, indices into features.VGG_LAYERS: relu1_1, relu2_1, relu3_1. Gatys et al.
+#: also use relu4_1 and relu5_1; our backbone stops at relu3_3 (features.py).
+GRAM_LAYERS = (0, 2, 4)
+#: Content layer (relu3_2; Gatys et al. use conv4_2, beyond our backbone).
+CONTENT_LAYER = 5
+#: Content targets cached per view up to this many bytes; beyond, recomputed each step.
+CONTENT_CACHE_BYTES = 256 * 2**20
+
+
+def layer_masks(mask: torch.Tensor, layers: list[torch.Tensor]) -> list[torch.Tensor]:
+    """Foreground mask (H, W) bool → one (h_l, w_l) bool per (1, C_l, h_l, w_l) layer map:
+    True where the whole pooled block of the layer cell is foreground."""
+    from .features import feature_grid_mask
+
+    h = mask.shape[-2]
+    return [feature_grid_mask(mask, max(1, h // x.shape[-2])).to(x.device) for x in layers]
+
+
+def masked_layer_features(layers: list[torch.Tensor], masks: list[torch.Tensor],
+                          which: tuple[int, ...]) -> list[torch.Tensor]:
+    """(C_l, N_l) float32 features of the selected layers at their masks' True cells."""
+    return [layers[i][0][:, masks[i]].float() for i in which]
+
+
+def style_layer_grams(extractor, image: np.ndarray, mask: np.ndarray | None,
+                      which: tuple[int, ...] = GRAM_LAYERS) -> list[torch.Tensor]:
+    """Gram matrices (C_l, C_l) float32 of a style image ``(H, W, 3)`` in [0, 1] over its
+    partial-style ``mask`` (H, W) bool (None: whole image), on the extractor's device."""
+    from .loss import gram_matrix
+
+    bb = extractor.backbone
+    dev = next(bb.parameters()).device if isinstance(bb, torch.nn.Module) else "cpu"
+    x = torch.from_numpy(np.ascontiguousarray(image, np.float32)).permute(2, 0, 1)[None].to(dev)
+    m = (torch.from_numpy(np.asarray(mask, bool)) if mask is not None
+         else torch.ones(image.shape[:2], dtype=torch.bool)).to(dev)
+    with torch.no_grad():
+        layers = extractor.forward_layers(x)
+        feats = masked_layer_features(layers, layer_masks(m, layers), which)
+    return [gram_matrix(f) for f in feats]
+
+
+def relative_gram_loss(render_feats: list[torch.Tensor],
+                       style_grams: list[torch.Tensor]) -> torch.Tensor:
+    """Mean over layers of ‖G(F_l) − G_l‖²_F / ‖G_l‖²_F (scalar, ≥ 0; 0 = same statistics).
+
+    render_feats: (C_l, N_l) per layer; style_grams: (C_l, C_l) per layer.
+    Departure from Gatys et al. (who weight raw squared Gram differences by 1/(4 N² M²)):
+    normalizing by the style's own Gram energy makes every layer O(1) whatever its activation
+    scale (our Caffe-scale VGG activations give raw Gram errors of 1e6–1e9), so the default
+    weights content_weight = direction_weight = 1 are meaningful.
+    """
+    from .loss import gram_loss
+
+    total = render_feats[0].new_zeros(())
+    for f, g in zip(render_feats, style_grams, strict=True):
+        total = total + gram_loss([f], [g]) / g.square().mean().clamp_min(1e-12)
+    return total / len(style_grams)
+
+
+class GramObjective:
+    """Gatys et al. 2015 on renders: relative Gram style loss + content loss + λ·TV.
+
+    Style: :func:`relative_gram_loss` of the foreground features of relu1_1, relu2_1, relu3_1
+    against the style image's Gram matrices at this scale (per style region with a style-mask
+    texture, weighted by region size). Content: ‖F_R − F_C‖² / ‖F_C‖² at relu3_2 over the
+    foreground, F_C the features of the colour-matched original rendered from the same view
+    (0 at the start, ≈ 1 when the render's features are unrelated to it). Total =
+    style + content_weight · content + tv_weight · tv; with content_weight = 1 both terms
+    start O(1) (style ≈ 0.3–1 on the colour-matched texture, content 0) and meet halfway.
+    """
+
+    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+        from .features import get_extractor
+
+        if not data.style_images:
+            raise ValueError(f"method {cfg.method} needs ScaleData.style_images (prepare())")
+        self.cfg = cfg
+        self.data = data
+        self.device = device
+        self.extractor = get_extractor(device, cfg.feature_downsample)
+        self.style_grams = [style_layer_grams(self.extractor, img, m, GRAM_LAYERS)
+                            for img, m in zip(data.style_images, data.style_masks, strict=True)]
+        self._original = torch.from_numpy(np.ascontiguousarray(data.original, np.float32))
+        self._content: dict[int, torch.Tensor] = {}
+        self._content_bytes = 0
+
+    def content_target(self, view: int, device: torch.device) -> torch.Tensor:
+        """(C, h, w) float32 relu3_2 features of the colour-matched original from ``view``."""
+        from .render import render_from_fragments
+
+        hit = self._content.get(view)
+        if hit is not None:
+            return hit.to(device)
+        frags = self.data.fragments
+        with torch.no_grad():
+            img = render_from_fragments(self._original.to(device), frags.uv(view).to(device),
+                                        frags.mask(view).to(device), BACKGROUND)
+            f = self.extractor.forward_layers(img.permute(2, 0, 1)[None])[CONTENT_LAYER][0]
+            f = f.float()
+        if self._content_bytes + f.numel() * 4 <= CONTENT_CACHE_BYTES:
+            self._content[view] = f
+            self._content_bytes += f.numel() * 4
+        return f
+
+    def _style_term(self, layers: list[torch.Tensor], masks: list[torch.Tensor],
+                    view: int) -> torch.Tensor:
+        from .features import feature_grid_labels
+
+        data = self.data
+        if data.regions is None:
+            feats = masked_layer_features(layers, masks, GRAM_LAYERS)
+            if any(f.shape[1] == 0 for f in feats):
+                return layers[0].sum() * 0
+            return relative_gram_loss(feats, self.style_grams[0])
+        reg = data.regions[view].long().to(layers[0].device)
+        h = reg.shape[-2]
+        total, weight = layers[0].sum() * 0, 0
+        for k in torch.unique(reg[reg >= 0]).tolist():
+            mk = [m & (feature_grid_labels(reg, max(1, h // m.shape[-2])) == k) for m in masks]
+            feats = masked_layer_features(layers, mk, GRAM_LAYERS)
+            n = feats[0].shape[1]
+            if n == 0 or any(f.shape[1] == 0 for f in feats):
+                continue
+            total = total + n * relative_gram_loss(feats, self.style_grams[k])
+            weight += n
+        return total / max(1, weight)
+
+    def terms(self, img: torch.Tensor, view: int) -> dict[str, torch.Tensor]:
+        """img (R, R, 3) render in [0, 1] → differentiable terms style, content, tv."""
+        from .loss import content_loss, tv_loss
+
+        mask = self.data.fragments.mask(view).to(img.device)
+        x = img.permute(2, 0, 1)[None]
+        layers = self.extractor.forward_layers(x)
+        masks = layer_masks(mask, layers)
+        style = self._style_term(layers, masks, view)
+        cm = masks[CONTENT_LAYER]
+        if int(cm.sum()) == 0:
+            content = img.sum() * 0
+        else:
+            target = self.content_target(view, img.device)[:, cm]
+            content = (content_loss(layers[CONTENT_LAYER][0][:, cm].float(), target)
+                       / target.square().mean().clamp_min(1e-12))
+        return {"style": style, "content": content, "tv": tv_loss(x[0], mask)}
+
+    def combine(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        cfg = self.cfg
+        return t["style"] + cfg.content_weight * t["content"] + cfg.tv_weight * t["tv"]
+
+    def __call__(self, img: torch.Tensor, view: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """img ``(R, R, 3)`` render in [0, 1] of view ``view`` → (loss, terms)."""
+        t = self.terms(img, view)
+        loss = self.combine(t)
+        out = {k: float(v.detach()) for k, v in t.items()}
+        out["total"] = float(loss.detach())
+        return loss, out
+
+
+class Wu2019Objective(GramObjective):
+    """Wu et al. 2019 as the Style Brush paper adapted it (§4.3): Gatys style + content losses
+    (:class:`GramObjective`) + direction_weight · directional loss.
+
+    Directional loss: ½ · mean over guided foreground pixels of ‖u_R − u_G‖², u the doubled-angle
+    vectors (cos 2θ, sin 2θ) — axial, so θ and θ + π agree — of the render's orientation and of
+    the guidance. = 1 − cos 2Δθ per pixel: 0 aligned, 1 random, 2 perpendicular; O(1).
+    Departures: Wu et al. differentiate an ETF estimate; we use the differentiable structure
+    tensor orientation (:func:`sb_mitsuba.metrics.orientation_field`, integration scale
+    σ = feature_downsample px), whose vector shrinks towards 0 in flat regions (so they pull
+    towards "some pattern" rather than a noisy direction). The guidance angle is the centre of
+    each pixel's angle set (width τ, from prepare()), i.e. quantized to ±τ/2.
+    """
+
+    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+        from .etf import set_angles
+
+        super().__init__(cfg, data, device)
+        self.centres = set_angles(cfg.tau)
+        self.sigma = float(cfg.feature_downsample)
+
+    def direction_term(self, img: torch.Tensor, view: int) -> torch.Tensor:
+        """½ mean ‖u_R − u_G‖² over the pixels of ``view`` that have a guidance direction."""
+        from .metrics import orientation_field, to_gray
+
+        mask = self.data.fragments.mask(view).to(img.device)
+        sets = self.data.sets[view].long().to(img.device)
+        keep = mask & (sets >= 0)
+        if int(keep.sum()) == 0:
+            return img.sum() * 0
+        vec, _, _ = orientation_field(to_gray(img), mask, self.sigma)
+        theta = self.centres.to(img.device, img.dtype)[sets.clamp_min(0)]
+        guide = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)], dim=-1)
+        return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
+
+    def terms(self, img: torch.Tensor, view: int) -> dict[str, torch.Tensor]:
+        t = super().terms(img, view)
+        t["direction"] = self.direction_term(img, view)
+        return t
+
+    def combine(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        return super().combine(t) + self.cfg.direction_weight * t["direction"]
+
+
+def make_objective(cfg: Config, data: ScaleData, device: str = "cpu"):
+    """The loss of ``cfg.method``: callables ``(img (R, R, 3), view) → (loss, terms)``."""
+    if cfg.method in ("stylebrush", "nnfm"):
+        return Objective(cfg, data, device)
+    if cfg.method == "gram":
+        return GramObjective(cfg, data, device)
+    if cfg.method == "wu2019":
+        return Wu2019Objective(cfg, data, device)
+    raise ValueError(f"unknown method {cfg.method!r}")
 
 
 def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int,
@@ -448,9 +760,12 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if mesh is None:
                 raise ValueError("renderer='mitsuba' needs the mesh")
             renderer = TextureRenderer(mesh, data.views, data.original)
-        objective = Objective(cfg, data, device)
+        objective = make_objective(cfg, data, device)
+        # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
+        # references to the live Adam moments, so the snapshot must be a deep copy.
         good = tex.detach().clone()
-        good_opt = opt.state_dict()
+        good_opt = copy.deepcopy(opt.state_dict())
+        good_len = len(history)
         for it in range(start_it, cfg.iterations):
             if should_stop is not None and should_stop():
                 interrupted = True
@@ -476,7 +791,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if not finite or (tex.grad is not None and not torch.isfinite(tex.grad).all()):
                 with torch.no_grad():
                     tex.copy_(good)
-                opt.load_state_dict(good_opt)
+                opt.load_state_dict(copy.deepcopy(good_opt))
+                del history[good_len:]  # the steps rolled back are no longer in the texture
                 if callback is not None:
                     callback(Event(phase, it + 1, cfg.iterations,
                                    message=f"non-finite loss at step {it + 1}: restored the "
@@ -485,10 +801,11 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             opt.step()
             with torch.no_grad():
                 tex.clamp_(0.0, 1.0)
+            history.append({"scale": s, "iteration": it, **terms_sum})
             if (it + 1) % cfg.checkpoint_every == 0:
                 good = tex.detach().clone()
-                good_opt = opt.state_dict()
-            history.append({"scale": s, "iteration": it, **terms_sum})
+                good_opt = copy.deepcopy(opt.state_dict())
+                good_len = len(history)
             if callback is not None:
                 callback(Event(phase, it + 1, cfg.iterations, loss=terms_sum))
             if checkpoint_path is not None and (it + 1) % cfg.checkpoint_every == 0:

@@ -246,6 +246,12 @@ def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str
         reflectance, named, _ = _xml_bitmaps(path)
     except ET.ParseError as e:
         raise InputError(f"scene {path} is not valid XML: {e}") from None
+    # Mitsuba triangulates OBJ polygons silently; refuse them as for a bare OBJ.
+    for shape in ET.parse(path).getroot().iter("shape"):
+        if shape.get("type") == "obj":
+            for s in shape.findall("string"):  # the shape's own, not its textures'
+                if s.get("name") == "filename" and (path.parent / s.get("value", "")).is_file():
+                    _check_obj_faces(path.parent / s.get("value", ""))
     meshes = [s for s in scene.shapes() if isinstance(s, mi.Mesh)]
     if not meshes:
         raise InputError(f"scene {path} has no mesh shape; expected one obj/ply shape with a "

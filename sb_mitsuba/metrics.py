@@ -1,0 +1,398 @@
+"""Metrics of a stylized mesh (issue #6): direction alignment, style distance, content distance.
+
+All metrics are measured on renders of the stylized texture (the fragment path, unlit, at the
+run's render resolution), on *held-out* views — a Fibonacci set rotated about the vertical axis
+so that none of its cameras is one the optimization saw — and, for reference, on a subset of
+the training views.
+
+* **Direction alignment.** The orientation of the synthesized pattern at a pixel is the
+  eigenvector of least variation of the structure tensor of the grey render (Sobel gradients,
+  tensor smoothed with a Gaussian of ``sigma`` pixels; 2 feature-grid cells = 2·d px by
+  default). It is compared with the guidance direction of the contour field (the guide
+  rendered through the fragments, then :func:`sb_mitsuba.guidance.contour_fields`, exactly as
+  the optimization's angle sets are made but without quantizing). The axial error is in
+  [0°, 90°]; random orientations give 45° on average. We report its coherence-weighted mean
+  (coherence (λ₁ − λ₂)/(λ₁ + λ₂) ∈ [0, 1]: flat, patternless regions count little) and its
+  plain median, for the stylized texture and, as a reference, for the colour-matched original.
+* **Style distance.** Undirected NNFM (``loss.nnfm_loss`` against a τ = 180° dictionary of the
+  style image at the run's ``style_size``: mean cosine distance to the nearest style feature,
+  in [0, 2]) and the relative Gram distance of the Gatys layers
+  (:func:`sb_mitsuba.optimize.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers).
+* **Content distance.** Mean cosine distance 1 − cos between the relu3_3 features of renders
+  of the stylized texture and of the original (and of the colour-matched original), over the
+  foreground feature grid; VGG features are non-negative, so it lies in [0, 1].
+
+:func:`direction_alignment` and :func:`orientation_field` are pure; :func:`orientation_field`
+is differentiable and also drives the directional loss of the ``wu2019`` baseline.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .errors import InputError
+
+__all__ = ["direction_alignment", "evaluate_run", "heldout_views", "orientation_field"]
+
+#: Layer whose features the content distance compares (index into features.VGG_LAYERS).
+CONTENT_METRIC_LAYER = 6  # relu3_3
+#: Azimuth offset of the held-out Fibonacci set: half the golden angle, so its spiral interleaves
+#: with any training spiral instead of repeating it.
+HELDOUT_AZIMUTH = 0.5 * math.pi * (3.0 - math.sqrt(5.0))
+_LUMA = (0.299, 0.587, 0.114)
+
+
+# ------------------------------------------------------------------------------------------
+# Structure tensor orientation (differentiable)
+# ------------------------------------------------------------------------------------------
+
+
+def _gaussian_kernel(sigma: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    r = max(1, int(math.ceil(3.0 * sigma)))
+    x = torch.arange(-r, r + 1, dtype=dtype, device=device)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def _blur(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """Separable Gaussian blur of (B, C, H, W) with zero padding."""
+    r = (k.numel() - 1) // 2
+    c = x.shape[1]
+    kx = k.view(1, 1, 1, -1).expand(c, 1, 1, -1)
+    ky = k.view(1, 1, -1, 1).expand(c, 1, -1, 1)
+    x = F.conv2d(F.pad(x, (r, r, 0, 0)), kx, groups=c)
+    return F.conv2d(F.pad(x, (0, 0, r, r)), ky, groups=c)
+
+
+def orientation_field(gray: torch.Tensor, mask: torch.Tensor | None = None,
+                      sigma: float = 2.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Pattern orientation from the smoothed structure tensor, differentiable in ``gray``.
+
+    gray: (H, W) or (B, H, W) float. mask: same shape bool or None (all pixels).
+    sigma: std (pixels) of the Gaussian that integrates the tensor.
+
+    Gradients are Sobel (replicate padding); a gradient counts only where its whole 3×3
+    stencil lies inside the mask (so the silhouette against the background is never seen), and
+    the Gaussian smoothing is a normalized convolution over those pixels.
+
+    Returns (vec, coherence, support), shaped like gray with vec having a trailing axis of 2:
+      vec (…, 2): the doubled-angle vector (cos 2θ, sin 2θ) of the direction of *least*
+        variation θ (along stripes), scaled by a soft coherence
+        √(a² + b²)/√(a² + b² + ε²) ∈ [0, 1) (a = J11 − J22, b = 2 J12, ε = 1e-3 × the mean
+        tensor trace), so flat regions get ~0 instead of a noisy unit vector; angles follow
+        the ETF convention (from +x = columns towards +y = rows, downwards);
+      coherence: (λ₁ − λ₂)/(λ₁ + λ₂) in [0, 1] (0 where undefined);
+      support: the normalized-convolution weight in [0, 1] (≈ 1 deep inside the mask).
+    """
+    g = gray[None] if gray.ndim == 2 else gray
+    if mask is None:
+        m = torch.ones_like(g, dtype=torch.bool)
+    else:
+        m = (mask[None] if mask.ndim == 2 else mask).to(g.device).bool()
+    x = g[:, None]
+    xp = F.pad(x, (1, 1, 1, 1), mode="replicate")
+    sob = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]],
+                       dtype=g.dtype, device=g.device) / 8.0
+    gx = F.conv2d(xp, sob.view(1, 1, 3, 3))
+    gy = F.conv2d(xp, sob.T.contiguous().view(1, 1, 3, 3))
+    inner = -F.max_pool2d(-(m[:, None].to(g.dtype)), 3, 1, 1)  # erosion by the 3×3 stencil
+    w = inner
+    k = _gaussian_kernel(sigma, g.dtype, g.device)
+    prods = torch.cat([gx * gx * w, gx * gy * w, gy * gy * w, w], dim=1)
+    s = _blur(prods, k)
+    support = s[:, 3]
+    den = support.clamp_min(1e-6)
+    j11, j12, j22 = s[:, 0] / den, s[:, 1] / den, s[:, 2] / den
+    a, b = j11 - j22, 2.0 * j12
+    trace = j11 + j22
+    eps = 1e-3 * (trace * m).sum().detach() / m.sum().clamp_min(1)
+    mag2 = a * a + b * b
+    scale = torch.rsqrt(mag2 + eps * eps + 1e-30)
+    # Least variation is perpendicular to the dominant gradient: doubled angle flips sign.
+    vec = torch.stack([-a * scale, -b * scale], dim=-1)
+    coherence = torch.sqrt(mag2 + 1e-30) / (trace + 1e-12)
+    coherence = torch.where(trace > 1e-12, coherence.clamp(0, 1), torch.zeros_like(trace))
+    if gray.ndim == 2:
+        return vec[0], coherence[0], support[0]
+    return vec, coherence, support
+
+
+def to_gray(img: torch.Tensor) -> torch.Tensor:
+    """(…, 3) RGB → (…) luminance (Rec. 601 weights)."""
+    return img @ torch.tensor(_LUMA, dtype=img.dtype, device=img.device)
+
+
+def direction_alignment(image, guide_angle, mask, sigma: float = 8.0,
+                        min_support: float = 0.5) -> dict[str, float]:
+    """Axial angle error between the pattern orientation of ``image`` and a guidance field.
+
+    image: (H, W, 3) float RGB in [0, 1] (numpy or torch). guide_angle: (H, W) float radians
+    in [0, π) (ETF convention, like :func:`sb_mitsuba.guidance.contour_fields`).
+    mask: (H, W) bool pixels to evaluate (and to take gradients from).
+    sigma: tensor integration scale in pixels. Pixels whose normalized-convolution support
+    is below ``min_support`` (near the mask border) are not scored.
+
+    Returns a dict of floats: ``mean_deg`` (coherence-weighted mean error, degrees in
+    [0, 90]; random ≈ 45), ``median_deg`` (unweighted median), ``unweighted_mean_deg``,
+    ``coherence`` (mean coherence), ``pixels`` (number scored). NaNs when nothing is scored.
+    """
+    with torch.no_grad():
+        img = torch.as_tensor(np.asarray(image, np.float32) if not torch.is_tensor(image)
+                              else image).float()
+        ang = torch.as_tensor(np.asarray(guide_angle, np.float32) if not torch.is_tensor(
+            guide_angle) else guide_angle).float()
+        m = torch.as_tensor(np.asarray(mask, bool) if not torch.is_tensor(mask) else mask).bool()
+        vec, coh, support = orientation_field(to_gray(img[..., :3]), m, sigma)
+        theta = torch.remainder(0.5 * torch.atan2(vec[..., 1], vec[..., 0]), math.pi)
+        d = torch.remainder(theta - ang.to(theta), math.pi)
+        err = torch.rad2deg(torch.minimum(d, math.pi - d))
+        keep = m & (support >= min_support)
+        n = int(keep.sum())
+        if n == 0:
+            nan = float("nan")
+            return {"mean_deg": nan, "median_deg": nan, "unweighted_mean_deg": nan,
+                    "coherence": nan, "pixels": 0}
+        e, c = err[keep].double(), coh[keep].double()
+        wmean = float((e * c).sum() / c.sum()) if float(c.sum()) > 0 else float(e.mean())
+        return {"mean_deg": wmean, "median_deg": float(e.median()),
+                "unweighted_mean_deg": float(e.mean()), "coherence": float(c.mean()),
+                "pixels": n}
+
+
+# ------------------------------------------------------------------------------------------
+# Views
+# ------------------------------------------------------------------------------------------
+
+
+def heldout_views(vertices: np.ndarray, n: int, resolution: int):
+    """``n`` Fibonacci views rotated by :data:`HELDOUT_AZIMUTH` about the vertical (y) axis.
+
+    The rotation makes them differ from the training views of any ``n_views`` (which are an
+    unrotated Fibonacci set), including ``n_views == n``.
+    """
+    from .views import Views, make_views
+
+    v = make_views(vertices, n, resolution)
+    c, s = math.cos(HELDOUT_AZIMUTH), math.sin(HELDOUT_AZIMUTH)
+    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    origins = v.center + (v.origins - v.center) @ rot.T
+    return Views(origins, v.ups @ rot.T, v.center, v.fov, v.resolution)
+
+
+def _min_angle_deg(a, b) -> float:
+    """Smallest angle (degrees) between any camera of view set ``a`` and any of ``b``."""
+    da = a.origins - a.center
+    db = b.origins - b.center
+    da = da / np.linalg.norm(da, axis=1, keepdims=True)
+    db = db / np.linalg.norm(db, axis=1, keepdims=True)
+    cos = np.clip(da @ db.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos.max())))
+
+
+# ------------------------------------------------------------------------------------------
+# Run evaluation
+# ------------------------------------------------------------------------------------------
+
+
+def _mean(xs: list[float]) -> float:
+    xs = [x for x in xs if x == x]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[dict], cfg,
+                  extractor, device: str) -> dict[str, float]:
+    """Metrics averaged over the views of ``frags`` (see the module docstring)."""
+    from .features import feature_grid_mask
+    from .guidance import contour_fields
+    from .loss import nnfm_loss
+    from .optimize import (
+        BACKGROUND,
+        GRAM_LAYERS,
+        layer_masks,
+        masked_layer_features,
+        relative_gram_loss,
+    )
+    from .render import render_from_fragments, sample_texture
+
+    v = len(frags)
+    masks = frags.masks()
+    angle = sets = None
+    if scene.guide is not None:
+        guide = torch.from_numpy(np.asarray(scene.guide, np.float32))[..., None]
+        guides = torch.stack([sample_texture(guide, frags.uv(i))[..., 0] for i in range(v)])
+        guides = torch.where(masks, guides, torch.ones(()))
+        angle, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
+                                     iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau)
+    sigma = 2.0 * cfg.feature_downsample
+    d = cfg.feature_downsample
+    acc: dict[str, list[float]] = {}
+
+    def add(k: str, val: float) -> None:
+        acc.setdefault(k, []).append(float(val))
+
+    tex_t = {k: torch.from_numpy(np.ascontiguousarray(t, np.float32)).to(device)
+             for k, t in textures.items()}
+    with torch.no_grad():
+        for i in range(v):
+            uv, m = frags.uv(i).to(device), frags.mask(i).to(device)
+            if not bool(m.any()):
+                continue
+            renders = {k: render_from_fragments(t, uv, m, BACKGROUND) for k, t in tex_t.items()}
+            x = {k: r.permute(2, 0, 1)[None] for k, r in renders.items()}
+            if angle is not None:
+                guided = m.cpu() & (sets[i] >= 0)
+                for name in ("stylized", "color_matched"):
+                    if name not in renders:
+                        continue
+                    a = direction_alignment(renders[name].cpu(), angle[i], guided, sigma=sigma)
+                    if a["pixels"]:
+                        tag = "" if name == "stylized" else "_before"
+                        add(f"align_mean_deg{tag}", a["mean_deg"])
+                        add(f"align_median_deg{tag}", a["median_deg"])
+            layers = {k: extractor.forward_layers(xx) for k, xx in x.items()}
+            lm = layer_masks(m, layers["stylized"])
+            # style distances
+            feats = extractor(x["stylized"])[0]
+            fg = feature_grid_mask(m, d)
+            if int(fg.sum()) > 0:
+                fr = feats[:, fg].T
+                for st in styles:
+                    add(f"nnfm_{st['name']}", float(nnfm_loss(
+                        fr, torch.zeros(fr.shape[0], dtype=torch.long, device=fr.device),
+                        st["dictionary"], directional=False)))
+            rf = masked_layer_features(layers["stylized"], lm, GRAM_LAYERS)
+            if all(f.shape[1] > 0 for f in rf):
+                for st in styles:
+                    add(f"gram_{st['name']}", float(relative_gram_loss(rf, st["grams"])))
+            # content distances
+            cm = lm[CONTENT_METRIC_LAYER]
+            if int(cm.sum()) > 0:
+                fs = layers["stylized"][CONTENT_METRIC_LAYER][0][:, cm].float()
+                for ref, key in (("original", "content"), ("color_matched", "content_cm")):
+                    if ref in layers:
+                        fo = layers[ref][CONTENT_METRIC_LAYER][0][:, cm].float()
+                        cos = F.cosine_similarity(fs, fo, dim=0, eps=1e-8)
+                        add(key, float((1 - cos).mean()))
+    out = {k: _mean(vals) for k, vals in acc.items()}
+    for kind in ("nnfm", "gram"):
+        vals = [out[k] for k in out if k.startswith(kind + "_")]
+        if vals:
+            out[kind] = _mean(vals)
+    return dict(sorted(out.items()))
+
+
+def _resolve(p: str | None, run_dir: Path) -> str | None:
+    """A path from run.json: as given (relative to the cwd), else relative to the run folder."""
+    if p is None:
+        return None
+    if Path(p).exists() or Path(p).is_absolute():
+        return p
+    alt = run_dir / p
+    return str(alt) if alt.exists() else p
+
+
+def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8,
+                 device: str | None = None) -> dict[str, Any]:
+    """Evaluate a finished run folder and store the metrics in its ``run.json``.
+
+    run_dir: a ``stylebrush run`` output folder (``run.json``, ``texture.png``, optionally
+    ``texture_color_matched.png``). n_views: held-out views (:func:`heldout_views`).
+    train_views: how many of the run's own views (evenly spaced) are also measured (0: none).
+
+    Returns ``{"heldout": {...}, "train": {...}, "n_views", "render_size",
+    "heldout_min_angle_deg", "seconds"}`` with the per-group metrics of the module docstring
+    (``align_*`` in degrees, ``nnfm``/``gram`` averaged over the styles and per style as
+    ``nnfm_<name>``, ``content`` against the original texture, ``content_cm`` against the
+    colour-matched one). The same dict is written under ``"metrics"`` in ``run.json``
+    (atomically); nothing is printed.
+
+    Raises:
+        InputError: the folder is not a finished run, or its inputs moved.
+    """
+    from .config import Config
+    from .dictionary import build_or_load
+    from .features import get_extractor
+    from .fragments import render_fragments
+    from .imageio import atomic_write_text, load_image, load_mask, resize_image
+    from .optimize import GRAM_LAYERS, scaled_size, style_layer_grams
+    from .scene import load_scene
+    from .variant import choose_variant, torch_device
+
+    t0 = time.perf_counter()
+    run_dir = Path(run_dir)
+    rj = run_dir / "run.json"
+    if not rj.exists() or not (run_dir / "texture.png").exists():
+        raise InputError(f"{run_dir} is not a finished run folder (needs run.json and "
+                         "texture.png); run `stylebrush run ... --out DIR` first")
+    try:
+        info = json.loads(rj.read_text())
+    except ValueError as e:
+        raise InputError(f"{rj} is not valid JSON: {e}") from None
+    choose_variant()
+    dev = device or torch_device()
+    inv = info.get("invocation", {})
+    cfg = Config(**info["config"])
+    scene_path = _resolve(inv.get("scene") or inv.get("mesh") or info.get("scene"), run_dir)
+    if scene_path is None:
+        raise InputError(f"{rj} names no scene")
+    scene = load_scene(scene_path, texture=_resolve(inv.get("texture"), run_dir),
+                       guide=_resolve(inv.get("guide"), run_dir),
+                       unwrap=bool(inv.get("unwrap", False)))
+    stylized = load_image(run_dir / "texture.png", what="stylized texture")
+    shape = scene.texture.shape[:2]
+    if stylized.shape[:2] != shape:
+        stylized = resize_image(stylized, shape)
+    textures = {"stylized": stylized, "original": scene.texture}
+    if (run_dir / "texture_color_matched.png").exists():
+        cmt = load_image(run_dir / "texture_color_matched.png", what="colour-matched texture")
+        textures["color_matched"] = cmt if cmt.shape[:2] == shape else resize_image(cmt, shape)
+
+    extractor = get_extractor(dev, cfg.feature_downsample)
+    cache = Path(inv.get("cache") or ".cache/sb_mitsuba")
+    style_paths = inv.get("style") or info.get("styles") or []
+    masks_paths = inv.get("style_image_mask") or []
+    styles = []
+    for k, sp in enumerate(style_paths):
+        img = load_image(_resolve(sp, run_dir), what="style image")
+        mask = None
+        if k < len(masks_paths):
+            mask = load_mask(_resolve(masks_paths[k], run_dir), what="style-image mask")
+            if mask.shape != img.shape[:2]:
+                mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
+        shp = scaled_size(img.shape[:2], min(max(img.shape[:2]), cfg.style_size))
+        img_s = resize_image(img, shp)
+        mask_s = resize_image(mask.astype(np.float32), shp) > 0.5 if mask is not None else None
+        dictionary = build_or_load(img_s, mask_s, cache_dir=cache, tau=180.0,
+                                   etf_radius=cfg.style_etf_radius,
+                                   etf_iterations=cfg.style_etf_iterations, extractor=extractor)
+        grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
+        styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams})
+    if not styles:
+        raise InputError(f"{rj} names no style image")
+
+    from .views import make_views
+
+    train = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
+    held = heldout_views(scene.mesh.vertices, n_views, cfg.render_size)
+    out: dict[str, Any] = {"n_views": n_views, "render_size": held.resolution,
+                           "heldout_min_angle_deg": _min_angle_deg(held, train)}
+    frags = render_fragments(scene.mesh, held, cache_dir=cache)
+    out["heldout"] = _view_metrics(scene, frags, textures, styles, cfg, extractor, dev)
+    if train_views > 0:
+        pick = np.unique(np.linspace(0, len(train) - 1, min(train_views, len(train)))
+                         .round().astype(int))
+        frags_t = render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
+        out["train"] = _view_metrics(scene, frags_t, textures, styles, cfg, extractor, dev)
+    out["seconds"] = round(time.perf_counter() - t0, 3)
+    info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
+    info["metrics"] = out
+    atomic_write_text(rj, json.dumps(info, indent=2, default=str) + "\n")
+    return out

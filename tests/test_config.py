@@ -1,0 +1,31 @@
+import pytest
+
+from sb_mitsuba.config import PRESETS, Config, make_config
+from sb_mitsuba.errors import InputError
+
+
+def test_defaults_are_the_papers():
+    c = Config()
+    assert (c.tau, c.style_etf_radius, c.style_etf_iterations) == (5.0, 10, 10)
+    assert (c.contour_etf_radius, c.contour_etf_iterations, c.feature_downsample) == (5, 5, 4)
+    assert (c.lr, c.iterations, c.scales, c.beta, c.tv_weight) == (0.01, 1000, 2, 0.25, 2e-5)
+    assert (c.n_views, c.texture_size, c.n_sets) == (250, 2048, 36)
+
+
+@pytest.mark.parametrize("kw", [{"tau": 7}, {"iterations": -1}, {"lr": 0}, {"beta": 2},
+                                {"method": "magic"}, {"n_views": 0}])
+def test_out_of_range_is_refused_with_the_field_name(kw):
+    with pytest.raises(InputError, match=next(iter(kw))):
+        make_config("paper", **kw)
+
+
+def test_presets_validate_and_toml_roundtrip(tmp_path):
+    for name in PRESETS:
+        make_config(name)
+    c = make_config("preview", seed=3)
+    p = tmp_path / "c.toml"
+    p.write_text(c.to_toml())
+    assert make_config("paper", **Config.from_toml(p)) == c
+    p.write_text("nonsense = 1\n")
+    with pytest.raises(InputError, match="unknown keys"):
+        Config.from_toml(p)

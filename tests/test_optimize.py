@@ -1,0 +1,93 @@
+"""End to end on the tiny preset (real Mitsuba, VGG and NNFM; seconds, not minutes)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.imageio import load_image
+from sb_mitsuba.optimize import (Style, prepare, scale_factors, scaled_size, stylize,
+                                 style_regions)
+
+STYLE = "scenes/styles/starry_night.jpg"
+
+
+def test_scale_factors_and_sizes():
+    assert scale_factors(2) == [0.5, 1.0]
+    assert scale_factors(3) == [0.25, 0.5, 1.0]
+    assert scaled_size((1024, 512), 256) == (256, 128)
+
+
+def test_style_regions_order_by_luminance():
+    m = np.zeros((4, 4, 3), np.float32)
+    m[:, 2:] = [1.0, 0.5, 0.0]  # orange: brighter than black
+    m[0, 0] = [0.02, 0.02, 0.02]  # an antialiasing speck joins the nearest region
+    ids = style_regions(m, 2)
+    assert ids[:, :2].max() == 0 and ids[:, 2:].min() == 1
+
+
+@pytest.fixture(scope="module")
+def tiny_run(spot, tmp_path_factory):
+    cfg = make_config("tiny", iterations=12)
+    cache = tmp_path_factory.mktemp("cache")
+    style = Style(load_image(STYLE))
+    r1 = stylize(spot, [style], cfg, cache_dir=cache)
+    r2 = stylize(spot, [style], cfg, cache_dir=cache)
+    return cfg, r1, r2
+
+
+def test_loss_falls(tiny_run):
+    cfg, r, _ = tiny_run
+    last = [h["style"] for h in r.history if h["scale"] == cfg.scales - 1]
+    # Noisy per-view losses: compare the first and last thirds of the final scale.
+    k = len(last) // 3
+    assert np.mean(last[-k:]) < np.mean(last[:k])
+
+
+def test_only_used_texels_change(tiny_run):
+    _, r, _ = tiny_run
+    diff = np.abs(r.texture - r.original).sum(-1)
+    assert diff[~r.used].max() == 0.0
+    assert (diff[r.used] > 1e-4).mean() > 0.3
+
+
+def test_fixed_seed_reproduces(tiny_run):
+    _, r1, r2 = tiny_run
+    np.testing.assert_array_equal(r1.texture, r2.texture)
+
+
+def test_colour_matching_moves_texture_statistics_to_the_style(spot):
+    cfg = make_config("tiny", iterations=0)
+    style = load_image(STYLE)
+    scales, _, _ = prepare(spot, [Style(style)], cfg)
+    data = scales[-1]
+    px = data.original[data.used]
+    np.testing.assert_allclose(px.mean(0), style.reshape(-1, 3).mean(0), atol=0.03)
+
+
+def test_cli_run_writes_all_outputs(tmp_path):
+    from sb_mitsuba.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["run", "scenes/spot/spot.xml", "--style", STYLE, "--preset", "tiny",
+               "--out", str(out), "--cache", str(tmp_path / "cache"), "--iterations", "4",
+               "--preview-spp", "2"])
+    assert rc == 0
+    for name in ("texture.png", "stylized.obj", "stylized.mtl", "stylized.glb",
+                 "preview_before.png", "preview_after.png", "views.png", "loss.png",
+                 "run.json", "config.toml", "texture_color_matched.png"):
+        assert (out / name).exists(), name
+    run = json.loads((out / "run.json").read_text())
+    assert run["status"] == "done" and run["config"]["iterations"] == 4
+    assert {"mitsuba", "torch"} <= set(run["versions"])
+    assert any(k.startswith("scale") for k in run["seconds"])
+    tex = load_image(out / "texture.png")
+    assert tex.shape == spot_texture_shape()
+    # Refuses to overwrite without --force.
+    assert main(["run", "scenes/spot/spot.xml", "--style", STYLE, "--preset", "tiny",
+                 "--out", str(out)]) == 2
+
+
+def spot_texture_shape():
+    return load_image("scenes/spot/spot_texture.png").shape
