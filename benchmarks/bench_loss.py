@@ -55,6 +55,8 @@ def main() -> None:
     ap.add_argument("--tau", type=float, default=5.0)
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    ap.add_argument("--bf16-build", action="store_true",
+                    help="also build the dictionary with the bfloat16 VGG (time only)")
     args = ap.parse_args()
     dev = torch.device(args.device)
     print(f"device {dev}, torch {torch.__version__}, threads {torch.get_num_threads()}")
@@ -68,7 +70,10 @@ def main() -> None:
                                  10, 10)
     print(f"  ETF 10/10 on the style: {time.perf_counter() - t:.2f} s")
     dicts = {}
-    for name, dt in (("fp32 VGG", torch.float32), ("bf16 VGG", torch.bfloat16)):
+    builds = [("fp32 VGG", torch.float32)]
+    if args.bf16_build:
+        builds.append(("bf16 VGG", torch.bfloat16))
+    for name, dt in builds:
         ex = get_extractor(dev, 4, dt)
         t = time.perf_counter()
         d = build_dictionary(style, tau=args.tau, etf_radius=10, etf_iterations=10, extractor=ex)
@@ -117,8 +122,9 @@ def main() -> None:
             ("bf16 loop + rerank 8", dict(search_dtype=torch.bfloat16)),
             ("bf16 loop, no rerank", dict(search_dtype=torch.bfloat16, rerank=0)),
             ("fp16 loop + rerank 8", dict(search_dtype=torch.float16)),
-            ("fp32 undirected (τ=180)", dict(directional=False)),
         ]
+        if size <= 256:  # 36× the work of the directional search
+            variants.append(("fp32 undirected (τ=180)", dict(directional=False)))
         for name, kw in variants:
             f = feats.clone().requires_grad_()
 

@@ -68,8 +68,8 @@ def main() -> None:
     tex = load_image("scenes/spot/spot_texture.png")
     for kind in ("fragments", "mitsuba"):
         s = time_render(kind, scene, tex, res, cfg0.spp)
-        print(f"render+backward at {res}² ({kind}{', spp ' + str(cfg0.spp) if kind == 'mitsuba' else ''}): "
-              f"{1000 * s:.1f} ms")
+        label = f"{kind}, spp {cfg0.spp}" if kind == "mitsuba" else kind
+        print(f"render+backward at {res}² ({label}): {1000 * s:.1f} ms")
     rows = []
     with tempfile.TemporaryDirectory() as cache:
         for kind in ("fragments", "mitsuba"):

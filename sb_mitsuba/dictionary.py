@@ -25,9 +25,10 @@ black); features whose d×d block touches the padding or the partial mask's outs
 the ETF is computed on the whole style image even with a partial mask (directions near the
 mask's border continue the strokes outside it).
 
-Example sizes (τ = 5°, d = 4, fp16, 1152 channels): a 512×320 style (starry_night) has at most
-36 · 128 · 80 · (1152 · 2 + 8) ≈ 852 MB (:func:`estimate_dictionary_bytes`); the built
-dictionary holds ≈ 320 k features (see ``benchmarks/bench_loss.py`` for the measured figure).
+Example sizes (τ = 5°, d = 4, fp16, 1152 channels): for the 512×320 starry_night style the
+bound of :func:`estimate_dictionary_bytes` is 813 MiB; the built dictionary holds 361 812
+features (9 935–10 137 per set), 798 MiB; built in 82 s with the float32 VGG on 2 shared CPU
+cores (``benchmarks/bench_loss.py``).
 """
 
 from __future__ import annotations

@@ -4,14 +4,14 @@ The flow starts from the Sobel gradient rotated by 90° and is smoothed ``iterat
 
     t'(x) = (1/k) Σ_{y ∈ Ω_r(x)} φ(x, y) t(y) w_s(x, y) w_m(x, y) w_d(x, y)
 
-    w_s = 1 if ‖x − y‖ < r else 0            (circular kernel, Kang's eq. 2: strict "<")
+    w_s = 1 if ‖x − y‖ < r else 0            (circular kernel; Kang uses a strict "<")
     w_m = (1 + tanh(ĝ(y) − ĝ(x))) / 2        (η = 1)
     w_d = |t(x)·t(y)|,  φ = sign(t(x)·t(y))
 
 followed by normalisation of t' to unit length. The result is returned as an axial angle in [0, π).
 
-Implementation (``method="fft"``, the default) is an exact algebraic rewrite of the formula above,
-not an approximation of the filter: since ``φ w_d = t(x)·t(y)``,
+Implementation (``method="fft"``, the default) computes the same filter, not a cheaper variant of
+it (e.g. no separable FDoG-style passes): since ``φ w_d = t(x)·t(y)``,
 
     t'(x) ∝ Σ_y w_m(x, y) (t(y) t(y)ᵀ) t(x) = A(x) t(x),   A(x) = Σ_y w_m(x, y) M(y),  M = t tᵀ.
 
@@ -19,8 +19,9 @@ not an approximation of the filter: since ``φ w_d = t(x)·t(y)``,
 kernel ``(1 + tanh(u − v)) / 2`` on [0, 1]² into a rank-K sum ``Σ_k p_k(u) q_k(v)`` (SVD of its
 Chebyshev interpolant, K = 6; max error 5e-8, below float32 resolution of the weights). Then
 ``A(x) = Σ_k q_k(ĝ(x)) · (disk ∗ (p_k(ĝ) M))(x)`` — 3·K disk convolutions per iteration, done with
-FFTs. Cost is independent of the radius. ``method="direct"`` loops over the disk offsets with the
-literal formula; it is the reference the tests compare against.
+FFTs. The only approximation is that 5e-8 on the weights; the cost is independent of the radius.
+``method="direct"`` loops over the disk offsets with the literal formula; it is the reference the
+tests compare against (angles agree to < 1e-3 rad).
 
 Departures / choices not fixed by Kang 2007:
 * Sobel uses replicate padding at the image border (zero padding would invent border edges); the

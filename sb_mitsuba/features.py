@@ -127,11 +127,12 @@ def hypercolumns(layers: list[torch.Tensor], size: tuple[int, int]) -> torch.Ten
     """
     out = []
     for x in layers:
-        x = x.float()
+        # contiguous: the antialiased resize is much slower on channels_last (bf16 path) maps
+        x = x.float().contiguous()
         if tuple(x.shape[-2:]) != tuple(size):
             down = x.shape[-2] > size[0] or x.shape[-1] > size[1]
             x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=down)
-        out.append(x.contiguous())
+        out.append(x)
     return torch.cat(out, dim=1)
 
 

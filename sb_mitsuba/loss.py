@@ -14,8 +14,9 @@ Departures / choices not fixed by the paper:
 * The search runs in ``search_dtype`` (float32 by default; bfloat16/float16 optional). With a
   low-precision search the best ``rerank`` candidates per feature are re-scored in float32,
   so the chosen neighbour equals the float32 one unless the true best is not among them
-  (measured in tests/test_loss.py). Final distances are always float32 (float64 for float64
-  inputs, e.g. gradcheck).
+  (tests/test_loss.py and benchmarks/bench_loss.py: identical neighbours on VGG features;
+  2.5–4× faster on this AMX CPU with bfloat16). Final distances are always float32
+  (float64 for float64 inputs, e.g. gradcheck).
 * Multiple styles: each style region is centred by its own mean (it is matched against its own
   style, whose dictionary is centred by its own mean); features with a negative style id are
   ignored.
@@ -53,14 +54,17 @@ def nonempty_set_map(counts: torch.Tensor) -> torch.Tensor:
 
 def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT_CHUNK,
               rerank: int = 0, keys_exact: torch.Tensor | None = None,
-              queries_exact: torch.Tensor | None = None) -> torch.Tensor:
+              queries_exact: torch.Tensor | None = None,
+              key_mean: torch.Tensor | None = None) -> torch.Tensor:
     """Index of the max dot product key for each query, exactly and in bounded memory.
 
     queries (n, C), keys (m, C), same dtype (the search dtype), both L2-normalised.
     Similarity blocks of at most ``chunk`` elements (rows × key columns) are formed at a time.
-    ``rerank`` > 0 (with ``keys_exact`` (m, C), ``queries_exact`` (n, C), float32): keep the top
-    ``rerank`` candidates per query and re-score them exactly — for low-precision search
-    dtypes. Returns (n,) int64 in [0, m).
+    ``rerank`` > 0 (with ``keys_exact`` (m, C) and ``queries_exact`` (n, C) float32): keep the
+    top ``rerank`` candidates per query and re-score them exactly — for low-precision search
+    dtypes. If ``key_mean`` (C,) is given, ``keys_exact`` are raw (e.g. float16 dictionary)
+    features, centred and normalised in float32 after the gather, so no float32 copy of the
+    dictionary is needed. Returns (n,) int64 in [0, m).
     """
     n, m = queries.shape[0], keys.shape[0]
     cols = min(m, max(1, chunk))
@@ -85,7 +89,9 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
                 best_i = i.gather(1, sel)
         if k > 1 and keys_exact is not None and queries_exact is not None:
             qe = queries_exact[r0: r0 + rows]
-            cand = keys_exact[best_i]  # (rows, k, C)
+            cand = keys_exact[best_i].to(qe.dtype)  # (rows, k, C)
+            if key_mean is not None:
+                cand = F.normalize(cand - key_mean.to(qe), dim=2)
             exact = torch.einsum("rc,rkc->rk", qe, cand)
             best_i = best_i.gather(1, exact.argmax(1, keepdim=True))
         idx[r0: r0 + rows] = best_i[:, 0]
@@ -101,7 +107,7 @@ def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDi
     exact_dtype = torch.float64 if q.dtype == torch.float64 else torch.float32
     exact = None
     if rerank and search_dtype != exact_dtype:
-        exact = dictionary.search_keys(dev, exact_dtype)
+        exact = dictionary.features.to(dev)  # raw; centred/normalised after the gather
     else:
         rerank = 0
     offsets = dictionary.offsets.cpu().tolist()
@@ -119,7 +125,7 @@ def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDi
         lo, hi = offsets[a], offsets[a + 1]
         local = nn_search(qs[rows], keys[lo:hi], chunk=chunk, rerank=rerank,
                           keys_exact=None if exact is None else exact[lo:hi],
-                          queries_exact=q[rows])
+                          queries_exact=q[rows], key_mean=dictionary.mean)
         idx_sorted[start: start + cnt] = local + lo
         start += cnt
     idx = torch.empty_like(order)
@@ -191,10 +197,10 @@ def _nnfm_sum(render_feats: torch.Tensor, render_sets: torch.Tensor,
         else:
             keys = dictionary.search_keys(dev, search_dtype)
             lowp = rerank and search_dtype != exact_dtype
-            exact = dictionary.search_keys(dev, exact_dtype) if lowp else None
+            exact = dictionary.features.to(dev) if lowp else None
             idx = nn_search(r_hat.detach().to(search_dtype), keys, chunk=chunk,
                             rerank=rerank if lowp else 0, keys_exact=exact,
-                            queries_exact=r_hat.detach())
+                            queries_exact=r_hat.detach(), key_mean=dictionary.mean)
     fdev = dictionary.features.device
     s = dictionary.features[idx.to(fdev)].to(dev, exact_dtype)
     s_hat = F.normalize(s - dictionary.mean.to(dev, exact_dtype), dim=1)

@@ -18,6 +18,8 @@ the training views.
   style image at the run's ``style_size``: mean cosine distance to the nearest style feature,
   in [0, 2]) and the relative Gram distance of the Gatys layers
   (:func:`sb_mitsuba.optimize.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers).
+  With several styles each is measured over the whole foreground (``nnfm_<name>``), not per
+  style region: a multi-style run's per-region distances are not implemented yet.
 * **Content distance.** Mean cosine distance 1 − cos between the relu3_3 features of renders
   of the stylized texture and of the original (and of the colour-matched original), over the
   foreground feature grid; VGG features are non-negative, so it lies in [0, 1].

@@ -623,7 +623,8 @@ class Wu2019Objective(GramObjective):
 
     Directional loss: ½ · mean over guided foreground pixels of ‖u_R − u_G‖², u the doubled-angle
     vectors (cos 2θ, sin 2θ) — axial, so θ and θ + π agree — of the render's orientation and of
-    the guidance. = 1 − cos 2Δθ per pixel: 0 aligned, 1 random, 2 perpendicular; O(1).
+    the guidance. = 1 − cos 2Δθ per pixel: 0 aligned, 1 random, 2 perpendicular; O(1)
+    (½ where the render has no pattern at all: its vector is then ~0, see below).
     Departures: Wu et al. differentiate an ETF estimate; we use the differentiable structure
     tensor orientation (:func:`sb_mitsuba.metrics.orientation_field`, integration scale
     σ = feature_downsample px), whose vector shrinks towards 0 in flat regions (so they pull

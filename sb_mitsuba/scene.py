@@ -235,6 +235,10 @@ def _xml_bitmaps(path: Path) -> tuple[Path | None, dict[str, Path], int]:
     return reflectance, named, len(shapes)
 
 
+#: Shape plugins that load as :class:`mitsuba.Mesh`.
+_MESH_TYPES = ("obj", "ply", "serialized", "rectangle", "cube")
+
+
 def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str, Path]]:
     import mitsuba as mi
 
@@ -244,6 +248,8 @@ def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str
         raise InputError(f"scene {path}: Mitsuba rejected it: {_short(e)}") from None
     try:
         reflectance, named, _ = _xml_bitmaps(path)
+        # Mitsuba merges meshes that share a BSDF into one, so count them in the XML too.
+        n_xml = sum(s.get("type") in _MESH_TYPES for s in ET.parse(path).getroot().iter("shape"))
     except ET.ParseError as e:
         raise InputError(f"scene {path} is not valid XML: {e}") from None
     # Mitsuba triangulates OBJ polygons silently; refuse them as for a bare OBJ.
@@ -256,9 +262,10 @@ def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str
     if not meshes:
         raise InputError(f"scene {path} has no mesh shape; expected one obj/ply shape with a "
                          "diffuse BSDF whose reflectance is a bitmap")
-    if len(meshes) > 1:
+    n_meshes = max(len(meshes), n_xml)
+    if n_meshes > 1:
         raise InputError(
-            f"scene {path} has {len(meshes)} mesh shapes; expected exactly one textured mesh "
+            f"scene {path} has {n_meshes} mesh shapes; expected exactly one textured mesh "
             "to stylize. Remove the others (or merge them into one mesh with one UV atlas)"
         )
     mesh = _mesh_from_mitsuba(meshes[0])

@@ -7,8 +7,7 @@ import pytest
 
 from sb_mitsuba.config import make_config
 from sb_mitsuba.imageio import load_image
-from sb_mitsuba.optimize import (Style, prepare, scale_factors, scaled_size, stylize,
-                                 style_regions)
+from sb_mitsuba.optimize import Style, prepare, scale_factors, scaled_size, style_regions, stylize
 
 STYLE = "scenes/styles/starry_night.jpg"
 
