@@ -17,9 +17,9 @@ it (e.g. no separable FDoG-style passes): since ``φ w_d = t(x)·t(y)``,
 
 ``w_m`` depends on both ĝ(x) and ĝ(y), so ``A`` is not a plain convolution; we split the smooth
 kernel ``(1 + tanh(u − v)) / 2`` on [0, 1]² into a rank-K sum ``Σ_k p_k(u) q_k(v)`` (SVD of its
-Chebyshev interpolant, K = 6; max error 5e-8, below float32 resolution of the weights). Then
+Chebyshev interpolant, K = 5; max error 9e-7, the level of float32 FFT round-off). Then
 ``A(x) = Σ_k q_k(ĝ(x)) · (disk ∗ (p_k(ĝ) M))(x)`` — 3·K disk convolutions per iteration, done with
-FFTs. The only approximation is that 5e-8 on the weights; the cost is independent of the radius.
+FFTs. The only approximation is that 9e-7 on the weights; the cost is independent of the radius.
 ``method="direct"`` loops over the disk offsets with the literal formula; it is the reference the
 tests compare against (angles agree to < 1e-3 rad).
 
@@ -39,16 +39,15 @@ from functools import lru_cache
 
 import numpy as np
 import torch
-from scipy.fft import next_fast_len
 
 __all__ = ["angle_sets", "edge_tangent_flow", "set_angles"]
 
 # Rank of the separable split of w_m and number of Chebyshev nodes it is built from.
-_WM_RANK = 6
+_WM_RANK = 5
 _WM_NODES = 16
 # Gradient magnitudes up to this times the image's max |value| count as zero (rounding noise).
 _ZERO_GRADIENT = 1e-6
-# Bound on B·H·W pixels processed at once by the FFT method (peak memory ≈ 350 bytes per pixel).
+# Bound on B·H·W pixels processed at once by the FFT method (peak memory ≈ 150 bytes per pixel).
 _CHUNK_PIXELS = 1 << 20
 
 
@@ -134,6 +133,19 @@ def _chebyshev_basis(g: torch.Tensor, n: int) -> torch.Tensor:
     return torch.stack(basis[:n], dim=1)
 
 
+def _fft_len(n: int) -> int:
+    """Smallest even 11-smooth length ≥ n (pocketfft has fast radix-2/3/5/7/11 passes)."""
+    m = n + (n % 2)
+    while True:
+        r = m
+        for f in (2, 3, 5, 7, 11):
+            while r % f == 0:
+                r //= f
+        if r == 1:
+            return m
+        m += 2
+
+
 def _disk_spectrum(radius: int, hp: int, wp: int, device: torch.device) -> torch.Tensor:
     """rfft2 of the disk kernel, wrapped so its centre is at (0, 0); (hp, wp // 2 + 1) complex."""
     ker = torch.zeros(hp, wp, dtype=torch.float32)
@@ -156,8 +168,7 @@ def _normalize(tx: torch.Tensor, ty: torch.Tensor) -> tuple[torch.Tensor, torch.
 def _smooth_fft(tx, ty, ghat, fg, radius: int, iterations: int):
     """All inputs (B, H, W); fg bool. Returns smoothed unit (tx, ty); background keeps its input."""
     b, h, w = tx.shape
-    hp = next_fast_len(h + radius, real=True)
-    wp = next_fast_len(w + radius, real=True)
+    hp, wp = _fft_len(h + radius), _fft_len(w + radius)  # ≥ size + r: no wrap-around
     spec = _disk_spectrum(radius, hp, wp, tx.device)
     pu, qv = _wm_split()
     basis = _chebyshev_basis(ghat, pu.shape[0])  # (B, n, H, W)
@@ -170,9 +181,13 @@ def _smooth_fft(tx, ty, ghat, fg, radius: int, iterations: int):
     for _ in range(iterations):
         cx, cy = tx * fg, ty * fg  # background neither contributes ...
         m = torch.stack([cx * cx, cx * cy, cy * cy], dim=1)  # (B, 3, H, W)
-        chans = p[:, :, None] * m[:, None]  # (B, K, 3, H, W)
-        conv = torch.fft.irfft2(torch.fft.rfft2(chans, s=(hp, wp)) * spec, s=(hp, wp))
-        a = (q[:, :, None] * conv[..., :h, :w]).sum(dim=1)  # (B, 3, H, W)
+        a = torch.zeros_like(m)
+        # One rank-1 term at a time: keeps temporaries small (B·3 planes) so the allocator reuses
+        # them instead of mapping fresh pages every round (that cost more than the FFTs).
+        for k in range(p.shape[1]):
+            spec_k = torch.fft.rfft2(m * p[:, k, None], s=(hp, wp)).mul_(spec)
+            conv = torch.fft.irfft2(spec_k, s=(hp, wp))[..., :h, :w]
+            a.addcmul_(conv, q[:, k, None])
         nx = a[:, 0] * tx + a[:, 1] * ty
         ny = a[:, 1] * tx + a[:, 2] * ty
         nx, ny = _normalize(nx, ny)

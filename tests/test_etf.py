@@ -112,7 +112,7 @@ def test_wm_split_accuracy():
     basis = np.polynomial.chebyshev.chebvander(s, pu.shape[0] - 1)
     approx = (basis @ pu) @ (basis @ qv).T
     exact = (1 + np.tanh(g[:, None] - g[None, :])) / 2
-    assert np.abs(approx - exact).max() < 1e-7
+    assert np.abs(approx - exact).max() < 1e-6
 
 
 def test_angle_sets():
