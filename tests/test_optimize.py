@@ -36,12 +36,30 @@ def tiny_run(spot, tmp_path_factory):
     return cfg, r1, r2
 
 
-def test_loss_falls(tiny_run):
-    cfg, r, _ = tiny_run
-    last = [h["style"] for h in r.history if h["scale"] == cfg.scales - 1]
-    # Noisy per-view losses: compare the first and last thirds of the final scale.
-    k = len(last) // 3
-    assert np.mean(last[-k:]) < np.mean(last[:k])
+def test_loss_falls_on_every_view(spot):
+    """The objective, averaged over all views of the finest scale, is lower after optimizing
+    than for the colour-matched start (views are random per step, so compare on all)."""
+    import torch
+
+    from sb_mitsuba.optimize import make_objective, optimize
+    from sb_mitsuba.render import render_from_fragments
+
+    cfg = make_config("tiny", iterations=25, scales=1)
+    scales, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg)
+    data = scales[-1]
+    result = optimize(cfg, scales)
+    objective = make_objective(cfg, data)
+
+    def mean_loss(tex):
+        t = torch.from_numpy(np.ascontiguousarray(tex, np.float32))
+        total = 0.0
+        for v in range(len(data.views)):
+            img = render_from_fragments(t, data.fragments.uv(v), data.fragments.mask(v), 1.0)
+            total += objective(img, v)[1]["style"]
+        return total / len(data.views)
+
+    before, after = mean_loss(data.original), mean_loss(result.texture)
+    assert after < before - 0.01, (before, after)
 
 
 def test_only_used_texels_change(tiny_run):
@@ -62,7 +80,14 @@ def test_colour_matching_moves_texture_statistics_to_the_style(spot):
     scales, _, _ = prepare(spot, [Style(style)], cfg)
     data = scales[-1]
     px = data.original[data.used]
-    np.testing.assert_allclose(px.mean(0), style.reshape(-1, 3).mean(0), atol=0.03)
+    from sb_mitsuba.imageio import resize_image
+
+    before = resize_image(spot.texture, data.tex_shape)[data.used]
+    target = style.reshape(-1, 3)
+    # Exact on in-gamut data (test_color.py); here clipping to [0, 1] costs a little.
+    gap = np.abs(px.mean(0) - target.mean(0)).max()
+    assert gap < 0.05 and gap < 0.25 * np.abs(before.mean(0) - target.mean(0)).max()
+    # (Covariances are exact only in gamut: spot's white/black texture clips; see test_color.)
 
 
 def test_cli_run_writes_all_outputs(tmp_path):
