@@ -3,8 +3,8 @@
 Runs the same stylization (same seed, views, iterations) with ``renderer=fragments`` and
 ``renderer=mitsuba`` and prints, side by side: seconds per optimization step (render +
 backward only, and whole step), and the quality of the result measured on held-out views
-rendered by Mitsuba with 16 jittered samples per pixel (antialiased): undirected NNFM style
-distance and direction-alignment error (sb_mitsuba.metrics).
+(sb_mitsuba.metrics.evaluate_run: direction-alignment error, undirected NNFM and Gram style
+distances, content distance).
 
     .venv/bin/python benchmarks/bench_renderers.py [--preset preview] [--iterations 100]
 """
@@ -12,6 +12,7 @@ distance and direction-alignment error (sb_mitsuba.metrics).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import tempfile
@@ -54,13 +55,13 @@ def main() -> None:
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
     a = ap.parse_args()
     variant = choose_variant()
+    from sb_mitsuba import cli
     from sb_mitsuba.config import make_config
     from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.optimize import Style, stylize
+    from sb_mitsuba.metrics import evaluate_run
     from sb_mitsuba.scene import load_scene
 
     scene = load_scene(a.scene)
-    style = Style(load_image(a.style))
     cfg0 = make_config(a.preset, iterations=a.iterations)
     res = cfg0.render_size or 512
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, variant {variant}, "
@@ -71,25 +72,23 @@ def main() -> None:
         label = f"{kind}, spp {cfg0.spp}" if kind == "mitsuba" else kind
         print(f"render+backward at {res}² ({label}): {1000 * s:.1f} ms")
     rows = []
-    with tempfile.TemporaryDirectory() as cache:
+    with tempfile.TemporaryDirectory() as tmp:
         for kind in ("fragments", "mitsuba"):
-            cfg = cfg0.replace(renderer=kind)
-            t0 = time.perf_counter()
-            res_ = stylize(scene, [style], cfg, cache_dir=cache)
-            steps = sum(v for k, v in res_.timings.items() if k.startswith("scale"))
-            n_steps = len(res_.history)
-            q = {}
-            try:
-                from sb_mitsuba.metrics import evaluate_texture
-
-                q = evaluate_texture(scene, res_.texture, [style.image], cfg, antialiased=True)
-            except ImportError:
-                pass
-            rows.append((kind, steps / max(1, n_steps), time.perf_counter() - t0, q))
-    print(f"{'renderer':>10} {'s/step':>8} {'total s':>8}  quality on held-out views")
-    for kind, sps, tot, q in rows:
-        qs = ", ".join(f"{k} {v:.3f}" for k, v in q.items() if isinstance(v, float))
-        print(f"{kind:>10} {sps:8.3f} {tot:8.1f}  {qs or 'n/a (metrics missing)'}")
+            out = os.path.join(tmp, kind)
+            rc = cli.main(["run", a.scene, "--style", a.style, "--preset", a.preset,
+                           "--iterations", str(a.iterations), "--renderer", kind,
+                           "--out", out, "--no-previews", "--cache", os.path.join(tmp, "c")])
+            if rc != 0:
+                raise SystemExit(f"run with renderer={kind} failed ({rc})")
+            m = evaluate_run(out)["heldout"]
+            secs = json.loads(open(os.path.join(out, "run.json")).read())["seconds"]
+            steps = sum(v for k, v in secs.items() if k.startswith("scale"))
+            rows.append((kind, steps / (a.iterations * cfg0.scales), m))
+    print(f"{'renderer':>10} {'s/step':>8} {'align mean':>11} {'align med':>10} "
+          f"{'NNFM':>7} {'Gram':>7} {'content':>8}   (held-out views)")
+    for kind, sps, m in rows:
+        print(f"{kind:>10} {sps:8.3f} {m['align_mean_deg']:10.1f}° {m['align_median_deg']:9.1f}° "
+              f"{m['nnfm']:7.4f} {m['gram']:7.4f} {m['content']:8.4f}")
 
 
 if __name__ == "__main__":

@@ -46,6 +46,9 @@ class Config:
     style_etf_radius: int = _f(10, "ETF kernel radius for style images")
     style_etf_iterations: int = _f(10, "ETF iterations for style images")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
+    search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
+                               "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
+                               ("auto", "fp32", "bf16", "fp16"))
     style_size: int = _f(512, "style images are downscaled so the long side is at most this")
     # --- guidance ------------------------------------------------------------------------
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")

@@ -6,7 +6,8 @@ style-mask textures, and for the used-texel mask.
 
 Storage: UVs as 16-bit fixed point over [-0.5, 1.5) (3e-5 UV units, 0.06 texel at 2048²;
 float16 would be off by up to a texel near u = 1 at 2048²) plus a bit-packed coverage mask:
-4.1 bytes per pixel, 66 MiB for the paper's 250 views at 512².
+4.1 bytes per pixel, 258 MiB in memory for the paper's 250 views at 512²; the cache file
+is compressed (most pixels are background).
 """
 
 from __future__ import annotations
@@ -97,7 +98,7 @@ class Fragments:
         from .imageio import atomic_path
 
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, uv_q=self.uv_q, mask_bits=self.mask_bits,
+            np.savez_compressed(fh, uv_q=self.uv_q, mask_bits=self.mask_bits,
                      resolution=np.int64(self.resolution), version=np.int64(FORMAT_VERSION))
 
     @classmethod

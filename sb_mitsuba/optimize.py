@@ -411,6 +411,46 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
 # ------------------------------------------------------------------------------------------
 
 
+_BF16_FAST: bool | None = None
+
+
+def _bf16_is_fast() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices faster than float32 (timed once).
+
+    CPUs without native bf16 (no AVX512-BF16/AMX) emulate it and are slower.
+    """
+    global _BF16_FAST
+    if _BF16_FAST is None:
+        import time as _t
+
+        a = torch.randn(256, 1152)
+        b = torch.randn(1152, 4096)
+        best = {}
+        for dt in (torch.float32, torch.bfloat16):
+            x, y = a.to(dt), b.to(dt)
+            x @ y
+            t0 = _t.perf_counter()
+            for _ in range(3):
+                x @ y
+            best[dt] = _t.perf_counter() - t0
+        _BF16_FAST = best[torch.bfloat16] < 0.8 * best[torch.float32]
+    return _BF16_FAST
+
+
+def search_dtype(precision: str, device: torch.device | str) -> torch.dtype | None:
+    """Dtype of the nearest-neighbour search: ``auto`` = bfloat16 on CPU, float16 on CUDA.
+
+    Low-precision search keeps 8 candidates per feature and re-scores them in float32
+    (loss.nnfm_loss ``rerank``): on real VGG features it picks the same neighbours as a float32
+    search (tests/test_loss.py, benchmarks/bench_loss.py) at about half the cost on CPU.
+    """
+    if precision == "auto":
+        if torch.device(device).type == "cuda":
+            return torch.float16
+        return torch.bfloat16 if _bf16_is_fast() else None
+    return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
 class Objective:
     """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
 
@@ -443,10 +483,11 @@ class Objective:
         else:
             fr = feats[:, keep].T
             sr = sets[keep] if cfg.method == "stylebrush" else torch.zeros_like(sets[keep])
+            kw = {"search_dtype": search_dtype(cfg.search_precision, img.device)}
             if data.regions is not None:
-                style = multi_style_nnfm_loss(fr, sr, reg[keep], data.dictionaries)
+                style = multi_style_nnfm_loss(fr, sr, reg[keep], data.dictionaries, **kw)
             else:
-                style = nnfm_loss(fr, sr, data.dictionaries[0])
+                style = nnfm_loss(fr, sr, data.dictionaries[0], **kw)
         tv = tv_loss(x[0], mask)
         terms["style"] = float(style.detach())
         terms["tv"] = float(tv.detach())
