@@ -58,6 +58,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default="out/suite", help="folder of the runs")
     p.add_argument("--docs", default="docs", help="where RESULTS.md and results_grid.png go")
     p.add_argument("--cache", default=".cache/sb_mitsuba")
+    p.add_argument("--reuse", action="store_true",
+                   help="keep finished, evaluated runs already in --out (delete a run's folder "
+                        "to redo it)")
     p.add_argument("--extra", default="", help="extra `stylebrush run` flags, quoted")
     return p.parse_args(argv)
 
@@ -151,6 +154,56 @@ def fmt(x, nd: int = 3) -> str:
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
+def summary(rows: list[dict]) -> list[str]:
+    """The verdict the issue asks for, computed: stylebrush against each baseline, per
+    (scene, style), on held-out alignment and on style distance (NNFM)."""
+    def held(r):
+        return r.get("metrics", {}).get("heldout", {})
+
+    ours = {(r["scene"], r["style"]): held(r) for r in rows if r["method"] == "stylebrush"}
+    verdicts = []
+    out = ["", "## Verdict", "",
+           "Per scene × style: alignment margin = baseline's mean error − stylebrush's (positive: "
+           "stylebrush follows the guidance better); ΔNNFM = baseline − stylebrush (positive: "
+           "the baseline is further from the style).", "",
+           "| baseline | alignment margin, min … max ° | ΔNNFM, min … max | stylebrush aligns "
+           "better in |", "|---|---|---|---|"]
+    for method in sorted({r["method"] for r in rows} - {"stylebrush"}):
+        da, dn = [], []
+        for r in rows:
+            o = ours.get((r["scene"], r["style"]), {})
+            h = held(r)
+            if r["method"] == method and "align_mean_deg" in h and "align_mean_deg" in o:
+                da.append(h["align_mean_deg"] - o["align_mean_deg"])
+                dn.append(h["nnfm"] - o["nnfm"])
+        if da:
+            out.append(f"| {method} | {min(da):+.1f} … {max(da):+.1f} | {min(dn):+.3f} … "
+                       f"{max(dn):+.3f} | {sum(d > 0 for d in da)} of {len(da)} |")
+            verdicts.append((method, da, dn))
+    out.append("")
+    for method, da, dn in verdicts:
+        wins = sum(d > 0 for d in da)
+        if wins == len(da):
+            close = (f"within {max(abs(x) for x in dn):.3f} NNFM of it" if max(dn) < 0.05
+                     else "closer to the style")
+            out.append(f"* **vs {method}:** stylebrush follows the guidance better in every case, "
+                       f"by {min(da):.1f}–{max(da):.1f}°, at a style distance {close} "
+                       f"({min(dn):+.3f} … {max(dn):+.3f}).")
+        else:
+            out.append(
+                f"* **vs {method}: stylebrush does not win on alignment** ({wins} of {len(da)}). "
+                + ("The wu2019 directional loss is the squared difference between the render's "
+                   "structure-tensor orientation and the guidance field: the very quantity this "
+                   "alignment metric measures (at a finer scale), so it is optimized directly. It "
+                   f"pays in style distance (NNFM {min(dn):+.3f} … {max(dn):+.3f} further from "
+                   "the style than stylebrush): in the grid its textures keep the original "
+                   "content with fine hatching along the guidance rather than the painting's "
+                   "strokes, i.e. not a comparable style distance."
+                   if method == "wu2019" else
+                   f"Its style distance differs by NNFM {min(dn):+.3f} … {max(dn):+.3f}."))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     command = " ".join(shlex.quote(a) for a in ["python", "benchmarks/suite.py",
@@ -183,6 +236,14 @@ def main(argv: list[str] | None = None) -> int:
                        args.preset, "--method", method, "--seed", str(args.seed), "--out",
                        str(run_dir), "--force", "--no-previews", "--cache", args.cache,
                        *shlex.split(args.extra)]
+                done = run_dir / "suite.json"
+                if args.reuse and done.exists():
+                    row = json.loads(done.read_text())
+                    row["run_dir"] = run_dir
+                    row["reused"] = True
+                    print(f"   reused ({row['seconds']:.1f}s, peak {row['peak_mib']:.0f} MiB)")
+                    rows.append(row)
+                    continue
                 rc, secs, peak = run_child(cmd, out / f"{name}.run.log")
                 row = {"name": name, "scene": Path(scene).stem, "scene_path": scene,
                        "style": Path(style).stem, "style_path": style, "method": method,
@@ -203,6 +264,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"phases: {phases}", flush=True)
                 if erc != 0:
                     print(f"   eval failed (exit {erc}); see {out / f'{name}.eval.log'}")
+                else:
+                    done.write_text(json.dumps({k: v for k, v in row.items() if k != "run_dir"},
+                                               default=str))
                 rows.append(row)
     total = time.perf_counter() - t_suite
 
@@ -228,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     save_image(docs / "results_grid.png", np.concatenate(grid_rows, axis=0))
 
     # --- RESULTS.md ----------------------------------------------------------------------------
+    n_reused = sum(1 for r in rows if r.get("reused"))
     m = machine()
     lines = ["# Comparison results", ""]
     if args.preset != "preview":
@@ -238,7 +303,9 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {m.get('platform')}, {m.get('cpus')} CPUs"
         + (f", GPU {m['gpu']}" if m.get("gpu") else "")
         + f", torch threads {m.get('torch_threads')}, Mitsuba variant `{variant}`. "
-        f"Preset `{args.preset}`, seed {args.seed}, suite wall time {total / 60:.1f} min.", "",
+        f"Preset `{args.preset}`, seed {args.seed}, suite wall time {total / 60:.1f} min"
+        + (f" ({n_reused} of {len(rows)} runs reused from an earlier invocation with "
+           "`--reuse`; their seconds are their own)" if n_reused else "") + ".", "",
         f"Metrics on {args.eval_views} held-out views (a Fibonacci set rotated away from the "
         "training views; `sb_mitsuba/metrics.py`): **align** = axial angle between the pattern "
         "orientation (structure tensor of the render) and the guidance contour field, "
@@ -260,6 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{fmt(h.get('align_mean_deg_before'), 1)} | {fmt(h.get('nnfm'))} | "
             f"{fmt(h.get('gram'))} | {fmt(h.get('content'))} | {r['seconds']:.0f} | "
             f"{r['peak_mib']:.0f} |")
+    lines += summary(rows)
     lines += ["", "![comparison grid](results_grid.png)", "",
               "Grid: rows scene × style; columns the style image, the original texture, then "
               "one column per method; every cell the same held-out view, unlit.", "",

@@ -317,18 +317,9 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             return None
         return lambda done, total: callback(Event(phase, done, total))
 
-    if not styles:
-        raise InputError("no style image given; pass at least one --style")
-    multi = len(styles) > 1
-    if multi and scene.style_mask is None:
-        raise InputError(f"{len(styles)} styles need a style-mask texture saying which goes "
-                         "where; pass --style-mask-texture M.png (one flat colour per style)")
+    multi = len(styles) > 1  # (preflight checked styles, masks and guidance)
     if not multi and scene.style_mask is not None:
         notices.append("a style-mask texture was given but only one style: the mask is unused")
-    if cfg.method in ("stylebrush", "wu2019") and scene.guide is None:
-        raise InputError(f"method {cfg.method} needs a guidance texture (--guide G.png, or a "
-                         "bitmap with id 'guide' in the scene); use --method nnfm for "
-                         "undirected style")
 
     full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     tex_long = cfg.texture_size or max(scene.texture.shape[:2])

@@ -67,9 +67,9 @@ def _bitmap(texture: np.ndarray, raw: bool = True):
 class TextureRenderer:
     """The stylization's Mitsuba scene: the mesh, an ``sb_fragments`` integrator, two sensors.
 
-    Sensor 0 renders fragments (1 sample at the pixel centre, box filter); sensor 1 renders
-    the antialiased albedo (``spp`` jittered samples, box filter). Views are switched by
-    updating the sensors' ``to_world``.
+    The scene's sensor renders fragments (1 sample at the pixel centre, box filter) and is
+    re-posed per view; the differentiable render uses one sensor per view
+    (:meth:`ad_sensor`: ``spp`` jittered samples, box filter, so antialiased).
     """
 
     def __init__(self, mesh: MeshData, views: Views, texture: np.ndarray | None = None,
@@ -98,7 +98,6 @@ class TextureRenderer:
             "type": "scene",
             "integrator": {"type": "sb_fragments", "background": background},
             "frag_sensor": sensor({"type": "stratified", "sample_count": 1, "jitter": False}),
-            "ad_sensor": sensor({"type": "independent", "sample_count": 4}),
             "mesh": mitsuba_mesh(mesh, bsdf),
         })
         self.params = mi.traverse(self.scene)

@@ -115,3 +115,26 @@ def test_cli_run_writes_all_outputs(tmp_path):
 
 def spot_texture_shape():
     return load_image("scenes/spot/spot_texture.png").shape
+
+
+def test_mitsuba_renderer_in_the_loop(spot):
+    """The optimizer through Mitsuba's differentiable render (dr.wrap): only seen texels change,
+    the objective falls, and a rerun agrees closely (LLVM atomics: not bit-exact)."""
+    cfg = make_config("tiny", iterations=10, scales=1, renderer="mitsuba", spp=2)
+    style = Style(load_image(STYLE))
+    scales, _, _ = prepare(spot, [style], cfg)
+    from sb_mitsuba.optimize import optimize
+
+    a = optimize(cfg, scales, mesh=spot.mesh)
+    b = optimize(cfg, scales, mesh=spot.mesh)
+    diff = np.abs(a.texture - a.original).sum(-1)
+    changed = diff > 1e-4
+    # Jittered samples also see texels between the pixel centres' bilinear footprints (this
+    # tiny render is coarser than the texture), so changed texels may sit next to the
+    # fragments' used-texel mask, but not far from it.
+    from scipy.ndimage import binary_dilation
+
+    near = binary_dilation(a.used, iterations=2)
+    assert (changed & ~near).sum() <= 0.01 * changed.sum()
+    assert changed[a.used].mean() > 0.3
+    assert np.abs(a.texture - b.texture).max() < 1e-3
