@@ -36,7 +36,8 @@ class Config:
     n_views: int = _f(250, "viewpoints on the Fibonacci sphere")
     render_size: int = _f(0, "render resolution in pixels; 0 = 512, or 1024 for elongated objects")
     renderer: str = _f("fragments", "how the texture is rendered during optimization: precomputed "
-                       "fragment lookup (fast) or Mitsuba's differentiable render via dr.wrap",
+                       "fragment lookup (bit-reproducible) or Mitsuba's antialiased "
+                       "differentiable render via dr.wrap (see docs/PERFORMANCE.md)",
                        ("fragments", "mitsuba"))
     spp: int = _f(4, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba)")
     views_per_iter: int = _f(1, "views rendered per optimization step")
