@@ -326,6 +326,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                    history=result.history,
                    extra={"invocation": invocation, "status": status,
                           "notices": scene.notices + result.notices})
+    for n in result.notices:
+        print(f"note: {n}", file=sys.stderr)
     if result.interrupted:
         print(f"interrupted: texture so far in {out / 'texture.png'}; resume with "
               f"`stylebrush run --resume {out}`", file=sys.stderr)

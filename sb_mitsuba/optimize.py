@@ -319,7 +319,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
 
     multi = len(styles) > 1  # (preflight checked styles, masks and guidance)
     if not multi and scene.style_mask is not None:
-        notices.append("a style-mask texture was given but only one style: the mask is unused")
+        notices.append("the style-mask texture is unused: it chooses between several styles and "
+                       "one was given")
 
     full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     tex_long = cfg.texture_size or max(scene.texture.shape[:2])
@@ -373,6 +374,9 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                               progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),
                               max_bytes=MAX_DICTIONARY_BYTES)
             dicts.append(d)
+            if s == len(scale_factors(cfg.scales)) - 1:
+                notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "
+                               f"{d.n_sets} angle sets, {d.nbytes / 2**20:.0f} MiB")
         timings[f"dictionary{tag}"] = time.perf_counter() - t0
 
         # Colour matching on the used texels (paper §3.4), per style region if several.
