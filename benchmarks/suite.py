@@ -61,6 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--reuse", action="store_true",
                    help="keep finished, evaluated runs already in --out (delete a run's folder "
                         "to redo it)")
+    p.add_argument("--reeval", action="store_true",
+                   help="with --reuse: evaluate reused runs again (new metrics)")
     p.add_argument("--extra", default="", help="extra `stylebrush run` flags, quoted")
     return p.parse_args(argv)
 
@@ -166,29 +168,35 @@ def summary(rows: list[dict]) -> list[str]:
            "Per scene × style: alignment margin = baseline's mean error − stylebrush's (positive: "
            "stylebrush follows the guidance better); ΔNNFM = baseline − stylebrush (positive: "
            "the baseline is further from the style).", "",
-           "| baseline | alignment margin, min … max ° | ΔNNFM, min … max | stylebrush aligns "
-           "better in |", "|---|---|---|---|"]
+           "| baseline | alignment margin, min … max ° | ETF alignment margin ° | ΔNNFM, min … max "
+           "| stylebrush aligns better in (structure tensor / ETF) |", "|---|---|---|---|---|"]
     for method in sorted({r["method"] for r in rows} - {"stylebrush"}):
-        da, dn = [], []
+        da, dn, de = [], [], []
         for r in rows:
             o = ours.get((r["scene"], r["style"]), {})
             h = held(r)
             if r["method"] == method and "align_mean_deg" in h and "align_mean_deg" in o:
                 da.append(h["align_mean_deg"] - o["align_mean_deg"])
                 dn.append(h["nnfm"] - o["nnfm"])
+                if "align_etf_mean_deg" in h and "align_etf_mean_deg" in o:
+                    de.append(h["align_etf_mean_deg"] - o["align_etf_mean_deg"])
         if da:
-            out.append(f"| {method} | {min(da):+.1f} … {max(da):+.1f} | {min(dn):+.3f} … "
-                       f"{max(dn):+.3f} | {sum(d > 0 for d in da)} of {len(da)} |")
-            verdicts.append((method, da, dn))
+            etf = f"{min(de):+.1f} … {max(de):+.1f}" if de else "—"
+            out.append(f"| {method} | {min(da):+.1f} … {max(da):+.1f} | {etf} | {min(dn):+.3f} … "
+                       f"{max(dn):+.3f} | {sum(d > 0 for d in da)} / {sum(d > 0 for d in de)} "
+                       f"of {len(da)} |")
+            verdicts.append((method, da, dn, de))
     out.append("")
-    for method, da, dn in verdicts:
+    for method, da, dn, de in verdicts:
         wins = sum(d > 0 for d in da)
+        etf_note = (f" With the ETF estimator the margin is {min(de):+.1f} … {max(de):+.1f}° "
+                    f"({sum(d > 0 for d in de)} of {len(de)} won)." if de else "")
         if wins == len(da):
             close = (f"within {max(abs(x) for x in dn):.3f} NNFM of it" if max(dn) < 0.05
                      else "closer to the style")
             out.append(f"* **vs {method}:** stylebrush follows the guidance better in every case, "
                        f"by {min(da):.1f}–{max(da):.1f}°, at a style distance {close} "
-                       f"({min(dn):+.3f} … {max(dn):+.3f}).")
+                       f"({min(dn):+.3f} … {max(dn):+.3f})." + etf_note)
         else:
             out.append(
                 f"* **vs {method}: stylebrush does not win on alignment** ({wins} of {len(da)}). "
@@ -200,7 +208,8 @@ def summary(rows: list[dict]) -> list[str]:
                    "content with fine hatching along the guidance rather than the painting's "
                    "strokes, i.e. not a comparable style distance."
                    if method == "wu2019" else
-                   f"Its style distance differs by NNFM {min(dn):+.3f} … {max(dn):+.3f}."))
+                   f"Its style distance differs by NNFM {min(dn):+.3f} … {max(dn):+.3f}.")
+                + etf_note)
     return out
 
 
@@ -242,6 +251,15 @@ def main(argv: list[str] | None = None) -> int:
                     row["run_dir"] = run_dir
                     row["reused"] = True
                     print(f"   reused ({row['seconds']:.1f}s, peak {row['peak_mib']:.0f} MiB)")
+                    if args.reeval:
+                        erc, esecs, _ = run_child(
+                            [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views",
+                             str(args.eval_views)], out / f"{name}.eval.log")
+                        if erc == 0:
+                            info = json.loads((run_dir / "run.json").read_text())
+                            row.update(metrics=info.get("metrics", {}), eval_seconds=esecs)
+                            done.write_text(json.dumps(
+                                {k: v for k, v in row.items() if k != "run_dir"}, default=str))
                     rows.append(row)
                     continue
                 rc, secs, peak = run_child(cmd, out / f"{name}.run.log")
@@ -313,10 +331,13 @@ def main(argv: list[str] | None = None) -> int:
         "the colour-matched original); **NNFM** = undirected nearest-neighbour cosine distance "
         "to the style (0–2); **Gram** = relative Gram-matrix distance to the style "
         "(relu1_1, relu2_1, relu3_1); **content** = relu3_3 cosine distance to renders of the "
-        "original texture (0–1). Seconds and peak RSS are of the `stylebrush run` process.", "",
-        "| method | scene | style | align mean ° | align median ° | align before ° | NNFM | "
-        "Gram | content | seconds | peak MiB |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "original texture (0–1); **align ETF** = the same angle error with a second, independent "
+        "orientation estimator: the edge tangent flow of the render (Kang et al., radius 10, 10 "
+        "iterations, as the paper uses for style images), weighted by gradient magnitude. "
+        "Seconds and peak RSS are of the `stylebrush run` process.", "",
+        "| method | scene | style | align mean ° | align median ° | align before ° | "
+        "align ETF ° | NNFM | Gram | content | seconds | peak MiB |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         h = r.get("metrics", {}).get("heldout", {})
@@ -324,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(
             f"| {r['method']}{status} | {r['scene']} | {r['style']} | "
             f"{fmt(h.get('align_mean_deg'), 1)} | {fmt(h.get('align_median_deg'), 1)} | "
-            f"{fmt(h.get('align_mean_deg_before'), 1)} | {fmt(h.get('nnfm'))} | "
+            f"{fmt(h.get('align_mean_deg_before'), 1)} | {fmt(h.get('align_etf_mean_deg'), 1)} | "
+            f"{fmt(h.get('nnfm'))} | "
             f"{fmt(h.get('gram'))} | {fmt(h.get('content'))} | {r['seconds']:.0f} | "
             f"{r['peak_mib']:.0f} |")
     lines += summary(rows)

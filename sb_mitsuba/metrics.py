@@ -169,6 +169,41 @@ def direction_alignment(image, guide_angle, mask, sigma: float = 8.0,
                 "pixels": n}
 
 
+def etf_alignment(image, guide_angle, mask, radius: int = 10,
+                  iterations: int = 10) -> dict[str, float]:
+    """Axial error between the *edge tangent flow* of ``image`` and a guidance field.
+
+    A second estimator of pattern orientation, independent of the structure tensor (which the
+    ``wu2019`` baseline optimizes directly): Kang et al.'s ETF with the parameters the paper
+    uses to find the flow of patterns in *style* images (radius 10, 10 iterations), errors
+    weighted by the normalized gradient magnitude (strong strokes count, faint texture little).
+
+    image: (H, W, 3) float in [0, 1]; guide_angle: (H, W) radians in [0, π); mask: (H, W)
+    bool. Returns ``mean_deg`` (magnitude-weighted mean, degrees in [0, 90]; random ≈ 45),
+    ``median_deg`` and ``pixels``.
+    """
+    from .etf import edge_tangent_flow
+
+    with torch.no_grad():
+        img = torch.as_tensor(np.asarray(image, np.float32) if not torch.is_tensor(image)
+                              else image).float()
+        ang = torch.as_tensor(np.asarray(guide_angle, np.float32) if not torch.is_tensor(
+            guide_angle) else guide_angle).float()
+        m = torch.as_tensor(np.asarray(mask, bool) if not torch.is_tensor(mask) else mask).bool()
+        # Score only pixels whose 3×3 neighbourhood is foreground: no silhouette gradients.
+        inner = F.max_pool2d((~m)[None, None].float(), 3, 1, 1)[0, 0] == 0
+        theta, mag = edge_tangent_flow(to_gray(img[..., :3]), radius, iterations, mask=m)
+        d = torch.remainder(theta - ang.to(theta), math.pi)
+        err = torch.rad2deg(torch.minimum(d, math.pi - d))
+        keep = inner & (mag > 0)
+        n = int(keep.sum())
+        if n == 0:
+            return {"mean_deg": float("nan"), "median_deg": float("nan"), "pixels": 0}
+        e, w = err[keep].double(), mag[keep].double()
+        return {"mean_deg": float((e * w).sum() / w.sum()), "median_deg": float(e.median()),
+                "pixels": n}
+
+
 # ------------------------------------------------------------------------------------------
 # Views
 # ------------------------------------------------------------------------------------------
@@ -259,6 +294,10 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
                         tag = "" if name == "stylized" else "_before"
                         add(f"align_mean_deg{tag}", a["mean_deg"])
                         add(f"align_median_deg{tag}", a["median_deg"])
+                    e = etf_alignment(renders[name].cpu(), angle[i], guided)
+                    if e["pixels"]:
+                        tag = "" if name == "stylized" else "_before"
+                        add(f"align_etf_mean_deg{tag}", e["mean_deg"])
             layers = {k: extractor.forward_layers(xx) for k, xx in x.items()}
             lm = layer_masks(m, layers["stylized"])
             # style distances

@@ -126,3 +126,24 @@ def test_evaluate_run_refuses_a_non_run(tmp_path):
 
     with pytest.raises(InputError, match="not a finished run"):
         evaluate_run(tmp_path)
+
+
+def test_etf_alignment_of_stripes_against_analytic_guides():
+    """The ETF-based estimator: stripes along the guide ~0°, across it ~90°."""
+    import math
+
+    from sb_mitsuba.metrics import etf_alignment
+
+    h = w = 96
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    theta = math.radians(30.0)
+    # Stripes whose lines run at 30° (image x right, y down, as the ETF measures angles).
+    phase = -xx * math.sin(theta) + yy * math.cos(theta)
+    img = np.repeat((0.5 + 0.5 * np.sin(2 * math.pi * phase / 8))[..., None], 3, -1)
+    mask = np.zeros((h, w), bool)
+    mask[8:-8, 8:-8] = True
+    along = etf_alignment(img, np.full((h, w), theta, np.float32), mask)
+    across = etf_alignment(img, np.full((h, w), theta + math.pi / 2, np.float32), mask)
+    assert along["pixels"] > 1000
+    assert along["mean_deg"] < 5.0
+    assert across["mean_deg"] > 85.0
