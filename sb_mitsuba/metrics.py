@@ -132,6 +132,16 @@ def to_gray(img: torch.Tensor) -> torch.Tensor:
     return img @ torch.tensor(_LUMA, dtype=img.dtype, device=img.device)
 
 
+def _alignment_inputs(image, guide_angle, mask) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """numpy or torch inputs of the alignment metrics → float32 image, float32 angles, bool mask."""
+    img = torch.as_tensor(np.asarray(image, np.float32) if not torch.is_tensor(image)
+                          else image).float()
+    ang = torch.as_tensor(np.asarray(guide_angle, np.float32) if not torch.is_tensor(
+        guide_angle) else guide_angle).float()
+    m = torch.as_tensor(np.asarray(mask, bool) if not torch.is_tensor(mask) else mask).bool()
+    return img, ang, m
+
+
 def direction_alignment(image, guide_angle, mask, sigma: float = 8.0,
                         min_support: float = 0.5) -> dict[str, float]:
     """Axial angle error between the pattern orientation of ``image`` and a guidance field.
@@ -147,11 +157,7 @@ def direction_alignment(image, guide_angle, mask, sigma: float = 8.0,
     ``coherence`` (mean coherence), ``pixels`` (number scored). NaNs when nothing is scored.
     """
     with torch.no_grad():
-        img = torch.as_tensor(np.asarray(image, np.float32) if not torch.is_tensor(image)
-                              else image).float()
-        ang = torch.as_tensor(np.asarray(guide_angle, np.float32) if not torch.is_tensor(
-            guide_angle) else guide_angle).float()
-        m = torch.as_tensor(np.asarray(mask, bool) if not torch.is_tensor(mask) else mask).bool()
+        img, ang, m = _alignment_inputs(image, guide_angle, mask)
         vec, coh, support = orientation_field(to_gray(img[..., :3]), m, sigma)
         theta = torch.remainder(0.5 * torch.atan2(vec[..., 1], vec[..., 0]), math.pi)
         d = torch.remainder(theta - ang.to(theta), math.pi)
@@ -185,11 +191,7 @@ def etf_alignment(image, guide_angle, mask, radius: int = 10,
     from .etf import edge_tangent_flow
 
     with torch.no_grad():
-        img = torch.as_tensor(np.asarray(image, np.float32) if not torch.is_tensor(image)
-                              else image).float()
-        ang = torch.as_tensor(np.asarray(guide_angle, np.float32) if not torch.is_tensor(
-            guide_angle) else guide_angle).float()
-        m = torch.as_tensor(np.asarray(mask, bool) if not torch.is_tensor(mask) else mask).bool()
+        img, ang, m = _alignment_inputs(image, guide_angle, mask)
         # Score only pixels whose 3×3 neighbourhood is foreground: no silhouette gradients.
         inner = F.max_pool2d((~m)[None, None].float(), 3, 1, 1)[0, 0] == 0
         theta, mag = edge_tangent_flow(to_gray(img[..., :3]), radius, iterations, mask=m)
