@@ -385,8 +385,8 @@ def cmd_guidance(args: argparse.Namespace) -> int:
         return 0
 
     from .fragments import render_fragments
-    from .guidance import angle_hue_image, contour_fields, direction_overlay
-    from .render import render_from_fragments, sample_texture
+    from .guidance import angle_hue_image, contour_fields, direction_overlay, rendered_guides
+    from .render import render_from_fragments
     from .views import make_views
 
     scene = _load_scene(args)
@@ -397,10 +397,7 @@ def cmd_guidance(args: argparse.Namespace) -> int:
     views = make_views(scene.mesh.vertices, max(args.views * 6, 12), args.size)
     views = views.subset(np.linspace(0, len(views) - 1, args.views).round().astype(int))
     frags = render_fragments(scene.mesh, views)
-    guide = torch.from_numpy(scene.guide.astype(np.float32))[..., None]
-    masks = frags.masks()
-    guides = torch.stack([sample_texture(guide, frags.uv(i))[..., 0] for i in range(len(views))])
-    guides = torch.where(masks, guides, torch.ones(()))
+    guides, masks = rendered_guides(scene.guide, frags)
     angle, sets = contour_fields(guides, masks, tau_deg=args.tau)
     tex = torch.from_numpy(scene.texture)
     rows = []

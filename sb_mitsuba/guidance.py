@@ -34,6 +34,7 @@ from .etf import angle_sets, edge_tangent_flow, set_angles
 
 __all__ = [
     "angle_hue_image",
+    "rendered_guides",
     "contour_field",
     "contour_fields",
     "direction_overlay",
@@ -83,6 +84,21 @@ def _fill_undefined(angle: np.ndarray, defined: np.ndarray, mask: np.ndarray) ->
         angle = angle.copy()
         angle[hole] = angle[ri[hole], ci[hole]]
     return angle
+
+
+def rendered_guides(guide, frags) -> tuple[torch.Tensor, torch.Tensor]:
+    """The guidance texture rendered from every view through its fragments.
+
+    guide: (H, W) float grey in [0, 1] (UV space). frags: :class:`sb_mitsuba.fragments.Fragments`.
+    Returns (guides (V, R, R) float32, white (1.0) off the mesh; masks (V, R, R) bool), the
+    inputs of :func:`contour_fields`.
+    """
+    from .render import sample_texture
+
+    g = torch.from_numpy(np.asarray(guide, np.float32))[..., None]
+    masks = frags.masks()
+    guides = torch.stack([sample_texture(g, frags.uv(i))[..., 0] for i in range(len(frags))])
+    return torch.where(masks, guides, torch.ones(())), masks
 
 
 def contour_fields(

@@ -250,7 +250,7 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
                   extractor, device: str) -> dict[str, float]:
     """Metrics averaged over the views of ``frags`` (see the module docstring)."""
     from .features import feature_grid_mask
-    from .guidance import contour_fields
+    from .guidance import contour_fields, rendered_guides
     from .loss import nnfm_loss
     from .optimize import (
         BACKGROUND,
@@ -259,15 +259,12 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
         masked_layer_features,
         relative_gram_loss,
     )
-    from .render import render_from_fragments, sample_texture
+    from .render import render_from_fragments
 
     v = len(frags)
-    masks = frags.masks()
     angle = sets = None
     if scene.guide is not None:
-        guide = torch.from_numpy(np.asarray(scene.guide, np.float32))[..., None]
-        guides = torch.stack([sample_texture(guide, frags.uv(i))[..., 0] for i in range(v)])
-        guides = torch.where(masks, guides, torch.ones(()))
+        guides, masks = rendered_guides(scene.guide, frags)
         angle, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                                      iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau)
     sigma = 2.0 * cfg.feature_downsample

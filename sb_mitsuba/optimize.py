@@ -233,8 +233,7 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
     """(V, R, R) int8 angle sets of the guidance rendered from every view (−1 = none)."""
     import hashlib
 
-    from .guidance import contour_fields
-    from .render import sample_texture
+    from .guidance import contour_fields, rendered_guides
 
     v, r = len(frags), frags.resolution
     if scene.guide is None or cfg.method == "nnfm":
@@ -256,12 +255,7 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
                 if progress:
                     progress(v, v)
                 return torch.from_numpy(sets_np)
-    guide = torch.from_numpy(np.asarray(scene.guide, np.float32))[..., None]
-    guides = torch.zeros(v, r, r)
-    for i in range(v):
-        guides[i] = sample_texture(guide, frags.uv(i))[..., 0]
-    masks = frags.masks()
-    guides = torch.where(masks, guides, torch.ones(()))
+    guides, masks = rendered_guides(scene.guide, frags)
     _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                              iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
                              progress=progress)

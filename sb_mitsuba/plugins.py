@@ -67,11 +67,6 @@ class FragmentsIntegrator(ADIntegrator):
         return f"FragmentsIntegrator[background={self.background}]"
 
 
-_registered = False
-
-
 def register() -> None:
     """Register the plugins with the active Mitsuba variant (idempotent per variant)."""
-    global _registered
     mi.register_integrator("sb_fragments", lambda props: FragmentsIntegrator(props))
-    _registered = True
