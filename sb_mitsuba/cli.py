@@ -103,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", metavar="C.toml", help="TOML file of parameters")
     r.add_argument("--cache", default=".cache/sb_mitsuba", help="cache folder")
     r.add_argument("--no-previews", action="store_true", help="skip the path-traced previews")
+    r.add_argument("--progress", choices=("bars", "json"), default="bars",
+                   help="bars: tqdm bars on stderr; json: one JSON object per line on stdout "
+                        "(see JsonProgress), for programs such as the Blender add-on")
     add_config_arguments(r)
 
     v = sub.add_parser("render", help="render views and lit previews of a scene")
@@ -175,6 +178,45 @@ class Bars:
             b.close()
 
 
+class JsonProgress:
+    """``--progress json``: one JSON object per line on stdout, flushed, nothing else on stdout.
+
+    Updates: ``{"phase": str, "step": int, "total": int, "seconds_left": float | null,
+    "elapsed": float}`` (``seconds_left`` of the current phase, from its rate so far; null before
+    its second step), plus ``"loss"`` on optimization steps and ``"message"`` for a notice.
+    Phases come in the library's order (``fragments``, ``contours``, ``dictionary``, ``scale``
+    per scale) and then ``outputs``. The last line is ``{"status": "done" | "interrupted",
+    "out": DIR, "texture": PNG, "glb": GLB | null, "checkpoint": PT | null, "seconds": float}``.
+    Errors keep their ``error: ...`` line on stderr and exit status 2.
+    """
+
+    def __init__(self, stream=None) -> None:
+        self.stream = stream or sys.stdout
+        self.t0 = time.perf_counter()
+        self.phase_start: dict[str, tuple[float, int]] = {}
+
+    def emit(self, obj: dict[str, Any]) -> None:
+        self.stream.write(json.dumps(obj) + "\n")
+        self.stream.flush()
+
+    def __call__(self, ev) -> None:
+        now = time.perf_counter()
+        t_start, s_start = self.phase_start.setdefault(ev.phase, (now, ev.done))
+        rate_steps = ev.done - s_start
+        left = ((now - t_start) / rate_steps * (ev.total - ev.done)) if rate_steps > 0 else None
+        line: dict[str, Any] = {"phase": ev.phase, "step": ev.done, "total": ev.total,
+                                "seconds_left": None if left is None else round(left, 2),
+                                "elapsed": round(now - self.t0, 2)}
+        if ev.loss:
+            line["loss"] = {k: float(v) for k, v in ev.loss.items()}
+        if ev.message:
+            line["message"] = ev.message
+        self.emit(line)
+
+    def close(self) -> None:
+        pass
+
+
 # ------------------------------------------------------------------------------------------
 # Commands
 # ------------------------------------------------------------------------------------------
@@ -209,7 +251,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .imageio import load_image, load_mask, save_image
-    from .optimize import Style, load_checkpoint, stylize
+    from .optimize import Event, Style, load_checkpoint, stylize
     from .outputs import contact_sheet, final_texture, lit_previews, loss_plot, write_run_json
 
     resume = None
@@ -285,7 +327,8 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"(resume with: stylebrush run --resume {out})", file=sys.stderr)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    bars = Bars(enabled=not getattr(args, "quiet", False))
+    json_out = getattr(args, "progress", "bars") == "json"
+    bars = JsonProgress() if json_out else Bars(enabled=not getattr(args, "quiet", False))
     t0 = time.perf_counter()
     write_run_json(out / "run.json", cfg, scene=scene, styles=args.style, timings={},
                    history=[], extra={"invocation": invocation, "status": "running"})
@@ -311,6 +354,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     timings = dict(result.timings)
     if not result.interrupted:
         t1 = time.perf_counter()
+        if json_out:
+            bars(Event("outputs", 0, 1))
         from .export import export_mesh
 
         export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex)
@@ -328,6 +373,13 @@ def cmd_run(args: argparse.Namespace) -> int:
                           "notices": scene.notices + result.notices})
     for n in result.notices:
         print(f"note: {n}", file=sys.stderr)
+    if json_out:
+        done = not result.interrupted
+        bars.emit({"status": status, "out": str(out), "texture": str(out / "texture.png"),
+                   "glb": str(out / "stylized.glb") if done else None,
+                   "checkpoint": None if done else str(out / "checkpoint.pt"),
+                   "seconds": round(timings["total"], 2)})
+        return EXIT_INTERRUPTED if result.interrupted else 0
     if result.interrupted:
         print(f"interrupted: texture so far in {out / 'texture.png'}; resume with "
               f"`stylebrush run --resume {out}`", file=sys.stderr)

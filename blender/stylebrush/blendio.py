@@ -1,0 +1,209 @@
+"""Blender-side helpers: what the active mesh lacks, its content texture, writing the mesh and
+images for the CLI, and wiring images into the material. Each returns a message instead of
+raising for the bad states a user can reach."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+#: Labels of the image nodes the add-on creates (the original texture node is never touched).
+GUIDE_LABEL = "Style Brush guidance"
+RESULT_LABEL = "Style Brush result"
+#: Custom property on a result node: the name of the texture node it was made from.
+SOURCE_KEY = "stylebrush_source"
+
+
+def _principled(mat):
+    for n in mat.node_tree.nodes:
+        if n.type == "BSDF_PRINCIPLED":
+            return n
+    return None
+
+
+def texture_node(obj):
+    """The content texture's image node of ``obj``'s active material, or None.
+
+    The image node feeding the Principled BSDF's Base Color; when that is a Style Brush result,
+    the original node it was made from; otherwise the first image node that is not ours.
+    """
+    mat = obj.active_material
+    if mat is None or not mat.use_nodes or mat.node_tree is None:
+        return None
+    nodes = mat.node_tree.nodes
+    bsdf = _principled(mat)
+    if bsdf is not None and bsdf.inputs["Base Color"].is_linked:
+        n = bsdf.inputs["Base Color"].links[0].from_node
+        if n.type == "TEX_IMAGE" and n.image is not None:
+            src = n.get(SOURCE_KEY)
+            if src and src in nodes and nodes[src].image is not None:
+                return nodes[src]
+            return n
+    for n in nodes:
+        if (n.type == "TEX_IMAGE" and n.image is not None
+                and n.label not in (GUIDE_LABEL, RESULT_LABEL)):
+            return n
+    return None
+
+
+def problems(obj) -> list[str]:
+    """What stops Style Brush on ``obj`` (empty when it is ready)."""
+    if obj is None or obj.type != "MESH":
+        return ["Select a mesh object (no active mesh)"]
+    out = []
+    if not obj.data.uv_layers:
+        out.append("The mesh has no UVs: unwrap it first")
+    node = texture_node(obj)
+    if node is None:
+        out.append("No image texture in the material: add an Image Texture node to "
+                   "the Base Color")
+    elif tuple(node.image.size) == (0, 0):
+        out.append(f"The texture image {node.image.name} cannot be read (missing file?)")
+    return out
+
+
+def image_pixels(img) -> np.ndarray:
+    """``(H, W, 4)`` float32 of ``img`` as stored (bottom row first), display-encoded."""
+    w, h = img.size
+    buf = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(buf)
+    px = buf.reshape(h, w, 4)
+    if img.is_float and img.colorspace_settings.name not in ("Non-Color", "sRGB"):
+        rgb = np.clip(px[..., :3], 0, 1)  # linear float buffer: encode as sRGB like a PNG
+        px[..., :3] = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * rgb ** (1 / 2.4) - 0.055)
+    return px
+
+
+def save_png(img, path: Path) -> Path:
+    """Write ``img`` (packed, generated, painted or on disk) to ``path`` as an 8-bit PNG."""
+    px = image_pixels(img)
+    h, w = px.shape[:2]
+    tmp = bpy.data.images.new("stylebrush_tmp", w, h, alpha=True)
+    try:
+        tmp.pixels.foreach_set(px.ravel())
+        tmp.filepath_raw = str(path)
+        tmp.file_format = "PNG"
+        tmp.save()
+    finally:
+        bpy.data.images.remove(tmp)
+    return path
+
+
+def write_obj(obj, path: Path) -> Path:
+    """The evaluated mesh of ``obj`` (modifiers applied, object space, Y up) as a triangle OBJ
+    with the active UV map: what the CLI reads with ``--mesh``."""
+    deps = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(deps)
+    mesh = ev.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        uv = mesh.uv_layers.active.data
+        nv, nl, nt = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
+        co = np.empty(nv * 3, np.float32)
+        mesh.vertices.foreach_get("co", co)
+        co = co.reshape(-1, 3)
+        uvs = np.empty(nl * 2, np.float32)
+        uv.foreach_get("uv", uvs)
+        uvs = uvs.reshape(-1, 2)
+        lv = np.empty(nl, np.int64)
+        mesh.loops.foreach_get("vertex_index", lv)
+        tri = np.empty(nt * 3, np.int64)
+        mesh.loop_triangles.foreach_get("loops", tri)
+        tri = tri.reshape(-1, 3)
+    finally:
+        ev.to_mesh_clear()
+    # One OBJ uv index per distinct (loop) uv; the OBJ faces pair vertex and uv indices.
+    uq, inv = np.unique(uvs, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(f"# {obj.name} from Blender (Style Brush add-on)\n")
+        fh.writelines(f"v {x:.7g} {z:.7g} {-y:.7g}\n" for x, y, z in co)  # Z up -> Y up
+        fh.writelines(f"vt {u:.7g} {v:.7g}\n" for u, v in uq)
+        fv, ft = lv[tri] + 1, inv[tri] + 1
+        fh.writelines(f"f {a}/{d} {b}/{e} {c}/{f}\n" for (a, b, c), (d, e, f) in zip(fv, ft))
+    return path
+
+
+def new_guidance(obj, tex_node):
+    """A white image at the texture's size as an unconnected image node (active, so it is the
+    paint slot) of ``obj``'s material. Returns the image."""
+    w, h = tex_node.image.size
+    img = bpy.data.images.new(f"{obj.name}_guidance", w, h, alpha=False)
+    img.generated_color = (1.0, 1.0, 1.0, 1.0)
+    add_guidance_node(obj, img)
+    return img
+
+
+def add_guidance_node(obj, img):
+    """Show ``img`` as the material's (unconnected) guidance node and make it active."""
+    nt = obj.active_material.node_tree
+    node = next((n for n in nt.nodes if n.type == "TEX_IMAGE" and n.label == GUIDE_LABEL), None)
+    if node is None:
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.label = GUIDE_LABEL
+        src = texture_node(obj)
+        if src is not None:
+            node.location = (src.location.x, src.location.y - 300)
+    node.image = img
+    nt.nodes.active = node
+    return node
+
+
+def start_painting(context, obj, img) -> str | None:
+    """Texture Paint on ``img`` (single-image canvas) with a thin black brush. Returns a
+    warning when the brush could not be set, else None."""
+    if context.view_layer.objects.active is not obj:
+        context.view_layer.objects.active = obj
+    if obj.mode != "TEXTURE_PAINT":
+        bpy.ops.object.mode_set(mode="TEXTURE_PAINT")
+    ip = context.scene.tool_settings.image_paint
+    ip.mode = "IMAGE"
+    ip.canvas = img
+    try:
+        if ip.brush is None and hasattr(bpy.ops.brush, "asset_activate"):
+            bpy.ops.brush.asset_activate(
+                asset_library_type="ESSENTIALS",
+                relative_asset_identifier="brushes/essentials_brushes-mesh_texture.blend/"
+                                          "Brush/Paint Hard")
+        brush = ip.brush
+        brush.color = (0.0, 0.0, 0.0)
+        brush.size = 3
+        brush.strength = 1.0
+        ups = getattr(ip, "unified_paint_settings", None) or getattr(
+            context.scene.tool_settings, "unified_paint_settings", None)
+        if ups is not None:
+            if ups.use_unified_color:
+                ups.color = (0.0, 0.0, 0.0)
+            if ups.use_unified_size:
+                ups.size = 3
+    except (AttributeError, RuntimeError, TypeError) as e:
+        return f"Texture Paint is on, but the brush could not be set ({e}): pick a thin black one"
+    return None
+
+
+def load_result(obj, tex_node, png: Path):
+    """Load ``png`` as a new packed image on a new node linked where the original texture was
+    (the Base Color); the original node stays in the material, unlinked. Returns the image."""
+    mat = obj.active_material
+    nt = mat.node_tree
+    img = bpy.data.images.load(str(png), check_existing=False)
+    img.name = f"{tex_node.image.name}_stylized"
+    img.pack()
+    node = nt.nodes.new("ShaderNodeTexImage")
+    node.label = RESULT_LABEL
+    node.image = img
+    node[SOURCE_KEY] = tex_node.name
+    node.location = (tex_node.location.x + 40, tex_node.location.y + 320)
+    targets = [lk.to_socket for lk in tex_node.outputs["Color"].links]
+    bsdf = _principled(mat)
+    if bsdf is not None:
+        base = bsdf.inputs["Base Color"]
+        if base.is_linked and base.links[0].from_node.label == RESULT_LABEL:
+            targets.append(base)  # a second result replaces the first
+        if not targets:
+            targets.append(base)
+    for sock in {s.as_pointer(): s for s in targets}.values():
+        nt.links.new(node.outputs["Color"], sock)
+    return img

@@ -1,0 +1,473 @@
+"""Operators: unwrap, New/Load guidance, styles, Preview guidance, Stylize, Cancel, Resume.
+
+A run is a :class:`runner.Job` (the CLI in a subprocess). The modal operators poll it from a
+timer so Blender stays responsive; ``execute`` (scripts, headless tests) runs the same
+:func:`start_stylize` / :func:`finish_stylize` path, blocking. Bad states are reported as one
+message (``self.report``), never as a traceback.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import bpy
+from bpy.props import IntProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from . import blendio, props, runner
+
+#: The one run in flight: {"job": Job, "info": dict, "kind": "stylize" | "preview"}.
+RUN: dict = {"job": None, "info": None, "kind": None, "text": ""}
+PREVIEW_IMAGE = "Style Brush guidance preview"
+
+
+class UserError(Exception):
+    """A state the user can fix; its message is shown as it is."""
+
+
+def settings(context):
+    return context.scene.stylebrush
+
+
+def ready_object(context):
+    """The active mesh and its texture node, or UserError saying what is missing."""
+    obj = context.active_object
+    probs = blendio.problems(obj)
+    if probs:
+        raise UserError(probs[0])
+    return obj, blendio.texture_node(obj)
+
+
+def _work_dir(context, obj) -> Path:
+    p = props.prefs(context)
+    base = bpy.path.abspath(p.work) if p and p.work else None
+    if base:
+        Path(base).mkdir(parents=True, exist_ok=True)
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", obj.name)
+    return Path(tempfile.mkdtemp(prefix=f"stylebrush_{safe}_", dir=base))
+
+
+def _guidance_png(s, inp: Path) -> Path | None:
+    g = s.guidance
+    if g is None:
+        return None
+    if g.is_dirty or g.source == "GENERATED":
+        g.pack()  # a painted guidance lives only in memory: keep it in the .blend
+    return blendio.save_png(g, inp / "guide.png")
+
+
+def _scene_args(context, obj, node, inp: Path, guide_required: bool) -> list[str]:
+    s = settings(context)
+    inp.mkdir(parents=True, exist_ok=True)
+    args = ["--mesh", str(blendio.write_obj(obj, inp / "mesh.obj")),
+            "--texture", str(blendio.save_png(node.image, inp / "texture.png"))]
+    guide = _guidance_png(s, inp)
+    if guide is not None:
+        args += ["--guide", str(guide)]
+    elif guide_required:
+        raise UserError("No guidance: click New guidance and paint lines, or Load guidance")
+    return args
+
+
+def start_stylize(context, resume: str | None = None) -> tuple[runner.Job, dict]:
+    """Write the inputs and start ``stylebrush run --progress json`` (or ``--resume``)."""
+    s = settings(context)
+    cmd, env, _where = props.cli_command(context)
+    if resume:
+        out = Path(resume)
+        if not (out / "checkpoint.pt").is_file():
+            raise UserError(f"Nothing to resume: {out} has no checkpoint")
+        obj = bpy.data.objects.get(s.last_object)
+        if obj is None:
+            raise UserError(f"The object {s.last_object!r} of the interrupted run is gone")
+        node = blendio.texture_node(obj)
+        if node is None:
+            raise UserError(f"{obj.name} has no image texture any more")
+        args = ["run", "--resume", str(out), "--progress", "json"]
+    else:
+        obj, node = ready_object(context)
+        styles = [(bpy.path.abspath(it.path), bpy.path.abspath(it.mask) if it.mask else "")
+                  for it in s.styles if it.path]
+        if not styles:
+            raise UserError("No style image: add one under Styles")
+        work = _work_dir(context, obj)
+        inp, out = work / "input", work / "run"
+        args = ["run"] + _scene_args(context, obj, node, inp, s.method == "stylebrush")
+        masks = [m for _p, m in styles if m]
+        if masks and len(masks) != len(styles):
+            raise UserError("Give a mask to every style or to none")
+        for i, (path, mask) in enumerate(styles):
+            if not Path(path).is_file():
+                raise UserError(f"Style image not found: {path}")
+            dst = inp / f"style{i}{Path(path).suffix.lower()}"
+            shutil.copyfile(path, dst)  # the run folder stays resumable if the file moves
+            args += ["--style", str(dst)]
+            if mask:
+                if not Path(mask).is_file():
+                    raise UserError(f"Style mask not found: {mask}")
+                args += ["--style-image-mask", mask]
+        if len(styles) > 1:
+            if s.style_mask is None:
+                raise UserError("Several styles need a style-mask texture (one flat colour "
+                                "per style)")
+            args += ["--style-mask-texture",
+                     str(blendio.save_png(s.style_mask, inp / "style_mask.png"))]
+        args += ["--preset", s.preset, "--method", s.method, "--out", str(out),
+                 "--cache", props.cache_dir(context), "--no-previews", "--progress", "json"]
+        if s.iterations > 0:
+            args += ["--iterations", str(s.iterations)]
+    job = runner.Job(cmd + args, env=env, cwd=str(out.parent))
+    s.last_run, s.last_object = str(out), obj.name
+    s.status = "running"
+    return job, {"object": obj.name, "node": node.name, "out": str(out)}
+
+
+def run_scales(out: str) -> int:
+    """``scales`` of the run's config.toml (written by the CLI before it starts), else 1."""
+    try:
+        m = re.search(r"^scales\s*=\s*(\d+)", (Path(out) / "config.toml").read_text(), re.M)
+        return int(m.group(1)) if m else 1
+    except OSError:
+        return 1
+
+
+def finish_stylize(context, job: runner.Job, info: dict) -> tuple[str, str]:
+    """Load a finished run's texture onto the material. Returns ``(report level, message)``."""
+    s = settings(context)
+    final = job.final or {}
+    if final.get("status") == "interrupted":
+        s.status = "interrupted: Resume continues it"
+        return "WARNING", f"Stylize cancelled; the checkpoint is kept in {info['out']}"
+    if final.get("status") != "done" or job.returncode != 0:
+        s.status = "failed: " + job.error_text()
+        return "ERROR", f"Stylize failed: {job.error_text()}"
+    obj = bpy.data.objects.get(info["object"])
+    node = obj.active_material.node_tree.nodes.get(info["node"]) if obj and \
+        obj.active_material else None
+    if node is None:
+        s.status = "done; the object or its texture node is gone"
+        return "ERROR", f"The result is in {final['texture']}, but {info['object']} or its " \
+                        "texture node is gone"
+    try:
+        img = blendio.load_result(obj, node, Path(final["texture"]))
+    except RuntimeError as e:
+        s.status = f"failed: cannot load {final['texture']}"
+        return "ERROR", f"Cannot load the result {final['texture']}: {e}"
+    s.status = f"done: {img.name} on the Base Color ({final.get('seconds', 0):.0f} s)"
+    return "INFO", f"Stylized {obj.name}: {img.name} is on the Base Color; the original " \
+                   f"texture {node.image.name} is kept in the material"
+
+
+def start_preview(context) -> tuple[runner.Job, dict]:
+    obj, node = ready_object(context)
+    cmd, env, _where = props.cli_command(context)
+    work = _work_dir(context, obj)
+    args = ["guidance", "preview"] + _scene_args(context, obj, node, work / "input", True)
+    out = work / "preview"
+    args += ["--out", str(out), "--views", "4", "--size", "256", "--force"]
+    job = runner.Job(cmd + args, env=env, cwd=str(work))
+    settings(context).status = "previewing the guidance"
+    return job, {"out": str(out)}
+
+
+def finish_preview(context, job: runner.Job, info: dict) -> tuple[str, str]:
+    s = settings(context)
+    png = Path(info["out"]) / "guidance_preview.png"
+    if job.returncode != 0 or not png.is_file():
+        s.status = "failed: " + job.error_text()
+        return "ERROR", f"Preview guidance failed: {job.error_text()}"
+    old = bpy.data.images.get(PREVIEW_IMAGE)
+    if old is not None:
+        bpy.data.images.remove(old)
+    img = bpy.data.images.load(str(png), check_existing=False)
+    img.name = PREVIEW_IMAGE
+    shown = show_image(context, img)
+    s.status = "guidance preview: rows are views; columns: guide, directions, angle sets"
+    return "INFO", f"Guidance preview in the image {img.name}" + ("" if shown else
+                                                                   " (open an Image Editor)")
+
+
+def show_image(context, img) -> bool:
+    """Show ``img`` in an Image Editor: an open one, else a new window. False if none."""
+    wm = context.window_manager
+    for win in wm.windows:
+        for area in win.screen.areas:
+            if area.type == "IMAGE_EDITOR":
+                area.spaces.active.image = img
+                return True
+    if bpy.app.background:
+        return False
+    try:
+        bpy.ops.wm.window_new()
+        area = wm.windows[-1].screen.areas[0]
+        area.type = "IMAGE_EDITOR"
+        area.spaces.active.image = img
+        return True
+    except (RuntimeError, IndexError):
+        return False
+
+
+# ------------------------------------------------------------------------------------------
+# Running a job: modal (interactive) or blocking (execute)
+# ------------------------------------------------------------------------------------------
+
+
+def _redraw(context) -> None:
+    for win in context.window_manager.windows:
+        for area in win.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+def _status(context, text: str | None) -> None:
+    RUN["text"] = text or ""
+    ws = getattr(context, "workspace", None)
+    if ws is not None:
+        ws.status_text_set(text)
+
+
+class _JobOperator:
+    """Mixin: ``start(context) -> (job, info)`` and ``finish(context, job, info)``."""
+
+    kind = "stylize"
+    _timer = None
+
+    def start(self, context):
+        raise NotImplementedError
+
+    def finish(self, context, job, info):
+        raise NotImplementedError
+
+    def _begin(self, context):
+        if RUN["job"] is not None:
+            raise UserError("A Style Brush run is in progress: wait or Cancel it")
+        job, info = self.start(context)
+        RUN.update(job=job, info=info, kind=self.kind, fraction=0.0)
+        return job, info
+
+    def _update(self, context, job, info) -> None:
+        job.poll()
+        if self.kind == "stylize":
+            RUN["fraction"] = runner.fraction(job.last, run_scales(info["out"]))
+            text = f"Style Brush: {runner.describe(job.last)}"
+            if job.cancelled:
+                text += " (cancelling: saving the checkpoint)"
+        else:
+            text = "Style Brush: previewing the guidance"
+        _status(context, text)
+
+    def _end(self, context, job, info) -> set:
+        RUN.update(job=None, info=None, kind=None)
+        _status(context, None)
+        try:
+            level, msg = self.finish(context, job, info)
+        except (UserError, RuntimeError, OSError, KeyError) as e:
+            level, msg = "ERROR", str(e)
+        self.report({level}, msg)
+        _redraw(context)
+        return {"FINISHED"} if level != "ERROR" else {"CANCELLED"}
+
+    def execute(self, context):
+        try:
+            job, info = self._begin(context)
+        except (UserError, runner.CliNotFound, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        while not job.done:
+            self._update(context, job, info)
+            time.sleep(0.2)
+        self._update(context, job, info)
+        return self._end(context, job, info)
+
+    def invoke(self, context, event):
+        try:
+            job, info = self._begin(context)
+        except (UserError, runner.CliNotFound, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0, 100)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        job, info = RUN["job"], RUN["info"]
+        self._update(context, job, info)
+        wm = context.window_manager
+        wm.progress_update(int(100 * RUN.get("fraction", 0.0)))
+        _redraw(context)
+        if not job.done:
+            return {"PASS_THROUGH"}
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        return self._end(context, job, info)
+
+
+class STYLEBRUSH_OT_stylize(_JobOperator, bpy.types.Operator):
+    """Stylize the active mesh's texture with the CLI (writes the inputs to a working folder)"""
+
+    bl_idname = "stylebrush.stylize"
+    bl_label = "Stylize"
+
+    def start(self, context):
+        return start_stylize(context)
+
+    def finish(self, context, job, info):
+        return finish_stylize(context, job, info)
+
+
+class STYLEBRUSH_OT_resume(_JobOperator, bpy.types.Operator):
+    """Continue the cancelled run from its checkpoint"""
+
+    bl_idname = "stylebrush.resume"
+    bl_label = "Resume"
+
+    def start(self, context):
+        return start_stylize(context, resume=settings(context).last_run)
+
+    def finish(self, context, job, info):
+        return finish_stylize(context, job, info)
+
+
+class STYLEBRUSH_OT_preview_guidance(_JobOperator, bpy.types.Operator):
+    """Show what the guidance says: the direction field over a few views"""
+
+    bl_idname = "stylebrush.preview_guidance"
+    bl_label = "Preview guidance"
+    kind = "preview"
+
+    def start(self, context):
+        return start_preview(context)
+
+    def finish(self, context, job, info):
+        return finish_preview(context, job, info)
+
+
+class STYLEBRUSH_OT_cancel(bpy.types.Operator):
+    """Stop the run cleanly: the CLI saves its texture and a checkpoint for Resume"""
+
+    bl_idname = "stylebrush.cancel"
+    bl_label = "Cancel"
+
+    def execute(self, context):
+        job = RUN["job"]
+        if job is None:
+            self.report({"WARNING"}, "No Style Brush run in progress")
+            return {"CANCELLED"}
+        job.cancel()
+        self.report({"INFO"}, "Cancelling: the CLI saves a checkpoint")
+        return {"FINISHED"}
+
+
+# ------------------------------------------------------------------------------------------
+# Set-up operators
+# ------------------------------------------------------------------------------------------
+
+
+class STYLEBRUSH_OT_unwrap(bpy.types.Operator):
+    """Unwrap the active mesh (Smart UV Project) so it can be textured"""
+
+    bl_idname = "stylebrush.unwrap"
+    bl_label = "UV Unwrap"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        obj = context.active_object
+        if obj is None or obj.type != "MESH":
+            self.report({"ERROR"}, "Select a mesh object (no active mesh)")
+            return {"CANCELLED"}
+        mode = obj.mode
+        bpy.ops.object.mode_set(mode="EDIT")
+        bpy.ops.mesh.select_all(action="SELECT")
+        bpy.ops.uv.smart_project()
+        bpy.ops.object.mode_set(mode="OBJECT" if mode == "EDIT" else mode)
+        self.report({"INFO"}, f"Unwrapped {obj.name}")
+        return {"FINISHED"}
+
+
+class STYLEBRUSH_OT_new_guidance(bpy.types.Operator):
+    """A white guidance image at the texture's size: paint dark contour lines on the surface"""
+
+    bl_idname = "stylebrush.new_guidance"
+    bl_label = "New guidance"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        try:
+            obj, node = ready_object(context)
+        except UserError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        img = blendio.new_guidance(obj, node)
+        settings(context).guidance = img
+        warn = blendio.start_painting(context, obj, img)
+        if warn:
+            self.report({"WARNING"}, warn)
+        else:
+            self.report({"INFO"}, f"Paint contour lines on {obj.name} (image {img.name})")
+        return {"FINISHED"}
+
+
+class STYLEBRUSH_OT_load_guidance(bpy.types.Operator, ImportHelper):
+    """Use an existing guidance image (dark lines on white, in the mesh's UV space)"""
+
+    bl_idname = "stylebrush.load_guidance"
+    bl_label = "Load guidance"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filter_glob: StringProperty(default="*.png;*.jpg;*.jpeg;*.tif;*.tiff;*.exr",
+                                options={"HIDDEN"})
+
+    def execute(self, context):
+        try:
+            obj, _node = ready_object(context)
+            img = bpy.data.images.load(self.filepath, check_existing=True)
+        except UserError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        except RuntimeError:
+            self.report({"ERROR"}, f"Cannot read the image {self.filepath}")
+            return {"CANCELLED"}
+        blendio.add_guidance_node(obj, img)
+        settings(context).guidance = img
+        context.scene.tool_settings.image_paint.canvas = img
+        self.report({"INFO"}, f"Guidance: {img.name}")
+        return {"FINISHED"}
+
+
+class STYLEBRUSH_OT_style_add(bpy.types.Operator):
+    """Add a style image"""
+
+    bl_idname = "stylebrush.style_add"
+    bl_label = "Add style"
+
+    def execute(self, context):
+        settings(context).styles.add()
+        return {"FINISHED"}
+
+
+class STYLEBRUSH_OT_style_remove(bpy.types.Operator):
+    """Remove this style"""
+
+    bl_idname = "stylebrush.style_remove"
+    bl_label = "Remove style"
+
+    index: IntProperty()
+
+    def execute(self, context):
+        styles = settings(context).styles
+        if 0 <= self.index < len(styles):
+            styles.remove(self.index)
+        return {"FINISHED"}
+
+
+CLASSES = (STYLEBRUSH_OT_stylize, STYLEBRUSH_OT_resume, STYLEBRUSH_OT_preview_guidance,
+           STYLEBRUSH_OT_cancel, STYLEBRUSH_OT_unwrap, STYLEBRUSH_OT_new_guidance,
+           STYLEBRUSH_OT_load_guidance, STYLEBRUSH_OT_style_add, STYLEBRUSH_OT_style_remove)

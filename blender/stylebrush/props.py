@@ -1,0 +1,107 @@
+"""The add-on's settings: preferences (where the CLI is) and per-scene run settings."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import bpy
+from bpy.props import (CollectionProperty, EnumProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from . import runner
+
+PRESETS = [("preview", "Preview", "CPU-friendly: minutes on a laptop (default)"),
+           ("tiny", "Tiny", "Seconds: a quick check that everything works"),
+           ("paper", "Paper", "The paper's settings: 2048² texture, slow without a GPU")]
+METHODS = [("stylebrush", "Style Brush", "Directional NNFM: strokes follow the guidance lines"),
+           ("nnfm", "NNFM", "Undirected NNFM: no guidance needed")]
+
+
+def addon_dir() -> Path:
+    return Path(__file__).resolve().parent
+
+
+def prefs(context=None):
+    context = context or bpy.context
+    addon = context.preferences.addons.get(__package__)
+    return addon.preferences if addon else None
+
+
+def cli_command(context=None) -> tuple[list[str], dict, str]:
+    """``(command prefix, environment, where found)`` of the CLI; raises
+    :class:`runner.CliNotFound`."""
+    p = prefs(context)
+    cmd, where = runner.find_cli(bpy.path.abspath(p.python) if p and p.python else "",
+                                 addon_dir=addon_dir())
+    env = runner.child_env(bpy.path.abspath(p.source) if p and p.source else "")
+    return cmd, env, where
+
+
+def cache_dir(context=None) -> str:
+    p = prefs(context)
+    if p and p.cache:
+        return bpy.path.abspath(p.cache)
+    try:
+        return bpy.utils.extension_path_user(__package__, path="cache", create=True)
+    except (ValueError, AttributeError):
+        path = Path(os.path.expanduser("~/.cache/stylebrush"))
+        path.mkdir(parents=True, exist_ok=True)
+        return str(path)
+
+
+class StyleBrushPreferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    python: StringProperty(
+        name="Project Python", subtype="FILE_PATH",
+        description="The sb_mitsuba environment: its folder (.venv), its bin/python, or the "
+                    "stylebrush script. Empty: auto-detect (STYLEBRUSH_PYTHON, the checkout's "
+                    ".venv, stylebrush on PATH)")
+    source: StringProperty(
+        name="Source folder", subtype="DIR_PATH",
+        description="Optional: a checkout of sb_mitsuba to run instead of the installed package "
+                    "(added to PYTHONPATH)")
+    cache: StringProperty(
+        name="Cache folder", subtype="DIR_PATH",
+        description="Where the CLI caches style dictionaries (empty: the extension's user folder)")
+    work: StringProperty(
+        name="Working folder", subtype="DIR_PATH",
+        description="Where runs are written (empty: the system's temporary folder)")
+
+    def draw(self, context):
+        col = self.layout.column()
+        col.prop(self, "python")
+        col.prop(self, "source")
+        col.prop(self, "cache")
+        col.prop(self, "work")
+        try:
+            cmd, _env, where = cli_command(context)
+            col.label(text=f"CLI: {' '.join(cmd)} ({where})", icon="CHECKMARK")
+        except runner.CliNotFound as e:
+            col.label(text=str(e), icon="ERROR")
+
+
+class StyleItem(bpy.types.PropertyGroup):
+    path: StringProperty(name="Style", subtype="FILE_PATH", description="Style image")
+    mask: StringProperty(name="Mask", subtype="FILE_PATH",
+                         description="Optional partial-style mask on the style image (white: use)")
+
+
+class StyleBrushSettings(bpy.types.PropertyGroup):
+    guidance: PointerProperty(type=bpy.types.Image, name="Guidance",
+                              description="Texture with painted contour lines (dark on white)")
+    styles: CollectionProperty(type=StyleItem)
+    style_mask: PointerProperty(type=bpy.types.Image, name="Style mask",
+                                description="With several styles: a texture choosing the style "
+                                            "per region (darkest = first style)")
+    preset: EnumProperty(name="Preset", items=PRESETS, default="preview")
+    iterations: IntProperty(name="Iterations", min=0, default=0,
+                            description="Iterations per scale (0: the preset's)")
+    method: EnumProperty(name="Method", items=METHODS, default="stylebrush")
+    status: StringProperty(name="Status", default="")
+    last_run: StringProperty(name="Last run", subtype="DIR_PATH", default="")
+    last_object: StringProperty(default="")
+
+
+CLASSES = (StyleBrushPreferences, StyleItem, StyleBrushSettings)
