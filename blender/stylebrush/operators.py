@@ -21,7 +21,7 @@ from bpy_extras.io_utils import ImportHelper
 from . import blendio, props, runner
 
 #: The one run in flight: {"job": Job, "info": dict, "kind": "stylize" | "preview"}.
-RUN: dict = {"job": None, "info": None, "kind": None, "text": ""}
+RUN: dict = {"job": None, "info": None, "kind": None, "finish": None, "text": ""}
 PREVIEW_IMAGE = "Style Brush guidance preview"
 
 
@@ -103,7 +103,7 @@ def start_stylize(context, resume: str | None = None) -> tuple[runner.Job, dict]
         for i, (path, mask) in enumerate(styles):
             if not Path(path).is_file():
                 raise UserError(f"Style image not found: {path}")
-            dst = inp / f"style{i}{Path(path).suffix.lower()}"
+            dst = inp / f"style{i}_{Path(path).name}"
             shutil.copyfile(path, dst)  # the run folder stays resumable if the file moves
             args += ["--style", str(dst)]
             if mask:
@@ -230,8 +230,45 @@ def _status(context, text: str | None) -> None:
         ws.status_text_set(text)
 
 
+def begin(context, kind: str, start, finish) -> None:
+    """Start a job (``start(context) -> (job, info)``) as the one run in flight."""
+    if RUN["job"] is not None:
+        raise UserError("A Style Brush run is in progress: wait or Cancel it")
+    job, info = start(context)
+    RUN.update(job=job, info=info, kind=kind, finish=finish, fraction=0.0, text="")
+
+
+def tick(context) -> tuple[str, str] | None:
+    """One timer step of the run in flight: read its progress, update the status bar; when it
+    has ended, finish it (load the result) and return ``(report level, message)``."""
+    job, info = RUN["job"], RUN["info"]
+    if job is None:
+        return None
+    job.poll()
+    if RUN["kind"] == "stylize":
+        RUN["fraction"] = runner.fraction(job.last, run_scales(info["out"]))
+        text = f"Style Brush: {runner.describe(job.last)}"
+        if job.cancelled:
+            text += " (cancelling: saving the checkpoint)"
+    else:
+        text = "Style Brush: previewing the guidance"
+    _status(context, text)
+    if not job.done:
+        return None
+    job.poll()
+    finish = RUN["finish"]
+    RUN.update(job=None, info=None, kind=None, finish=None)
+    _status(context, None)
+    try:
+        return finish(context, job, info)
+    except (UserError, RuntimeError, OSError, KeyError) as e:
+        return "ERROR", str(e)
+
+
 class _JobOperator:
-    """Mixin: ``start(context) -> (job, info)`` and ``finish(context, job, info)``."""
+    """Mixin for operators that run a job: ``start(context) -> (job, info)`` and
+    ``finish(context, job, info) -> (level, message)``. ``invoke`` runs it modally (a timer
+    calls :func:`tick`); ``execute`` (scripts, headless) loops on :func:`tick`, blocking."""
 
     kind = "stylize"
     _timer = None
@@ -242,52 +279,28 @@ class _JobOperator:
     def finish(self, context, job, info):
         raise NotImplementedError
 
-    def _begin(self, context):
-        if RUN["job"] is not None:
-            raise UserError("A Style Brush run is in progress: wait or Cancel it")
-        job, info = self.start(context)
-        RUN.update(job=job, info=info, kind=self.kind, fraction=0.0)
-        return job, info
-
-    def _update(self, context, job, info) -> None:
-        job.poll()
-        if self.kind == "stylize":
-            RUN["fraction"] = runner.fraction(job.last, run_scales(info["out"]))
-            text = f"Style Brush: {runner.describe(job.last)}"
-            if job.cancelled:
-                text += " (cancelling: saving the checkpoint)"
-        else:
-            text = "Style Brush: previewing the guidance"
-        _status(context, text)
-
-    def _end(self, context, job, info) -> set:
-        RUN.update(job=None, info=None, kind=None)
-        _status(context, None)
+    def _begin(self, context) -> bool:
         try:
-            level, msg = self.finish(context, job, info)
-        except (UserError, RuntimeError, OSError, KeyError) as e:
-            level, msg = "ERROR", str(e)
+            begin(context, self.kind, self.start, self.finish)
+        except (UserError, runner.CliNotFound, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return False
+        return True
+
+    def _end(self, context, level: str, msg: str) -> set:
         self.report({level}, msg)
         _redraw(context)
         return {"FINISHED"} if level != "ERROR" else {"CANCELLED"}
 
     def execute(self, context):
-        try:
-            job, info = self._begin(context)
-        except (UserError, runner.CliNotFound, OSError) as e:
-            self.report({"ERROR"}, str(e))
+        if not self._begin(context):
             return {"CANCELLED"}
-        while not job.done:
-            self._update(context, job, info)
+        while (res := tick(context)) is None:
             time.sleep(0.2)
-        self._update(context, job, info)
-        return self._end(context, job, info)
+        return self._end(context, *res)
 
     def invoke(self, context, event):
-        try:
-            job, info = self._begin(context)
-        except (UserError, runner.CliNotFound, OSError) as e:
-            self.report({"ERROR"}, str(e))
+        if not self._begin(context):
             return {"CANCELLED"}
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.25, window=context.window)
@@ -298,16 +311,15 @@ class _JobOperator:
     def modal(self, context, event):
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        job, info = RUN["job"], RUN["info"]
-        self._update(context, job, info)
+        res = tick(context)
         wm = context.window_manager
         wm.progress_update(int(100 * RUN.get("fraction", 0.0)))
         _redraw(context)
-        if not job.done:
+        if res is None:
             return {"PASS_THROUGH"}
         wm.event_timer_remove(self._timer)
         wm.progress_end()
-        return self._end(context, job, info)
+        return self._end(context, *res)
 
 
 class STYLEBRUSH_OT_stylize(_JobOperator, bpy.types.Operator):

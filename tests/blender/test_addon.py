@@ -1,0 +1,322 @@
+"""The Blender add-on, headless in ``bpy``: the zip from ``blender/package.py`` installed as an
+extension, Spot imported, New/Load guidance, bad states, Stylize (``tiny``) through the real
+CLI, Cancel and Resume, and the run's GLB imported back.
+
+The CLI is the project's: ``$STYLEBRUSH_PYTHON`` (else ``<repo>/.venv/bin/python``) running
+this checkout's code (the preference "Source folder" is set to the repo). The tests run in file
+order and share one Blender session.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SPOT = ROOT / "scenes" / "spot"
+STYLE = ROOT / "scenes" / "styles" / "starry_night.jpg"
+ADDON = "bl_ext.user_default.stylebrush"
+
+
+def project_python() -> str:
+    return os.environ.get("STYLEBRUSH_PYTHON") or str(ROOT / ".venv" / "bin" / "python")
+
+
+def pixels(img) -> np.ndarray:
+    w, h = img.size
+    buf = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(buf)
+    return buf.reshape(h, w, 4)
+
+
+def sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def error_of(op, *args, **kw) -> str:
+    """The one-line error an operator reports (bpy raises it as RuntimeError), no traceback."""
+    with pytest.raises(RuntimeError) as e:
+        op(*args, **kw)
+    msg = str(e.value)
+    assert "Traceback" not in msg and msg.startswith("Error: "), msg
+    return msg
+
+
+@pytest.fixture(scope="module")
+def addon(tmp_path_factory):
+    """The packaged zip, installed with Blender's own "Install from Disk" operator."""
+    dist = tmp_path_factory.mktemp("dist")
+    p = subprocess.run([sys.executable, str(ROOT / "blender" / "package.py"), str(dist)],
+                       capture_output=True, text=True, check=True)
+    zip_path = Path(p.stdout.strip())
+    assert zip_path.is_file() and zip_path.name.startswith("stylebrush-")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.extensions.package_install_files(
+        filepath=str(zip_path), repo="user_default", enable_on_install=True) == {"FINISHED"}
+    assert ADDON in bpy.context.preferences.addons
+    assert hasattr(bpy.types.Scene, "stylebrush") and hasattr(bpy.ops.stylebrush, "stylize")
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    prefs.python = project_python()
+    prefs.source = str(ROOT)
+    prefs.cache = str(tmp_path_factory.mktemp("cache"))
+    prefs.work = str(tmp_path_factory.mktemp("work"))
+    return sys.modules[ADDON]
+
+
+@pytest.fixture(scope="module")
+def spot(addon):
+    bpy.ops.wm.obj_import(filepath=str(SPOT / "spot_triangulated.obj"))
+    obj = bpy.context.selected_objects[0]
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+@pytest.fixture(scope="module")
+def original(spot):
+    """The content texture's node, image, pixels and file hash before anything ran."""
+    node = sys.modules[ADDON].blendio.texture_node(spot)
+    img = node.image
+    return {"node": node.name, "image": img.name, "pixels": pixels(img).copy(),
+            "sha": sha(bpy.path.abspath(img.filepath))}
+
+
+def activate(obj) -> None:
+    if bpy.context.object is not None and bpy.context.object.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o is obj)
+    bpy.context.view_layer.objects.active = obj
+
+
+def assert_original_kept(obj, original) -> None:
+    nodes = obj.active_material.node_tree.nodes
+    assert original["node"] in nodes and nodes[original["node"]].image.name == original["image"]
+    img = bpy.data.images[original["image"]]
+    assert not img.is_dirty
+    np.testing.assert_array_equal(pixels(img), original["pixels"])
+    assert sha(bpy.path.abspath(img.filepath)) == original["sha"]
+
+
+# ------------------------------------------------------------------------------------------
+# Finding the CLI
+# ------------------------------------------------------------------------------------------
+
+
+def test_find_cli_order(addon, tmp_path):
+    runner = addon.runner
+    fake = tmp_path / "checkout"
+    (fake / "blender" / "stylebrush").mkdir(parents=True)
+    (fake / "sb_mitsuba").mkdir()
+    (fake / ".venv" / "bin").mkdir(parents=True)
+    (fake / ".venv" / "bin" / "python").write_text("")
+    here = fake / "blender" / "stylebrush"
+    cmd, where = runner.find_cli("", environ={"PATH": ""}, addon_dir=here)
+    assert where == "checkout" and cmd == [str(fake / ".venv/bin/python"), "-m", "sb_mitsuba.cli"]
+    cmd, where = runner.find_cli("", environ={"PATH": "", "STYLEBRUSH_PYTHON": str(fake / ".venv")},
+                                 addon_dir=tmp_path)
+    assert where == "STYLEBRUSH_PYTHON" and cmd[0] == str(fake / ".venv/bin/python")
+    cmd, where = runner.find_cli(str(fake / ".venv/bin/python"), environ={}, addon_dir=here)
+    assert where == "preference"
+    with pytest.raises(runner.CliNotFound, match="Project Python"):
+        runner.find_cli("", environ={"PATH": ""}, addon_dir=tmp_path / "a" / "b")
+    with pytest.raises(runner.CliNotFound, match="neither"):
+        runner.find_cli(str(tmp_path / "nothing"), environ={}, addon_dir=here)
+
+
+# ------------------------------------------------------------------------------------------
+# Bad states: one message, no traceback
+# ------------------------------------------------------------------------------------------
+
+
+def test_no_active_mesh(spot):
+    activate(None)
+    assert "no active mesh" in error_of(bpy.ops.stylebrush.stylize)
+    assert "no active mesh" in error_of(bpy.ops.stylebrush.new_guidance)
+    assert "no active mesh" in error_of(bpy.ops.stylebrush.preview_guidance)
+
+
+def test_no_uvs_no_texture_then_unwrap(addon, spot):
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    cube.data.uv_layers.remove(cube.data.uv_layers[0])
+    cube.data.materials.append(bpy.data.materials.new("plain"))
+    probs = addon.blendio.problems(cube)  # what the panel lists
+    assert any("no UVs" in p for p in probs) and any("No image texture" in p for p in probs)
+    assert "no UVs" in error_of(bpy.ops.stylebrush.stylize)
+    assert bpy.ops.stylebrush.unwrap() == {"FINISHED"}
+    assert len(cube.data.uv_layers) == 1
+    probs = addon.blendio.problems(cube)
+    assert len(probs) == 1 and "No image texture" in probs[0]
+    assert "No image texture" in error_of(bpy.ops.stylebrush.new_guidance)
+    bpy.data.objects.remove(cube)
+    activate(spot)
+
+
+def test_cli_not_found(addon, spot):
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    s = bpy.context.scene.stylebrush
+    s.styles.clear()
+    s.styles.add().path = str(STYLE)
+    try:
+        prefs.python = "/nonexistent/venv/bin/python"
+        assert "neither the project's environment" in error_of(bpy.ops.stylebrush.stylize)
+        prefs.python = str(ROOT)  # a folder without bin/python
+        assert "neither the project's environment" in error_of(bpy.ops.stylebrush.stylize)
+    finally:
+        prefs.python = project_python()
+    assert bpy.context.scene.stylebrush.status == ""  # nothing started
+
+
+# ------------------------------------------------------------------------------------------
+# Guidance
+# ------------------------------------------------------------------------------------------
+
+
+def test_new_guidance(addon, spot, original):
+    assert bpy.ops.stylebrush.new_guidance() == {"FINISHED"}
+    s = bpy.context.scene.stylebrush
+    img = s.guidance
+    assert img is not None and tuple(img.size) == tuple(bpy.data.images[original["image"]].size)
+    assert np.all(pixels(img)[..., :3] == 1.0)  # white
+    nt = spot.active_material.node_tree
+    node = next(n for n in nt.nodes if n.label == addon.blendio.GUIDE_LABEL)
+    assert node.image == img and not any(o.is_linked for o in node.outputs)  # unconnected
+    assert nt.nodes.active == node
+    ip = bpy.context.scene.tool_settings.image_paint
+    assert ip.mode == "IMAGE" and ip.canvas == img  # the Texture Paint canvas
+    assert spot.mode == "TEXTURE_PAINT"
+    assert tuple(ip.brush.color) == (0.0, 0.0, 0.0) and ip.brush.size <= 4
+    # The base colour still comes from the original texture.
+    bsdf = nt.nodes["Principled BSDF"]
+    assert bsdf.inputs["Base Color"].links[0].from_node.name == original["node"]
+    # "Paint" the contour lines into the canvas (what the artist's strokes do to its pixels).
+    lines = bpy.data.images.load(str(SPOT / "spot_guidance_contours.png"))
+    img.pixels.foreach_set(pixels(lines).ravel())
+    img.update()
+    bpy.data.images.remove(lines)
+    assert pixels(img)[..., 0].min() < 0.2
+    activate(spot)
+
+
+def test_load_guidance(addon, spot):
+    s = bpy.context.scene.stylebrush
+    painted = s.guidance
+    path = SPOT / "spot_guidance_contours.png"
+    assert bpy.ops.stylebrush.load_guidance(filepath=str(path)) == {"FINISHED"}
+    loaded = s.guidance
+    assert loaded is not painted and Path(bpy.path.abspath(loaded.filepath)) == path
+    node = next(n for n in spot.active_material.node_tree.nodes
+                if n.label == addon.blendio.GUIDE_LABEL)
+    assert node.image == loaded
+    assert bpy.context.scene.tool_settings.image_paint.canvas == loaded
+    s.guidance = painted  # stylize with the painted one (in memory only: the add-on saves it)
+    node.image = painted
+
+
+def test_run_failed_shows_cli_error(spot, tmp_path):
+    s = bpy.context.scene.stylebrush
+    bad = tmp_path / "not_an_image.jpg"
+    bad.write_text("not an image")
+    s.styles[0].path = str(bad)
+    s.preset = "tiny"
+    try:
+        msg = error_of(bpy.ops.stylebrush.stylize)
+    finally:
+        s.styles[0].path = str(STYLE)
+    assert "Stylize failed" in msg and "style image" in msg and "not_an_image.jpg" in msg, msg
+    assert s.status.startswith("failed")
+
+
+# ------------------------------------------------------------------------------------------
+# Stylize, Cancel, Resume
+# ------------------------------------------------------------------------------------------
+
+
+def check_result(addon, obj, original, run_dir: Path):
+    nt = obj.active_material.node_tree
+    link = nt.nodes["Principled BSDF"].inputs["Base Color"].links[0]
+    node = link.from_node
+    assert node.label == addon.blendio.RESULT_LABEL and node.name != original["node"]
+    res = node.image
+    assert tuple(res.size) == tuple(bpy.data.images[original["image"]].size)
+    assert res.packed_file is not None  # kept in the .blend, not only in the run folder
+    diff = np.abs(pixels(res)[..., :3] - original["pixels"][..., :3]).mean()
+    assert diff > 0.02, diff
+    assert_original_kept(obj, original)
+    assert Path(res.filepath_raw).resolve() == (run_dir / "texture.png").resolve()
+    return res
+
+
+def test_stylize_cancel_resume(addon, spot, original):
+    """Stylize (tiny) as the modal operator runs it, Cancel mid-run, then Resume to the end."""
+    ops = addon.operators
+    s = bpy.context.scene.stylebrush
+    s.preset, s.method = "tiny", "stylebrush"
+    n_images = len(bpy.data.images)
+    # The modal operator's path (bpy runs no event loop, so the test is the timer): invoke
+    # begins the job, each timer event calls tick(); the Cancel button is the real operator.
+    ops.begin(bpy.context, "stylize", ops.start_stylize, ops.finish_stylize)
+    job = ops.RUN["job"]
+    assert "run is in progress" in error_of(bpy.ops.stylebrush.stylize)  # one at a time
+    res, t0, phases = None, time.time(), []
+    while res is None and time.time() - t0 < 300:
+        res = ops.tick(bpy.context)
+        if job.last and (not phases or phases[-1] != job.last["phase"]):
+            phases.append(job.last["phase"])
+        if (not job.cancelled and job.last and job.last["phase"] == "scale 1/2"
+                and job.last["step"] >= 2):
+            assert ops.RUN["fraction"] > 0.05 and "scale 1/2" in ops.RUN["text"]
+            assert bpy.ops.stylebrush.cancel() == {"FINISHED"}
+        time.sleep(0.1)
+    assert job.cancelled and res is not None and res[0] == "WARNING", (res, job.error_text())
+    assert phases[0].startswith("fragments") and phases[-1] == "scale 1/2", phases
+    assert ops.RUN["job"] is None and s.status.startswith("interrupted")
+    run = Path(s.last_run)
+    assert (run / "checkpoint.pt").is_file() and job.final["status"] == "interrupted"
+    assert '"status": "interrupted"' in (run / "run.json").read_text()
+    assert not (run / "stylized.glb").exists()
+    # Nothing changed in Blender: base colour still from the original, no new image.
+    assert len(bpy.data.images) == n_images
+    nt = spot.active_material.node_tree
+    assert nt.nodes["Principled BSDF"].inputs["Base Color"].links[0].from_node.name \
+        == original["node"]
+    assert_original_kept(spot, original)
+    # Resume (the blocking execute path) continues the checkpoint to the end.
+    assert bpy.ops.stylebrush.resume() == {"FINISHED"}, s.status
+    assert s.status.startswith("done") and Path(s.last_run) == run, s.status
+    check_result(addon, spot, original, run)
+    assert (run / "stylized.glb").is_file()
+    # The inputs the add-on wrote: the texture and the painted guidance, pixel for pixel.
+    for name, ref in (("texture.png", SPOT / "spot_texture.png"),
+                      ("guide.png", SPOT / "spot_guidance_contours.png")):
+        a = bpy.data.images.load(str(run.parent / "input" / name))
+        b = bpy.data.images.load(str(ref))
+        np.testing.assert_allclose(pixels(a)[..., :3], pixels(b)[..., :3], atol=1 / 255)
+        bpy.data.images.remove(a)
+        bpy.data.images.remove(b)
+    assert s.guidance.packed_file is not None  # the painted guidance is kept in the .blend
+
+
+def test_import_run_glb(spot, original):
+    run = Path(bpy.context.scene.stylebrush.last_run)
+    activate(spot)
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_scene.gltf(filepath=str(run / "stylized.glb")) == {"FINISHED"}
+    new = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+    assert len(new) == 1
+    mesh = new[0].data
+    assert len(mesh.polygons) == len(spot.data.polygons)
+    assert len(mesh.uv_layers) >= 1
+    mat = new[0].active_material
+    assert mat is not None and mat.use_nodes
+    imgs = [n.image for n in mat.node_tree.nodes if n.type == "TEX_IMAGE" and n.image]
+    assert imgs and tuple(imgs[0].size) == tuple(bpy.data.images[original["image"]].size)
+    assert pixels(imgs[0])[..., :3].std() > 0.05
