@@ -1,14 +1,17 @@
 # Two commands do everything on a fresh Debian/Ubuntu machine (as root, or with sudo):
 #   make demo   stylize the bundled Spot scene (writes out/demo/)
-#   make test   run the test suite
+#   make test   run the test suite (and the Blender add-on's tests, in .venv-blender/)
+#   make blender-zip   the Blender extension zip (dist/stylebrush-<version>.zip)
 # Both run `make setup` first (idempotent): libLLVM >= 16 from apt where missing, a virtual
 # environment in .venv/ with the package and its pinned dependencies.
 
 PY      := .venv/bin/python
 STAMP   := .venv/.sb_installed
+# Blender as a Python module, for the add-on's tests only (its own venv: Blender's interpreter).
+BPY     := .venv-blender/bin/python
 export DRJIT_LIBLLVM_PATH ?= $(shell bash .ci/find_llvm.sh)
 
-.PHONY: setup demo test test-slow bench lint clean
+.PHONY: setup setup-blender blender-zip demo test test-slow bench lint clean
 
 setup: $(STAMP)
 
@@ -16,12 +19,19 @@ $(STAMP): pyproject.toml .ci/setup.sh
 	bash .ci/setup.sh
 	touch $(STAMP)
 
+setup-blender:
+	bash .ci/setup_blender.sh
+
+blender-zip:
+	python3 blender/package.py dist
+
 demo: setup
 	$(PY) -m sb_mitsuba.cli run scenes/spot/spot.xml --style scenes/styles/starry_night.jpg \
 		--preset preview --out out/demo --force
 
-test: setup
+test: setup setup-blender
 	$(PY) -m pytest -q
+	STYLEBRUSH_PYTHON=$(CURDIR)/$(PY) $(BPY) -m pytest -q tests/blender
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow

@@ -63,7 +63,7 @@ def _guidance_png(s, inp: Path) -> Path | None:
 def _scene_args(context, obj, node, inp: Path, guide_required: bool) -> list[str]:
     s = settings(context)
     inp.mkdir(parents=True, exist_ok=True)
-    args = ["--mesh", str(blendio.write_obj(obj, inp / "mesh.obj")),
+    args = [str(blendio.write_obj(obj, inp / "mesh.obj")),  # SCENE: a mesh file
             "--texture", str(blendio.save_png(node.image, inp / "texture.png"))]
     guide = _guidance_png(s, inp)
     if guide is not None:

@@ -221,6 +221,19 @@ def test_load_guidance(addon, spot):
     node.image = painted
 
 
+def test_preview_guidance(addon, spot):
+    """Preview guidance runs ``stylebrush guidance preview`` and shows its picture."""
+    areas = bpy.context.window.screen.areas
+    assert len(areas) >= 1
+    areas[0].type = "IMAGE_EDITOR"  # an image editor open in the workspace
+    assert bpy.ops.stylebrush.preview_guidance() == {"FINISHED"}
+    img = bpy.data.images[addon.operators.PREVIEW_IMAGE]
+    assert tuple(img.size) == (3 * 256, 4 * 256)  # columns: guide, directions, angle sets
+    assert areas[0].spaces.active.image == img
+    px = pixels(img)
+    assert px[..., :3].std() > 0.1
+
+
 def test_run_failed_shows_cli_error(spot, tmp_path):
     s = bpy.context.scene.stylebrush
     bad = tmp_path / "not_an_image.jpg"
