@@ -92,8 +92,8 @@ def save_png(img, path: Path) -> Path:
 
 
 def write_obj(obj, path: Path) -> Path:
-    """The evaluated mesh of ``obj`` (modifiers applied, object space, Y up) as a triangle OBJ
-    with the active UV map: what the CLI reads with ``--mesh``."""
+    """The evaluated mesh of ``obj`` (modifiers and object transform applied, Y up as OBJ files
+    are) as a triangle OBJ with the active UV map: the CLI's mesh input."""
     deps = bpy.context.evaluated_depsgraph_get()
     ev = obj.evaluated_get(deps)
     mesh = ev.to_mesh()
@@ -103,7 +103,8 @@ def write_obj(obj, path: Path) -> Path:
         nv, nl, nt = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
         co = np.empty(nv * 3, np.float32)
         mesh.vertices.foreach_get("co", co)
-        co = co.reshape(-1, 3)
+        m = np.array(obj.matrix_world, np.float64)
+        co = co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
         uvs = np.empty(nl * 2, np.float32)
         uv.foreach_get("uv", uvs)
         uvs = uvs.reshape(-1, 2)

@@ -221,6 +221,38 @@ def test_load_guidance(addon, spot):
     node.image = painted
 
 
+def loops_table(obj) -> np.ndarray:
+    """Sorted rows ``(x, y, z, u, v)`` per face corner of ``obj``'s mesh, rounded."""
+    me = obj.data
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    vi = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", vi)
+    uv = np.empty(len(me.loops) * 2, np.float32)
+    me.uv_layers.active.data.foreach_get("uv", uv)
+    rows = np.concatenate([co.reshape(-1, 3)[vi], uv.reshape(-1, 2)], axis=1).round(4)
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+def test_write_obj_round_trip(addon, spot, tmp_path):
+    """The OBJ the add-on hands the CLI is the mesh, with its UVs, in the OBJ's Y-up frame."""
+    path = addon.blendio.write_obj(spot, tmp_path / "mesh.obj")
+    first = path.read_text().splitlines()
+    v0 = next(ln for ln in first if ln.startswith("v "))
+    ref = next(ln for ln in (SPOT / "spot_triangulated.obj").read_text().splitlines()
+               if ln.startswith("v "))
+    np.testing.assert_allclose([float(t) for t in v0.split()[1:]],
+                               [float(t) for t in ref.split()[1:]], atol=1e-5)  # same frame
+    before = set(bpy.data.objects)
+    bpy.ops.wm.obj_import(filepath=str(path))
+    back = next(o for o in bpy.data.objects if o not in before)
+    try:
+        np.testing.assert_allclose(loops_table(back), loops_table(spot), atol=2e-4)
+    finally:
+        bpy.data.objects.remove(back)
+        activate(spot)
+
+
 def test_preview_guidance(addon, spot):
     """Preview guidance runs ``stylebrush guidance preview`` and shows its picture."""
     areas = bpy.context.window.screen.areas
