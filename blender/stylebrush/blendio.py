@@ -77,10 +77,12 @@ def image_pixels(img) -> np.ndarray:
 
 
 def save_png(img, path: Path) -> Path:
-    """Write ``img`` (packed, generated, painted or on disk) to ``path`` as an 8-bit PNG."""
+    """Write ``img`` (packed, generated, painted or on disk) to ``path`` as an 8-bit RGB PNG
+    (alpha dropped: the CLI reads colours)."""
     px = image_pixels(img)
+    px[..., 3] = 1.0
     h, w = px.shape[:2]
-    tmp = bpy.data.images.new("stylebrush_tmp", w, h, alpha=True)
+    tmp = bpy.data.images.new("stylebrush_tmp", w, h, alpha=False)
     try:
         tmp.pixels.foreach_set(px.ravel())
         tmp.filepath_raw = str(path)
