@@ -105,6 +105,28 @@ def assert_original_kept(obj, original) -> None:
     assert sha(bpy.path.abspath(img.filepath)) == original["sha"]
 
 
+class Layout:
+    """Stands in for a panel's ``layout``: records every call, returns itself."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, tuple, dict]] = []
+
+    def __getattr__(self, name):
+        def call(*args, **kw):
+            self.calls.append((name, args, kw))
+            return self
+        return call
+
+
+def panel_draw(addon) -> tuple[list[str], list[str]]:
+    """Draw the Style Brush panel: (label texts, operator ids) it shows."""
+    lay = Layout()
+    addon.panel.STYLEBRUSH_PT_panel.draw(type("P", (), {"layout": lay})(), bpy.context)
+    labels = [kw.get("text", "") for n, _a, kw in lay.calls if n == "label"]
+    ops = [a[0] for n, a, _kw in lay.calls if n == "operator"]
+    return labels, ops
+
+
 # ------------------------------------------------------------------------------------------
 # Finding the CLI
 # ------------------------------------------------------------------------------------------
@@ -136,8 +158,10 @@ def test_find_cli_order(addon, tmp_path):
 # ------------------------------------------------------------------------------------------
 
 
-def test_no_active_mesh(spot):
+def test_no_active_mesh(addon, spot):
     activate(None)
+    labels, ops = panel_draw(addon)
+    assert any("no active mesh" in t for t in labels) and "stylebrush.stylize" not in ops
     assert "no active mesh" in error_of(bpy.ops.stylebrush.stylize)
     assert "no active mesh" in error_of(bpy.ops.stylebrush.new_guidance)
     assert "no active mesh" in error_of(bpy.ops.stylebrush.preview_guidance)
@@ -150,6 +174,8 @@ def test_no_uvs_no_texture_then_unwrap(addon, spot):
     cube.data.materials.append(bpy.data.materials.new("plain"))
     probs = addon.blendio.problems(cube)  # what the panel lists
     assert any("no UVs" in p for p in probs) and any("No image texture" in p for p in probs)
+    labels, ops = panel_draw(addon)
+    assert any("no UVs" in t for t in labels) and ops == ["stylebrush.unwrap"]
     assert "no UVs" in error_of(bpy.ops.stylebrush.stylize)
     assert bpy.ops.stylebrush.unwrap() == {"FINISHED"}
     assert len(cube.data.uv_layers) == 1
@@ -193,6 +219,10 @@ def test_new_guidance(addon, spot, original):
     ip = bpy.context.scene.tool_settings.image_paint
     assert ip.mode == "IMAGE" and ip.canvas == img  # the Texture Paint canvas
     assert spot.mode == "TEXTURE_PAINT"
+    labels, ops = panel_draw(addon)  # ready: the whole panel
+    assert {"stylebrush.new_guidance", "stylebrush.load_guidance", "stylebrush.style_add",
+            "stylebrush.preview_guidance", "stylebrush.stylize"} <= set(ops)
+    assert not any("no " in t.lower() for t in labels), labels
     assert tuple(ip.brush.color) == (0.0, 0.0, 0.0) and ip.brush.size <= 4
     # The base colour still comes from the original texture.
     bsdf = nt.nodes["Principled BSDF"]
@@ -319,11 +349,14 @@ def test_stylize_cancel_resume(addon, spot, original):
         if (not job.cancelled and job.last and job.last["phase"] == "scale 1/2"
                 and job.last["step"] >= 2):
             assert ops.RUN["fraction"] > 0.05 and "scale 1/2" in ops.RUN["text"]
+            labels, shown = panel_draw(addon)  # the panel offers Cancel while it runs
+            assert "stylebrush.cancel" in shown and "stylebrush.stylize" not in shown
             assert bpy.ops.stylebrush.cancel() == {"FINISHED"}
         time.sleep(0.1)
     assert job.cancelled and res is not None and res[0] == "WARNING", (res, job.error_text())
     assert phases[0].startswith("fragments") and phases[-1] == "scale 1/2", phases
     assert ops.RUN["job"] is None and s.status.startswith("interrupted")
+    assert "stylebrush.resume" in panel_draw(addon)[1]
     run = Path(s.last_run)
     assert (run / "checkpoint.pt").is_file() and job.final["status"] == "interrupted"
     assert '"status": "interrupted"' in (run / "run.json").read_text()
