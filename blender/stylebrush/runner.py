@@ -73,10 +73,11 @@ def find_cli(preference: str = "", environ: dict | None = None,
         tried.append(f"{ENV_VAR}={p} (not found)")
     if addon_dir is not None:
         repo = Path(addon_dir).resolve().parents[1]
-        py = _python_in(repo / ".venv")
-        if py and (repo / "sb_mitsuba").is_dir():
-            return [str(py), "-m", "sb_mitsuba.cli"], "checkout"
-        tried.append(f"{repo / '.venv'}")
+        if (repo / "sb_mitsuba").is_dir():  # the add-on runs from a checkout
+            py = _python_in(repo / ".venv")
+            if py:
+                return [str(py), "-m", "sb_mitsuba.cli"], "checkout"
+            tried.append(f"{repo / '.venv'} (not set up: make setup)")
     exe = shutil.which("stylebrush", path=environ.get("PATH"))
     if exe:
         return [exe], "PATH"
