@@ -125,7 +125,8 @@ def write_obj(obj, path: Path) -> Path:
         fh.writelines(f"v {x:.7g} {z:.7g} {-y:.7g}\n" for x, y, z in co)  # Z up -> Y up
         fh.writelines(f"vt {u:.7g} {v:.7g}\n" for u, v in uq)
         fv, ft = lv[tri] + 1, inv[tri] + 1
-        fh.writelines(f"f {a}/{d} {b}/{e} {c}/{f}\n" for (a, b, c), (d, e, f) in zip(fv, ft))
+        fh.writelines(f"f {a}/{d} {b}/{e} {c}/{f}\n"
+                      for (a, b, c), (d, e, f) in zip(fv, ft, strict=True))
     return path
 
 

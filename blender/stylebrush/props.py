@@ -6,8 +6,7 @@ import os
 from pathlib import Path
 
 import bpy
-from bpy.props import (CollectionProperty, EnumProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import CollectionProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
 
 from . import runner
 
