@@ -37,7 +37,7 @@ test-slow: setup
 	$(PY) -m pytest -q -m slow
 
 lint: setup
-	$(PY) -m ruff check sb_mitsuba tests benchmarks
+	$(PY) -m ruff check sb_mitsuba tests benchmarks blender
 
 bench: setup
 	$(PY) benchmarks/bench_fragments.py
