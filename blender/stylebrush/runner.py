@@ -100,13 +100,14 @@ def child_env(pythonpath: str = "", environ: dict | None = None) -> dict:
 
 
 def describe(update: dict | None) -> str:
-    """One line for the status bar: ``scale 1/2: 3/6, 7 s left``."""
+    """One line for the status bar: ``scale 1/2: 3/6, 7 s left in this phase``."""
     if not update:
         return "starting"
     text = f"{update['phase']}: {update['step']}/{update['total']}"
     left = update.get("seconds_left")
     if left is not None:
-        text += f", {left:.0f} s left" if left < 120 else f", {left / 60:.0f} min left"
+        text += (f", {left:.0f} s" if left < 120 else f", {left / 60:.0f} min") + \
+            " left in this phase"
     return text
 
 

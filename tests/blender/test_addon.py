@@ -341,9 +341,10 @@ def test_stylize_cancel_resume(addon, spot, original):
     ops.begin(bpy.context, "stylize", ops.start_stylize, ops.finish_stylize)
     job = ops.RUN["job"]
     assert "run is in progress" in error_of(bpy.ops.stylebrush.stylize)  # one at a time
-    res, t0, phases = None, time.time(), []
+    res, t0, phases, fractions = None, time.time(), [], []
     while res is None and time.time() - t0 < 300:
         res = ops.tick(bpy.context)
+        fractions.append(ops.RUN.get("fraction", fractions[-1] if fractions else 0.0))
         if job.last and (not phases or phases[-1] != job.last["phase"]):
             phases.append(job.last["phase"])
         if (not job.cancelled and job.last and job.last["phase"] == "scale 1/2"
@@ -355,6 +356,7 @@ def test_stylize_cancel_resume(addon, spot, original):
         time.sleep(0.1)
     assert job.cancelled and res is not None and res[0] == "WARNING", (res, job.error_text())
     assert phases[0].startswith("fragments") and phases[-1] == "scale 1/2", phases
+    assert fractions == sorted(fractions) and 0.05 < fractions[-1] < 0.5, fractions[-5:]
     assert ops.RUN["job"] is None and s.status.startswith("interrupted")
     assert "stylebrush.resume" in panel_draw(addon)[1]
     run = Path(s.last_run)
