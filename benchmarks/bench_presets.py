@@ -31,9 +31,9 @@ def main() -> None:
     variant = choose_variant()
     import torch
 
+    from sb_mitsuba import Event, Style, stylize
     from sb_mitsuba.config import make_config
     from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.optimize import Event, Style, stylize
     from sb_mitsuba.scene import load_scene
 
     scene = load_scene(a.scene)

@@ -112,8 +112,8 @@ def render_cell(scene_path: str, texture: Path | None, cache: str) -> np.ndarray
 
     from sb_mitsuba.fragments import render_fragments
     from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.metrics import heldout_views
     from sb_mitsuba.render import render_from_fragments
+    from sb_mitsuba.views import heldout_views
 
     scene = _scene(scene_path)
     views = heldout_views(scene.mesh.vertices, 16, GRID_CELL).subset([GRID_VIEW])
@@ -124,8 +124,7 @@ def render_cell(scene_path: str, texture: Path | None, cache: str) -> np.ndarray
 
 
 def style_cell(style: str) -> np.ndarray:
-    from sb_mitsuba.imageio import load_image, resize_image
-    from sb_mitsuba.optimize import scaled_size
+    from sb_mitsuba.imageio import load_image, resize_image, scaled_size
 
     img = load_image(style)
     h, w = scaled_size(img.shape[:2], GRID_CELL)

@@ -13,12 +13,18 @@ import argparse
 from pathlib import Path
 
 import sb_mitsuba as sb
-from sb_mitsuba.config import make_config
-from sb_mitsuba.imageio import load_image, save_image
-from sb_mitsuba.optimize import Event, Style, stylize
-from sb_mitsuba.outputs import final_texture, lit_previews
-from sb_mitsuba.scene import load_scene
-from sb_mitsuba.variant import choose_variant
+from sb_mitsuba import (
+    Event,
+    Style,
+    choose_variant,
+    final_texture,
+    lit_previews,
+    load_image,
+    load_scene,
+    make_config,
+    save_image,
+    stylize,
+)
 
 
 def main() -> None:

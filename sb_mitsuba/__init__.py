@@ -1,3 +1,37 @@
-"""sb_mitsuba: Style Brush guided style transfer for textured meshes, on Mitsuba 3."""
+"""sb_mitsuba: Style Brush guided style transfer for textured meshes, on Mitsuba 3.
+
+The driver-script API, importable from the package itself::
+
+    from sb_mitsuba import Style, load_image, load_scene, make_config, stylize
+
+The names are resolved on first use (PEP 562), so ``import sb_mitsuba`` stays cheap: it does
+not import torch or Mitsuba until one of them is needed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
+
+#: Public name → module that defines it.
+_API = {
+    "stylize": "optimize", "optimize": "optimize", "Result": "optimize",
+    "Event": "progress", "Callback": "progress",
+    "Style": "style", "load_style": "style", "prepare_style": "style",
+    "Config": "config", "make_config": "config", "PRESETS": "config",
+    "load_scene": "scene", "SceneInput": "scene",
+    "load_image": "imageio", "load_mask": "imageio", "save_image": "imageio",
+    "load_checkpoint": "checkpoint", "evaluate_run": "metrics",
+    "export_mesh": "export", "final_texture": "outputs", "lit_previews": "outputs",
+    "choose_variant": "variant", "InputError": "errors", "SetupError": "errors",
+}
+
+__all__ = sorted(_API)
+
+def __getattr__(name: str) -> Any:
+    mod = _API.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'sb_mitsuba' has no attribute {name!r}")
+    return getattr(importlib.import_module(f".{mod}", __name__), name)

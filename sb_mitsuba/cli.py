@@ -22,8 +22,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .checkpoint import load_checkpoint
 from .config import PRESETS, Config, make_config
 from .errors import InputError, SetupError
+from .export import export_mesh
+from .imageio import atomic_write_text, save_image
+from .optimize import stylize
+from .outputs import contact_sheet, final_texture, lit_previews, loss_plot, write_run_json
+from .precompute import preflight
+from .style import load_style
 
 EXIT_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -206,12 +213,6 @@ def _load_scene(args: argparse.Namespace, style_mask: str | None = None):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from .imageio import load_image, load_mask, save_image
-    from .optimize import Style, load_checkpoint, stylize
-    from .outputs import contact_sheet, final_texture, lit_previews, loss_plot, write_run_json
-
     resume = None
     if args.resume:
         out = Path(args.resume)
@@ -234,30 +235,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                          f"{len(args.style)} --style; give one mask per style, in order")
     # Read every input before touching the output folder: bad input loses nothing.
     scene = _load_scene(args, args.style_mask_texture)
-    styles = []
-    for i, s in enumerate(args.style):
-        img = load_image(s, what="style image", notices=scene.notices)
-        if min(img.shape[:2]) < 4 * cfg.feature_downsample:
-            raise InputError(f"style image {s} is {img.shape[1]}x{img.shape[0]}: too small "
-                             f"for the feature grid; expected at least "
-                             f"{4 * cfg.feature_downsample} px on each side")
-        mask = None
-        if args.style_image_mask:
-            mask = load_mask(args.style_image_mask[i], what="style-image mask")
-            if mask.shape != img.shape[:2]:
-                from .imageio import resize_image
-
-                scene.notices.append(f"style-image mask {args.style_image_mask[i]} resampled "
-                                     f"to its style's size {img.shape[1]}x{img.shape[0]}")
-                mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
-            kept = float(mask.mean())
-            if kept * img.shape[0] * img.shape[1] < (8 * cfg.feature_downsample) ** 2:
-                raise InputError(f"style-image mask {args.style_image_mask[i]} keeps only "
-                                 f"{kept:.1%} of {s}; too few pixels for style features")
-        styles.append(Style(img, mask, Path(s).stem))
-    from .optimize import preflight
-
-    preflight(scene, styles, cfg)
+    styles = [load_style(s, args.style_image_mask[i] if args.style_image_mask else None,
+                         notices=scene.notices) for i, s in enumerate(args.style)]
+    styles = [st for st, _ in preflight(scene, styles, cfg, notices=scene.notices)]
     created: list[Path] = []  # what this run made, removed again if its input is refused late
     if out is None:
         existed = Path(args.out).exists() if args.out else False
@@ -271,8 +251,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                   ("scene", "mesh", "texture", "guide", "unwrap", "style", "style_mask_texture",
                    "style_image_mask", "cache", "no_previews", "preset")}
     invocation["out"] = str(out)
-    from .imageio import atomic_write_text
-
     atomic_write_text(out / "config.toml", cfg.to_toml())
 
     stop = {"flag": False}
@@ -311,8 +289,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     timings = dict(result.timings)
     if not result.interrupted:
         t1 = time.perf_counter()
-        from .export import export_mesh
-
         export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex)
         orig = final_texture(result.original, result.used, scene.texture.shape[:2])
         save_image(out / "texture_color_matched.png", orig)

@@ -16,6 +16,19 @@ import torch
 
 from .errors import InputError
 
+#: Rec. 601 luma weights of R, G, B.
+LUMA = (0.299, 0.587, 0.114)
+
+
+def to_gray(rgb):
+    """(…, 3) RGB → (…) Rec. 601 luma, the one grey conversion of the package.
+
+    torch in → torch out (same dtype and device, differentiable); numpy in → float32 numpy.
+    """
+    if torch.is_tensor(rgb):
+        return rgb @ torch.tensor(LUMA, dtype=rgb.dtype, device=rgb.device)
+    return np.asarray(rgb).astype(np.float32) @ np.array(LUMA, dtype=np.float32)
+
 
 def _sqrtm(cov: torch.Tensor, eps: float, inverse: bool = False) -> torch.Tensor:
     """Symmetric (inverse) square root of a (3, 3) covariance, eigenvalues clamped to ≥ eps."""

@@ -12,9 +12,23 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+import tomli_w
 import tomllib
 
 from .errors import InputError
+
+
+def n_angle_sets(tau: float) -> int:
+    """Number of angle sets 180/τ: the one check that τ (degrees) is positive and divides 180.
+
+    Raises:
+        InputError: otherwise (a ``ValueError``).
+    """
+    n = 180.0 / tau if tau > 0 else 0.0
+    if not 0 < tau <= 180 or abs(n - round(n)) > 1e-6:
+        raise InputError(f"tau = {tau} must be a positive angle in degrees that divides 180 "
+                         "(e.g. 5, 10, 45, 180)")
+    return int(round(n))
 
 
 def _f(default: Any, help: str, choices: tuple | None = None) -> Any:
@@ -93,7 +107,9 @@ class Config:
             choices = f.metadata.get("choices")
             if choices and getattr(self, f.name) not in choices:
                 bad(f.name, "one of " + ", ".join(choices))
-        if self.tau <= 0 or self.tau > 180 or abs(180 / self.tau - round(180 / self.tau)) > 1e-6:
+        try:
+            n_angle_sets(self.tau)
+        except InputError:
             bad("tau", "a positive angle in degrees that divides 180 (e.g. 5, 10, 45, 180)")
         for name in ("n_views", "style_etf_radius", "contour_etf_radius", "feature_downsample",
                      "style_size", "scales", "views_per_iter", "spp", "preview_spp",
@@ -120,7 +136,7 @@ class Config:
     @property
     def n_sets(self) -> int:
         """Number of angle sets, 180/τ."""
-        return int(round(180 / self.tau))
+        return n_angle_sets(self.tau)
 
     def replace(self, **kw: Any) -> Config:
         return dataclasses.replace(self, **kw)
@@ -129,15 +145,8 @@ class Config:
         return dataclasses.asdict(self)
 
     def to_toml(self) -> str:
-        lines = []
-        for k, v in self.to_dict().items():
-            if isinstance(v, bool):
-                lines.append(f"{k} = {'true' if v else 'false'}")
-            elif isinstance(v, str):
-                lines.append(f'{k} = "{v}"')
-            else:
-                lines.append(f"{k} = {v!r}")
-        return "\n".join(lines) + "\n"
+        """The config as TOML text (every field; strings escaped), readable by :meth:`from_toml`."""
+        return tomli_w.dumps(self.to_dict())
 
     @classmethod
     def from_toml(cls, path: str | Path) -> dict[str, Any]:
@@ -189,6 +198,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "checkpoint_every": 2,
     },
 }
+
+
+def scale_factors(scales: int) -> list[float]:
+    """Downsampling ratio of each scale, coarse to fine: 2 scales → [0.5, 1.0]."""
+    return [0.5 ** (scales - 1 - s) for s in range(scales)]
 
 
 def make_config(preset: str = "paper", **overrides: Any) -> Config:

@@ -34,10 +34,7 @@ cores (``benchmarks/bench_loss.py``).
 from __future__ import annotations
 
 import hashlib
-import io
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,14 +43,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .cache import CorruptCacheError, load_state, save_state
+from .color import to_gray
+from .config import n_angle_sets
 from .errors import InputError
 from .features import FeatureExtractor, feature_grid_labels, feature_grid_mask
 
-FORMAT_VERSION = 1
-
-
-class CorruptDictionaryError(RuntimeError):
-    """A saved dictionary is truncated, corrupt or of another format; rebuild it."""
+FORMAT_VERSION = 2  # 2: checked files (cache.py)
 
 
 @dataclass
@@ -119,10 +115,8 @@ class StyleDictionary:
 
     # --- persistence -----------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        """torch.save with a sha256 of the feature bytes; written atomically (tmp + rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        state = {
+        """A checked cache file (:func:`sb_mitsuba.cache.save_state`), written atomically."""
+        save_state(path, {
             "format": FORMAT_VERSION,
             "features": self.features.cpu(),
             "sets": self.sets.cpu(),
@@ -130,32 +124,17 @@ class StyleDictionary:
             "mean": self.mean.cpu(),
             "layer_slices": [[s.start, s.stop] for s in self.layer_slices],
             "tau": float(self.tau),
-            "sha256": _tensor_sha256(self.features),
-        }
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(state, f)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        })
 
     @classmethod
     def load(cls, path: str | Path, device: torch.device | str = "cpu") -> StyleDictionary:
-        """Load a saved dictionary; raises :class:`CorruptDictionaryError` on any damage."""
-        path = Path(path)
+        """Load a saved dictionary; raises :class:`~sb_mitsuba.cache.CorruptCacheError` on any
+        damage (the file's checksum, its format and the consistency of its shapes)."""
+        state = load_state(path)
         try:
-            data = path.read_bytes()
-            state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as e:  # truncated zip, bad pickle, ...
-            raise CorruptDictionaryError(f"{path}: unreadable dictionary ({e})") from e
-        try:
-            if state.get("format") != FORMAT_VERSION:
-                raise ValueError(f"format {state.get('format')!r} != {FORMAT_VERSION}")
+            if not isinstance(state, dict) or state.get("format") != FORMAT_VERSION:
+                raise ValueError(f"format {getattr(state, 'get', dict().get)('format')!r} != "
+                                 f"{FORMAT_VERSION}")
             feats, sets, offsets, mean = (state[k] for k in ("features", "sets", "offsets",
                                                              "mean"))
             n, c = feats.shape
@@ -163,36 +142,13 @@ class StyleDictionary:
                 raise ValueError("inconsistent shapes")
             if bool((offsets[1:] < offsets[:-1]).any()) or int(offsets[0]) != 0:
                 raise ValueError("offsets are not monotone")
-            if _tensor_sha256(feats) != state["sha256"]:
-                raise ValueError("feature checksum mismatch")
             slices = tuple(slice(int(a), int(b)) for a, b in state["layer_slices"])
         except Exception as e:
-            raise CorruptDictionaryError(f"{path}: corrupt dictionary ({e})") from e
+            raise CorruptCacheError(f"{path}: corrupt dictionary ({e})") from e
         return cls(feats, sets, offsets, mean, slices, float(state["tau"])).to(device)
 
 
-def _tensor_sha256(t: torch.Tensor) -> str:
-    t = t.detach().cpu().contiguous()
-    raw = t.view(torch.uint8) if t.element_size() == 1 else t.view(
-        {2: torch.int16, 4: torch.int32, 8: torch.int64}[t.element_size()])
-    return hashlib.sha256(raw.numpy().tobytes()).hexdigest()
-
-
 # --- pure helpers ----------------------------------------------------------------------------
-def n_sets_for(tau: float) -> int:
-    """180/τ as an int; :class:`InputError` unless τ divides 180."""
-    n = 180.0 / tau
-    if tau <= 0 or abs(n - round(n)) > 1e-6:
-        raise InputError(f"tau = {tau} must be a positive angle in degrees that divides 180")
-    return int(round(n))
-
-
-def to_gray(rgb: torch.Tensor) -> torch.Tensor:
-    """(…, H, W, 3) RGB in [0, 1] → (…, H, W) Rec. 601 luma in [0, 1]."""
-    w = torch.tensor([0.299, 0.587, 0.114], dtype=rgb.dtype, device=rgb.device)
-    return (rgb * w).sum(-1)
-
-
 def rotated_canvas_size(h: int, w: int, theta_deg: float) -> tuple[int, int]:
     """(H', W') of the smallest canvas holding an h×w image rotated by θ."""
     c, s = abs(math.cos(math.radians(theta_deg))), abs(math.sin(math.radians(theta_deg)))
@@ -232,7 +188,7 @@ def estimate_dictionary_bytes(h: int, w: int, tau: float, downsample: int = 4,
     Each rotation keeps only d×d blocks entirely inside the rotated image, at most h·w/d² of
     them (disjoint blocks in an area h·w); each costs C·itemsize + 8 (its int64 set).
     """
-    n_rot = n_sets_for(tau)
+    n_rot = n_angle_sets(tau)
     per = channels * torch.empty((), dtype=dtype).element_size() + 8
     return int(n_rot * math.ceil(h * w / downsample**2) * per + channels * 4)
 
@@ -251,7 +207,7 @@ def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor,
     (H, W) bool. Returns (n_k, C) float32 features of the feature-grid cells whose d×d block
     is entirely valid, and their (n_k,) int64 sets (s − k) mod 180/τ.
     """
-    n = n_sets_for(tau)
+    n = n_angle_sets(tau)
     d = extractor.downsample
     h, w = img.shape[-2:]
     theta = k * tau
@@ -300,7 +256,7 @@ def build_dictionary(
         raise InputError(f"style image must be (H, W, 3), got {tuple(style.shape)}")
     h, w = style.shape[:2]
     d = extractor.downsample
-    n = n_sets_for(tau)
+    n = n_angle_sets(tau)
     if max_bytes is not None:
         est = estimate_dictionary_bytes(h, w, tau, d, dtype, extractor.channels)
         if est > max_bytes:
@@ -393,7 +349,7 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
     if path.exists():
         try:
             return StyleDictionary.load(path, device)
-        except CorruptDictionaryError:
+        except CorruptCacheError:
             pass
     d = build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
                          etf_iterations=etf_iterations, extractor=extractor, dtype=dtype,

@@ -40,6 +40,8 @@ from functools import lru_cache
 import numpy as np
 import torch
 
+from .config import n_angle_sets
+
 __all__ = ["angle_sets", "edge_tangent_flow", "set_angles"]
 
 # Rank of the separable split of w_m and number of Chebyshev nodes it is built from.
@@ -56,13 +58,6 @@ _CHUNK_PIXELS = 1 << 20
 # --------------------------------------------------------------------------------------------
 
 
-def _num_sets(tau_deg: float) -> int:
-    n = round(180.0 / tau_deg)
-    if tau_deg <= 0 or abs(n * tau_deg - 180.0) > 1e-6:
-        raise ValueError(f"tau_deg must divide 180°, got {tau_deg}")
-    return n
-
-
 def angle_sets(angle: torch.Tensor, tau_deg: float = 5.0) -> torch.Tensor:
     """Discretise axial angles into sets of width τ (paper §3.1).
 
@@ -70,7 +65,7 @@ def angle_sets(angle: torch.Tensor, tau_deg: float = 5.0) -> torch.Tensor:
     Returns int64 tensor of the same shape (same device) with set index in [0, 180/τ): set 0 is
     [180° − τ/2, 180°) ∪ [0°, τ/2), set k is [kτ − τ/2, kτ + τ/2).
     """
-    n = _num_sets(tau_deg)
+    n = n_angle_sets(tau_deg)
     angle = torch.as_tensor(angle)
     # float64 so that e.g. 2.5° (float32 radians) does not slide across a set border by rounding.
     deg = torch.rad2deg(angle.to(torch.float64))
@@ -80,7 +75,7 @@ def angle_sets(angle: torch.Tensor, tau_deg: float = 5.0) -> torch.Tensor:
 
 def set_angles(tau_deg: float) -> torch.Tensor:
     """(180/τ,) float32 centre angle kτ of each set k, in radians in [0, π)."""
-    n = _num_sets(tau_deg)
+    n = n_angle_sets(tau_deg)
     return torch.deg2rad(torch.arange(n, dtype=torch.float64) * tau_deg).to(torch.float32)
 
 
@@ -99,13 +94,17 @@ def _disk_offsets(radius: int) -> list[tuple[int, int]]:
     ]
 
 
-def _sobel(img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, H, W) float32 → (gx, gy), derivatives along columns (+x) and rows (+y)."""
-    k = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], dtype=img.dtype) / 8
-    kernels = torch.stack([k, k.T])[:, None].to(img.device)  # (2, 1, 3, 3): d/dx, d/dy
+def sobel(img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, H, W) float → (gx, gy), Sobel derivatives / 8 along columns (+x) and rows (+y),
+    replicate padding (the one Sobel of the package)."""
+    k = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]],
+                     dtype=img.dtype, device=img.device) / 8.0
     padded = torch.nn.functional.pad(img[:, None], (1, 1, 1, 1), mode="replicate")
-    g = torch.nn.functional.conv2d(padded, kernels)
-    return g[:, 0], g[:, 1]
+    # Two single-channel convolutions (not one with two output channels): the float results
+    # differ in the last bit between the two, and the golden-run test pins these.
+    gx = torch.nn.functional.conv2d(padded, k.view(1, 1, 3, 3))
+    gy = torch.nn.functional.conv2d(padded, k.T.contiguous().view(1, 1, 3, 3))
+    return gx[:, 0], gy[:, 0]
 
 
 @lru_cache(maxsize=4)
@@ -285,7 +284,7 @@ def edge_tangent_flow(
 
 
 def _etf_chunk(img, fg, radius, iterations, method):
-    gx, gy = _sobel(img)
+    gx, gy = sobel(img)
     gmag = torch.sqrt(gx * gx + gy * gy) * fg
     # Gradients at float32 rounding level (e.g. 1e-7 on a symmetric ridge instead of 0) have a
     # meaningless direction; treat them as exactly zero (t = 0, ĝ = 0).

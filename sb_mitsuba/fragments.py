@@ -13,8 +13,6 @@ is compressed (most pixels are background).
 from __future__ import annotations
 
 import hashlib
-import io
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,11 +20,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .cache import CorruptCacheError, load_arrays, save_arrays
 from .scene import MeshData
 from .views import Views
 
 _UV_LO, _UV_SPAN = -0.5, 2.0
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: checked files (cache.py)
 
 
 def quantize_uv(uv: np.ndarray) -> np.ndarray:
@@ -95,25 +94,24 @@ class Fragments:
         return used
 
     def save(self, path: str | Path) -> None:
-        from .imageio import atomic_path
-
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, uv_q=self.uv_q, mask_bits=self.mask_bits,
-                     resolution=np.int64(self.resolution), version=np.int64(FORMAT_VERSION))
+        """A checked cache file (:func:`sb_mitsuba.cache.save_arrays`), written atomically."""
+        save_arrays(path, compressed=True, uv_q=self.uv_q, mask_bits=self.mask_bits,
+                    resolution=np.int64(self.resolution), version=np.int64(FORMAT_VERSION))
 
     @classmethod
     def load(cls, path: str | Path) -> Fragments:
-        """Load a cache file; raises ``ValueError`` if it is truncated, corrupt or stale."""
+        """Load a cache file; raises :class:`~sb_mitsuba.cache.CorruptCacheError` (a
+        ``ValueError``) if it is truncated, corrupt or stale."""
+        z = load_arrays(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                if int(z["version"]) != FORMAT_VERSION:
-                    raise ValueError("old format")
-                frag = cls(z["uv_q"], z["mask_bits"], int(z["resolution"]))
-        except (OSError, KeyError, EOFError, zipfile.BadZipFile, io.UnsupportedOperation) as e:
-            raise ValueError(f"corrupt fragment cache {path}: {e}") from None
+            if int(z["version"]) != FORMAT_VERSION:
+                raise CorruptCacheError(f"fragment cache {path}: old format")
+            frag = cls(z["uv_q"], z["mask_bits"], int(z["resolution"]))
+        except KeyError as e:
+            raise CorruptCacheError(f"corrupt fragment cache {path}: no {e}") from None
         r = frag.resolution
         if frag.uv_q.shape[1:] != (r, r, 2) or frag.mask_bits.shape[1] != (r * r + 7) // 8:
-            raise ValueError(f"corrupt fragment cache {path}: inconsistent shapes")
+            raise CorruptCacheError(f"corrupt fragment cache {path}: inconsistent shapes")
         return frag
 
 
@@ -147,7 +145,7 @@ def render_fragments(mesh: MeshData, views: Views, *, cache_dir: str | Path | No
                     if progress is not None:
                         progress(len(views), len(views))
                     return frag
-            except ValueError:
+            except CorruptCacheError:
                 pass  # rebuilt below
     if renderer is None:
         from .render import TextureRenderer

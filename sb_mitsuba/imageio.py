@@ -26,23 +26,18 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import os
 import struct
-import tempfile
 import zlib
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
+from .cache import PathLike, atomic_path
+from .color import to_gray
 from .errors import InputError
 
 __all__ = [
-    "array_sha256",
-    "atomic_path",
-    "atomic_write_bytes",
-    "atomic_write_text",
     "file_sha256",
     "load_image",
     "load_mask",
@@ -51,10 +46,8 @@ __all__ = [
     "to_uint8",
 ]
 
-PathLike = str | os.PathLike
 
 _MODES = ("rgb", "gray", "mask")
-_LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 _SAVE_FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG"}
 # Exceptions Pillow's decoders raise for corrupt or truncated data.
 _DECODE_ERRORS = (
@@ -81,11 +74,6 @@ def _composite(color: np.ndarray, alpha: np.ndarray, background: float) -> np.nd
     uniform ``background`` grey level. Returns float32 of ``color``'s shape."""
     a = alpha if color.ndim == 2 else alpha[..., None]
     return (color * a + background * (1.0 - a)).astype(np.float32)
-
-
-def _to_gray(rgb: np.ndarray) -> np.ndarray:
-    """(H,W,3) float in [0,1] -> (H,W) float32 luma (ITU-R 601)."""
-    return np.clip(rgb.astype(np.float32) @ _LUMA, 0.0, 1.0).astype(np.float32)
 
 
 def resize_image(
@@ -131,17 +119,11 @@ def resize_image(
     return np.ascontiguousarray(out.numpy(), dtype=np.float32)
 
 
-def array_sha256(arr: np.ndarray) -> str:
-    """Hex SHA-256 of an array's dtype, shape and C-order bytes.
-
-    Two arrays hash equal iff they have the same dtype, shape and values (so a reshaped or
-    re-typed array hashes differently).
-    """
-    a = np.ascontiguousarray(arr)
-    h = hashlib.sha256()
-    h.update(f"{a.dtype.str}|{a.shape}|".encode())
-    h.update(a.tobytes())
-    return h.hexdigest()
+def scaled_size(shape: tuple[int, int], longest: int) -> tuple[int, int]:
+    """(h, w) with the long side ``longest``, aspect ratio kept."""
+    h, w = shape
+    f = longest / max(h, w)
+    return max(1, round(h * f)), max(1, round(w * f))
 
 
 def file_sha256(path: PathLike) -> str:
@@ -243,7 +225,7 @@ def _decode(img: Image.Image, mode: str, notes: list[str], label: str) -> np.nda
         if not (np.array_equal(data[..., 0], data[..., 1])
                 and np.array_equal(data[..., 0], data[..., 2])):
             notes.append("converted RGB to grayscale (ITU-R 601 luma)")
-        data = _to_gray(data)
+        data = np.clip(to_gray(data), 0.0, 1.0).astype(np.float32)
     return np.ascontiguousarray(np.clip(data, 0.0, 1.0), dtype=np.float32)
 
 
@@ -328,80 +310,6 @@ def load_mask(
     Raises InputError as :func:`load_image` does.
     """
     return load_image(path, what=what, mode="mask", notices=notices) > 0.5
-
-
-# --------------------------------------------------------------------------------------------
-# atomic writing
-# --------------------------------------------------------------------------------------------
-
-
-def _umask() -> int:
-    """The process umask (read from /proc where possible, to avoid changing it)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except OSError:
-        pass
-    old = os.umask(0o022)
-    os.umask(old)
-    return old
-
-
-def _prepare_destination(path: Path) -> None:
-    """Create the parent folders of ``path``; refuse a destination that is a directory."""
-    if path.is_dir():
-        raise InputError(f"output '{path}' is a directory; give a file name instead")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except (FileExistsError, NotADirectoryError) as e:
-        raise InputError(
-            f"cannot create the folder for output '{path}': a part of the path is a file; "
-            "choose another output path"
-        ) from e
-
-
-@contextlib.contextmanager
-def atomic_path(path: PathLike) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success it replaces ``path`` atomically.
-
-    The temporary file is in the same folder (so ``os.replace`` is atomic), is hidden
-    (``.{name}.XXXX.tmp{suffix}``) and keeps ``path``'s suffix, so writers that pick the format
-    from the extension work. It exists (empty) when yielded; the writer may overwrite it. On
-    success it is fsync-ed, given the usual permissions (0o666 minus the umask, not mkstemp's
-    0o600) and renamed over ``path``; if the body raises (including KeyboardInterrupt), it is
-    deleted and ``path`` is left untouched. Parent folders are created.
-    """
-    dest = Path(path)
-    _prepare_destination(dest)
-    fd, tmp_name = tempfile.mkstemp(
-        dir=dest.parent, prefix=f".{dest.stem}.", suffix=f".tmp{dest.suffix}"
-    )
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, dest)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
-
-
-def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`). Returns ``Path(path)``."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        f.write(data)
-    return Path(path)
-
-
-def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> Path:
-    """Write ``text`` to ``path`` atomically (``\\n`` newlines kept as is). Returns the path."""
-    return atomic_write_bytes(path, text.encode(encoding))
 
 
 def to_uint8(img: np.ndarray) -> np.ndarray:

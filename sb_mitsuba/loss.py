@@ -24,10 +24,12 @@ Departures / choices not fixed by the paper:
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .dictionary import StyleDictionary
+from .features import feature_grid_mask
 
 DEFAULT_CHUNK = 1 << 24  # similarity-block elements (64 MiB in float32)
 
@@ -294,3 +296,56 @@ def gram_loss(render_layers: list[torch.Tensor], style_grams: list[torch.Tensor]
 def content_loss(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Mean squared difference of two same-shape feature tensors."""
     return (a - b).square().mean()
+
+
+# --- Gram-matrix helpers of the Gatys layers (gram / wu2019 objectives, metrics) ----------
+
+#: Gatys style layers, indices into features.VGG_LAYERS: relu1_1, relu2_1, relu3_1. Gatys et al.
+#: also use relu4_1 and relu5_1; our backbone stops at relu3_3 (features.py).
+GRAM_LAYERS = (0, 2, 4)
+#: Content layer (relu3_2; Gatys et al. use conv4_2, beyond our backbone).
+CONTENT_LAYER = 5
+
+
+def layer_masks(mask: torch.Tensor, layers: list[torch.Tensor]) -> list[torch.Tensor]:
+    """Foreground mask (H, W) bool → one (h_l, w_l) bool per (1, C_l, h_l, w_l) layer map:
+    True where the whole pooled block of the layer cell is foreground."""
+    h = mask.shape[-2]
+    return [feature_grid_mask(mask, max(1, h // x.shape[-2])).to(x.device) for x in layers]
+
+
+def masked_layer_features(layers: list[torch.Tensor], masks: list[torch.Tensor],
+                          which: tuple[int, ...]) -> list[torch.Tensor]:
+    """(C_l, N_l) float32 features of the selected layers at their masks' True cells."""
+    return [layers[i][0][:, masks[i]].float() for i in which]
+
+
+def style_layer_grams(extractor, image: np.ndarray, mask: np.ndarray | None,
+                      which: tuple[int, ...] = GRAM_LAYERS) -> list[torch.Tensor]:
+    """Gram matrices (C_l, C_l) float32 of a style image ``(H, W, 3)`` in [0, 1] over its
+    partial-style ``mask`` (H, W) bool (None: whole image), on the extractor's device."""
+    bb = extractor.backbone
+    dev = next(bb.parameters()).device if isinstance(bb, torch.nn.Module) else "cpu"
+    x = torch.from_numpy(np.ascontiguousarray(image, np.float32)).permute(2, 0, 1)[None].to(dev)
+    m = (torch.from_numpy(np.asarray(mask, bool)) if mask is not None
+         else torch.ones(image.shape[:2], dtype=torch.bool)).to(dev)
+    with torch.no_grad():
+        layers = extractor.forward_layers(x)
+        feats = masked_layer_features(layers, layer_masks(m, layers), which)
+    return [gram_matrix(f) for f in feats]
+
+
+def relative_gram_loss(render_feats: list[torch.Tensor],
+                       style_grams: list[torch.Tensor]) -> torch.Tensor:
+    """Mean over layers of ‖G(F_l) − G_l‖²_F / ‖G_l‖²_F (scalar, ≥ 0; 0 = same statistics).
+
+    render_feats: (C_l, N_l) per layer; style_grams: (C_l, C_l) per layer.
+    Departure from Gatys et al. (who weight raw squared Gram differences by 1/(4 N² M²)):
+    normalizing by the style's own Gram energy makes every layer O(1) whatever its activation
+    scale (our Caffe-scale VGG activations give raw Gram errors of 1e6–1e9), so the default
+    weights content_weight = direction_weight = 1 are meaningful.
+    """
+    total = render_feats[0].new_zeros(())
+    for f, g in zip(render_feats, style_grams, strict=True):
+        total = total + gram_loss([f], [g]) / g.square().mean().clamp_min(1e-12)
+    return total / len(style_grams)

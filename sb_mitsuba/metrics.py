@@ -17,15 +17,18 @@ the training views.
 * **Style distance.** Undirected NNFM (``loss.nnfm_loss`` against a τ = 180° dictionary of the
   style image at the run's ``style_size``: mean cosine distance to the nearest style feature,
   in [0, 2]) and the relative Gram distance of the Gatys layers
-  (:func:`sb_mitsuba.optimize.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers).
+  (:func:`sb_mitsuba.loss.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers).
   With several styles each is measured over the whole foreground (``nnfm_<name>``), not per
   style region: a multi-style run's per-region distances are not implemented yet.
 * **Content distance.** Mean cosine distance 1 − cos between the relu3_3 features of renders
   of the stylized texture and of the original (and of the colour-matched original), over the
   foreground feature grid; VGG features are non-negative, so it lies in [0, 1].
 
-:func:`direction_alignment` and :func:`orientation_field` are pure; :func:`orientation_field`
-is differentiable and also drives the directional loss of the ``wu2019`` baseline.
+:func:`direction_alignment` is pure; the orientation estimate it reads
+(:func:`sb_mitsuba.orientation.orientation_field`) also drives the ``wu2019`` directional loss.
+
+Owns the metrics of a finished run; it must not be imported by the optimizer (data flows
+one way: the optimizer's outputs → metrics).
 """
 
 from __future__ import annotations
@@ -40,96 +43,34 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .color import to_gray
+from .config import Config
+from .dictionary import build_or_load
 from .errors import InputError
+from .etf import edge_tangent_flow
+from .features import feature_grid_mask, get_extractor
+from .fragments import render_fragments
+from .guidance import contour_fields, rendered_guides
+from .imageio import atomic_write_text, load_image, resize_image
+from .loss import (
+    GRAM_LAYERS,
+    layer_masks,
+    masked_layer_features,
+    nnfm_loss,
+    relative_gram_loss,
+    style_layer_grams,
+)
+from .orientation import orientation_field
+from .render import BACKGROUND, render_from_fragments
+from .scene import load_scene
+from .style import load_style, prepare_style
+from .variant import choose_variant, torch_device
+from .views import heldout_views, make_views
 
-__all__ = ["direction_alignment", "evaluate_run", "heldout_views", "orientation_field"]
+__all__ = ["direction_alignment", "etf_alignment", "evaluate_run"]
 
 #: Layer whose features the content distance compares (index into features.VGG_LAYERS).
 CONTENT_METRIC_LAYER = 6  # relu3_3
-#: Azimuth offset of the held-out Fibonacci set: half the golden angle, so its spiral interleaves
-#: with any training spiral instead of repeating it.
-HELDOUT_AZIMUTH = 0.5 * math.pi * (3.0 - math.sqrt(5.0))
-_LUMA = (0.299, 0.587, 0.114)
-
-
-# ------------------------------------------------------------------------------------------
-# Structure tensor orientation (differentiable)
-# ------------------------------------------------------------------------------------------
-
-
-def _gaussian_kernel(sigma: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    r = max(1, int(math.ceil(3.0 * sigma)))
-    x = torch.arange(-r, r + 1, dtype=dtype, device=device)
-    k = torch.exp(-0.5 * (x / sigma) ** 2)
-    return k / k.sum()
-
-
-def _blur(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-    """Separable Gaussian blur of (B, C, H, W) with zero padding."""
-    r = (k.numel() - 1) // 2
-    c = x.shape[1]
-    kx = k.view(1, 1, 1, -1).expand(c, 1, 1, -1)
-    ky = k.view(1, 1, -1, 1).expand(c, 1, -1, 1)
-    x = F.conv2d(F.pad(x, (r, r, 0, 0)), kx, groups=c)
-    return F.conv2d(F.pad(x, (0, 0, r, r)), ky, groups=c)
-
-
-def orientation_field(gray: torch.Tensor, mask: torch.Tensor | None = None,
-                      sigma: float = 2.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Pattern orientation from the smoothed structure tensor, differentiable in ``gray``.
-
-    gray: (H, W) or (B, H, W) float. mask: same shape bool or None (all pixels).
-    sigma: std (pixels) of the Gaussian that integrates the tensor.
-
-    Gradients are Sobel (replicate padding); a gradient counts only where its whole 3×3
-    stencil lies inside the mask (so the silhouette against the background is never seen), and
-    the Gaussian smoothing is a normalized convolution over those pixels.
-
-    Returns (vec, coherence, support), shaped like gray with vec having a trailing axis of 2:
-      vec (…, 2): the doubled-angle vector (cos 2θ, sin 2θ) of the direction of *least*
-        variation θ (along stripes), scaled by a soft coherence
-        √(a² + b²)/√(a² + b² + ε²) ∈ [0, 1) (a = J11 − J22, b = 2 J12, ε = 1e-3 × the mean
-        tensor trace), so flat regions get ~0 instead of a noisy unit vector; angles follow
-        the ETF convention (from +x = columns towards +y = rows, downwards);
-      coherence: (λ₁ − λ₂)/(λ₁ + λ₂) in [0, 1] (0 where undefined);
-      support: the normalized-convolution weight in [0, 1] (≈ 1 deep inside the mask).
-    """
-    g = gray[None] if gray.ndim == 2 else gray
-    if mask is None:
-        m = torch.ones_like(g, dtype=torch.bool)
-    else:
-        m = (mask[None] if mask.ndim == 2 else mask).to(g.device).bool()
-    x = g[:, None]
-    xp = F.pad(x, (1, 1, 1, 1), mode="replicate")
-    sob = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]],
-                       dtype=g.dtype, device=g.device) / 8.0
-    gx = F.conv2d(xp, sob.view(1, 1, 3, 3))
-    gy = F.conv2d(xp, sob.T.contiguous().view(1, 1, 3, 3))
-    inner = -F.max_pool2d(-(m[:, None].to(g.dtype)), 3, 1, 1)  # erosion by the 3×3 stencil
-    w = inner
-    k = _gaussian_kernel(sigma, g.dtype, g.device)
-    prods = torch.cat([gx * gx * w, gx * gy * w, gy * gy * w, w], dim=1)
-    s = _blur(prods, k)
-    support = s[:, 3]
-    den = support.clamp_min(1e-6)
-    j11, j12, j22 = s[:, 0] / den, s[:, 1] / den, s[:, 2] / den
-    a, b = j11 - j22, 2.0 * j12
-    trace = j11 + j22
-    eps = 1e-3 * (trace * m).sum().detach() / m.sum().clamp_min(1)
-    mag2 = a * a + b * b
-    scale = torch.rsqrt(mag2 + eps * eps + 1e-30)
-    # Least variation is perpendicular to the dominant gradient: doubled angle flips sign.
-    vec = torch.stack([-a * scale, -b * scale], dim=-1)
-    coherence = torch.sqrt(mag2 + 1e-30) / (trace + 1e-12)
-    coherence = torch.where(trace > 1e-12, coherence.clamp(0, 1), torch.zeros_like(trace))
-    if gray.ndim == 2:
-        return vec[0], coherence[0], support[0]
-    return vec, coherence, support
-
-
-def to_gray(img: torch.Tensor) -> torch.Tensor:
-    """(…, 3) RGB → (…) luminance (Rec. 601 weights)."""
-    return img @ torch.tensor(_LUMA, dtype=img.dtype, device=img.device)
 
 
 def _alignment_inputs(image, guide_angle, mask) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -188,8 +129,6 @@ def etf_alignment(image, guide_angle, mask, radius: int = 10,
     bool. Returns ``mean_deg`` (magnitude-weighted mean, degrees in [0, 90]; random ≈ 45),
     ``median_deg`` and ``pixels``.
     """
-    from .etf import edge_tangent_flow
-
     with torch.no_grad():
         img, ang, m = _alignment_inputs(image, guide_angle, mask)
         # Score only pixels whose 3×3 neighbourhood is foreground: no silhouette gradients.
@@ -209,21 +148,6 @@ def etf_alignment(image, guide_angle, mask, radius: int = 10,
 # ------------------------------------------------------------------------------------------
 # Views
 # ------------------------------------------------------------------------------------------
-
-
-def heldout_views(vertices: np.ndarray, n: int, resolution: int):
-    """``n`` Fibonacci views rotated by :data:`HELDOUT_AZIMUTH` about the vertical (y) axis.
-
-    The rotation makes them differ from the training views of any ``n_views`` (which are an
-    unrotated Fibonacci set), including ``n_views == n``.
-    """
-    from .views import Views, make_views
-
-    v = make_views(vertices, n, resolution)
-    c, s = math.cos(HELDOUT_AZIMUTH), math.sin(HELDOUT_AZIMUTH)
-    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    origins = v.center + (v.origins - v.center) @ rot.T
-    return Views(origins, v.ups @ rot.T, v.center, v.fov, v.resolution)
 
 
 def _min_angle_deg(a, b) -> float:
@@ -249,18 +173,6 @@ def _mean(xs: list[float]) -> float:
 def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[dict], cfg,
                   extractor, device: str) -> dict[str, float]:
     """Metrics averaged over the views of ``frags`` (see the module docstring)."""
-    from .features import feature_grid_mask
-    from .guidance import contour_fields, rendered_guides
-    from .loss import nnfm_loss
-    from .optimize import (
-        BACKGROUND,
-        GRAM_LAYERS,
-        layer_masks,
-        masked_layer_features,
-        relative_gram_loss,
-    )
-    from .render import render_from_fragments
-
     v = len(frags)
     angle = sets = None
     if scene.guide is not None:
@@ -357,15 +269,6 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     Raises:
         InputError: the folder is not a finished run, or its inputs moved.
     """
-    from .config import Config
-    from .dictionary import build_or_load
-    from .features import get_extractor
-    from .fragments import render_fragments
-    from .imageio import atomic_write_text, load_image, load_mask, resize_image
-    from .optimize import GRAM_LAYERS, scaled_size, style_layer_grams
-    from .scene import load_scene
-    from .variant import choose_variant, torch_device
-
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
     rj = run_dir / "run.json"
@@ -401,15 +304,10 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     masks_paths = inv.get("style_image_mask") or []
     styles = []
     for k, sp in enumerate(style_paths):
-        img = load_image(_resolve(sp, run_dir), what="style image")
-        mask = None
-        if k < len(masks_paths):
-            mask = load_mask(_resolve(masks_paths[k], run_dir), what="style-image mask")
-            if mask.shape != img.shape[:2]:
-                mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
-        shp = scaled_size(img.shape[:2], min(max(img.shape[:2]), cfg.style_size))
-        img_s = resize_image(img, shp)
-        mask_s = resize_image(mask.astype(np.float32), shp) > 0.5 if mask is not None else None
+        st = load_style(_resolve(sp, run_dir),
+                        _resolve(masks_paths[k], run_dir) if k < len(masks_paths) else None)
+        _, scaled = prepare_style(st, cfg)
+        img_s, mask_s = scaled[-1]
         dictionary = build_or_load(img_s, mask_s, cache_dir=cache, tau=180.0,
                                    etf_radius=cfg.style_etf_radius,
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
@@ -417,8 +315,6 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams})
     if not styles:
         raise InputError(f"{rj} names no style image")
-
-    from .views import make_views
 
     train = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     held = heldout_views(scene.mesh.vertices, n_views, cfg.render_size)

@@ -112,9 +112,10 @@ def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path
 def lit_previews(scene: SceneInput, textures: dict[str, np.ndarray], out: Path, cfg: Config,
                  n: int = 4) -> list[Path]:
     """Path-traced turntables (``n`` views side by side), one PNG per texture."""
-    from .render import render_lit, turntable_views
+    from .render import render_lit
+    from .views import turntable_views
 
-    views = turntable_views(scene.mesh, n=n, size=cfg.preview_size)
+    views = turntable_views(scene.mesh.vertices, n=n, size=cfg.preview_size)
     paths = []
     for name, tex in textures.items():
         imgs = render_lit(scene.mesh, tex, views, spp=cfg.preview_spp)

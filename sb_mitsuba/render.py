@@ -22,6 +22,8 @@ from .scene import MeshData
 from .views import Views
 
 TEXTURE_KEY = "mesh.bsdf.reflectance.data"
+#: Background of the renders: white (excluded from the loss; seen only by VGG's receptive field).
+BACKGROUND = 1.0
 
 
 def _mi():
@@ -241,20 +243,6 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0, None)
     y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
     return np.clip(y, 0, 1).astype(np.float32)
-
-
-def turntable_views(mesh: MeshData, n: int = 4, size: int = 384,
-                    elevation: float = 20.0) -> Views:
-    """``n`` views around the vertical axis at ``elevation`` degrees, for previews."""
-    from .views import bounding_sphere
-
-    center, radius = bounding_sphere(mesh.vertices)
-    dist = 2.5 * radius
-    az = np.radians(np.arange(n) * 360.0 / n + 30.0)
-    el = np.radians(elevation)
-    dirs = np.stack([np.cos(el) * np.sin(az), np.full(n, np.sin(el)), np.cos(el) * np.cos(az)], 1)
-    fov = float(2 * np.degrees(np.arcsin(1.02 / 2.5)))
-    return Views(center + dist * dirs, np.tile([0.0, 1.0, 0.0], (n, 1)), center, fov, size)
 
 
 def render_lit(mesh: MeshData, texture: np.ndarray, views: Views, spp: int = 64,

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 #: Bounding-box aspect above which the paper renders at 1024² instead of 512².
 ELONGATED_RATIO = 2.0
+#: Azimuth offset of the held-out Fibonacci set: half the golden angle, so its spiral interleaves
+#: with any training spiral instead of repeating it.
+HELDOUT_AZIMUTH = 0.5 * math.pi * (3.0 - math.sqrt(5.0))
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -96,3 +100,29 @@ def make_views(vertices: np.ndarray, n: int = 250, resolution: int = 0,
     ups[polar] = np.array([0.0, 0.0, 1.0])
     fov = float(2.0 * np.degrees(np.arcsin(min(margin / distance, 0.999))))
     return Views(origins, ups, center, fov, int(resolution))
+
+
+def heldout_views(vertices: np.ndarray, n: int, resolution: int) -> Views:
+    """``n`` Fibonacci views rotated by :data:`HELDOUT_AZIMUTH` about the vertical (y) axis.
+
+    The rotation makes them differ from the training views of any ``n_views`` (which are an
+    unrotated Fibonacci set), including ``n_views == n``.
+    """
+    v = make_views(vertices, n, resolution)
+    c, s = math.cos(HELDOUT_AZIMUTH), math.sin(HELDOUT_AZIMUTH)
+    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    origins = v.center + (v.origins - v.center) @ rot.T
+    return Views(origins, v.ups @ rot.T, v.center, v.fov, v.resolution)
+
+
+def turntable_views(vertices: np.ndarray, n: int = 4, size: int = 384,
+                    elevation: float = 20.0) -> Views:
+    """``n`` views of ``vertices`` (V, 3) around the vertical axis at ``elevation`` degrees,
+    for previews."""
+    center, radius = bounding_sphere(vertices)
+    dist = 2.5 * radius
+    az = np.radians(np.arange(n) * 360.0 / n + 30.0)
+    el = np.radians(elevation)
+    dirs = np.stack([np.cos(el) * np.sin(az), np.full(n, np.sin(el)), np.cos(el) * np.cos(az)], 1)
+    fov = float(2 * np.degrees(np.arcsin(1.02 / 2.5)))
+    return Views(center + dist * dirs, np.tile([0.0, 1.0, 0.0], (n, 1)), center, fov, size)

@@ -18,7 +18,8 @@ def prepared(spot, tmp_path_factory):
     """One tiny prepared scale per baseline method (fragments, contour sets, style images)."""
     from sb_mitsuba.config import make_config
     from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.optimize import Style, prepare
+    from sb_mitsuba.precompute import prepare
+    from sb_mitsuba.style import Style
 
     cache = tmp_path_factory.mktemp("cache")
     style = Style(load_image(SCENES / "styles" / "starry_night.jpg"), None, "starry_night")
@@ -46,7 +47,8 @@ def test_prepare_keeps_style_images_and_skips_dictionaries(prepared, method):
 
 @pytest.mark.parametrize("method", ["gram", "wu2019"])
 def test_loss_decreases_and_gradients_reach_the_texture(prepared, method):
-    from sb_mitsuba.optimize import GramObjective, Wu2019Objective, _render, make_objective
+    from sb_mitsuba.objectives import GramObjective, Wu2019Objective, make_objective
+    from sb_mitsuba.optimize import _render
 
     cfg, data = prepared[method]
     obj = make_objective(cfg, data)
@@ -86,7 +88,7 @@ def _stripes(theta: float, size: int, period: float = 6.0) -> torch.Tensor:
 
 def test_direction_term_follows_the_guide(prepared):
     from sb_mitsuba.etf import set_angles
-    from sb_mitsuba.optimize import Wu2019Objective
+    from sb_mitsuba.objectives import Wu2019Objective
 
     cfg, data = prepared["wu2019"]
     r = data.fragments.resolution
@@ -107,7 +109,7 @@ def test_direction_term_follows_the_guide(prepared):
 def test_direction_term_on_the_real_guidance(prepared):
     """Stripes along each view's own contour field score better than perpendicular ones."""
     from sb_mitsuba.etf import set_angles
-    from sb_mitsuba.optimize import Wu2019Objective
+    from sb_mitsuba.objectives import Wu2019Objective
 
     cfg, data = prepared["wu2019"]
     obj = Wu2019Objective(cfg, data)
@@ -132,7 +134,7 @@ def test_direction_term_on_the_real_guidance(prepared):
 
 
 def test_make_objective_keeps_the_nnfm_methods(prepared):
-    from sb_mitsuba.optimize import Objective, make_objective
+    from sb_mitsuba.objectives import Objective, make_objective
 
     cfg, data = prepared["gram"]
     assert type(make_objective(cfg.replace(method="nnfm"), data)) is Objective
@@ -141,7 +143,8 @@ def test_make_objective_keeps_the_nnfm_methods(prepared):
 def test_wu2019_needs_guidance(spot):
     from sb_mitsuba.config import make_config
     from sb_mitsuba.errors import InputError
-    from sb_mitsuba.optimize import Style, prepare
+    from sb_mitsuba.precompute import prepare
+    from sb_mitsuba.style import Style
 
     no_guide = dataclasses.replace(spot, guide=None)
     style = Style(np.random.default_rng(0).random((64, 64, 3), dtype=np.float32))

@@ -74,7 +74,7 @@ def test_fragment_key_changes_with_mesh_and_views(spot, views):
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_contour_cache_rebuilt(spot, views, tmp_path, how):
     from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.optimize import _contour_sets
+    from sb_mitsuba.precompute import _contour_sets
 
     cfg = make_config("tiny", **CFG)
     frags = render_fragments(spot.mesh, views)
@@ -92,7 +92,7 @@ def test_contour_key_changes_with_guide_and_parameters(spot, views, tmp_path):
     import dataclasses
 
     from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.optimize import _contour_sets
+    from sb_mitsuba.precompute import _contour_sets
 
     cfg = make_config("tiny", **CFG)
     frags = render_fragments(spot.mesh, views)
@@ -119,13 +119,14 @@ def small_style():
 
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_dictionary_cache_rebuilt(small_style, extractor, tmp_path, how):
-    from sb_mitsuba.dictionary import CorruptDictionaryError, StyleDictionary, build_or_load
+    from sb_mitsuba.cache import CorruptCacheError
+    from sb_mitsuba.dictionary import StyleDictionary, build_or_load
 
     kw = {"tau": 45.0, "etf_radius": 2, "etf_iterations": 1, "extractor": extractor}
     a = build_or_load(small_style, cache_dir=tmp_path, **kw)
     (path,) = tmp_path.glob("style_dict_*.pt")
     CORRUPTIONS[how](path)
-    with pytest.raises(CorruptDictionaryError):
+    with pytest.raises(CorruptCacheError):
         StyleDictionary.load(path)
     b = build_or_load(small_style, cache_dir=tmp_path, **kw)
     for name in ("features", "sets", "offsets", "mean"):

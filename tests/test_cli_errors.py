@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sb_mitsuba import optimize
+from sb_mitsuba import precompute
 from sb_mitsuba.cli import main
 
 #: A micro run: one scale, one step, two views.
@@ -356,7 +356,7 @@ def test_style_too_small_at_the_coarsest_scale(run):
 
 
 def test_style_dictionary_over_memory_limit(run, monkeypatch, tmp_path):
-    monkeypatch.setattr(optimize, "MAX_DICTIONARY_BYTES", 2**20)
+    monkeypatch.setattr(precompute, "MAX_DICTIONARY_BYTES", 2**20)
     rc, err, out = run()
     refused(rc, err, out, "style", "MiB", "over the limit of 1 MiB", "--style-size")
     # refused before building: nothing was computed into the cache either

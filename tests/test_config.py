@@ -29,3 +29,14 @@ def test_presets_validate_and_toml_roundtrip(tmp_path):
     p.write_text("nonsense = 1\n")
     with pytest.raises(InputError, match="unknown keys"):
         Config.from_toml(p)
+
+
+def test_toml_escapes_quotes_and_backslashes(tmp_path):
+    """A string with a quote and a backslash (a Windows path, say) survives to_toml → tomllib."""
+    import tomllib
+
+    tricky = 'C:\\styles\\"night".jpg'
+    c = Config(method=tricky)  # not validated: any string field, e.g. a future path option
+    back = tomllib.loads(c.to_toml())
+    assert back["method"] == tricky
+    assert back == c.to_dict()

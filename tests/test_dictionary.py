@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
+from sb_mitsuba.cache import CorruptCacheError
 from sb_mitsuba.dictionary import (
-    CorruptDictionaryError,
     StyleDictionary,
     build_dictionary,
     build_or_load,
@@ -105,7 +105,7 @@ def test_save_load_and_corruption(tmp_path, ex):
     assert e.layer_slices == d.layer_slices and e.tau == d.tau
     raw = p.read_bytes()
     (tmp_path / "trunc.pt").write_bytes(raw[: len(raw) // 2])
-    with pytest.raises(CorruptDictionaryError):
+    with pytest.raises(CorruptCacheError):
         StyleDictionary.load(tmp_path / "trunc.pt")
     # flip bytes inside the feature payload (the zip stays readable)
     data = bytearray(raw)
@@ -113,7 +113,7 @@ def test_save_load_and_corruption(tmp_path, ex):
     assert pos > 0
     data[pos + 10: pos + 20] = bytes(10)
     (tmp_path / "flip.pt").write_bytes(bytes(data))
-    with pytest.raises(CorruptDictionaryError):
+    with pytest.raises(CorruptCacheError):
         StyleDictionary.load(tmp_path / "flip.pt")
 
 

@@ -11,10 +11,6 @@ from PIL import Image
 
 from sb_mitsuba.errors import InputError
 from sb_mitsuba.imageio import (
-    array_sha256,
-    atomic_path,
-    atomic_write_bytes,
-    atomic_write_text,
     file_sha256,
     load_image,
     load_mask,
@@ -398,58 +394,10 @@ def test_save_overwrites_atomically(tmp_path):
     assert p.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0o600
 
 
-def test_atomic_write_bytes_and_text(tmp_path):
-    atomic_write_bytes(tmp_path / "x" / "b.bin", b"\x00\x01")
-    assert (tmp_path / "x" / "b.bin").read_bytes() == b"\x00\x01"
-    atomic_write_text(tmp_path / "t.txt", "héllo\n")
-    assert (tmp_path / "t.txt").read_text(encoding="utf-8") == "héllo\n"
-    assert _leftover(tmp_path) == ["t.txt", "x"]
-    assert _leftover(tmp_path / "x") == ["b.bin"]
-
-
-def test_atomic_path_cleans_up_on_error(tmp_path):
-    dest = tmp_path / "out.png"
-    seen: list[Path] = []
-    with pytest.raises(RuntimeError, match="writer failed"):
-        with atomic_path(dest) as tmp:
-            seen.append(tmp)
-            assert tmp.parent == tmp_path and tmp.suffix == ".png" and tmp != dest
-            tmp.write_bytes(b"partial")
-            raise RuntimeError("writer failed")
-    assert not seen[0].exists() and not dest.exists()
-    assert _leftover(tmp_path) == []
-
-
-def test_atomic_path_keeps_old_file_on_error(tmp_path):
-    dest = tmp_path / "cfg.toml"
-    dest.write_text("old")
-    with pytest.raises(KeyboardInterrupt):
-        with atomic_path(dest) as tmp:
-            tmp.write_text("new but incomplete")
-            raise KeyboardInterrupt
-    assert dest.read_text() == "old"
-    assert _leftover(tmp_path) == ["cfg.toml"]
-
-
-def test_atomic_path_success_replaces(tmp_path):
-    dest = tmp_path / "a" / "cfg.toml"
-    with atomic_path(dest) as tmp:
-        tmp.write_text("new")
-        assert not dest.exists()
-    assert dest.read_text() == "new"
-    assert _leftover(tmp_path / "a") == ["cfg.toml"]
-
-
 def test_save_image_leaves_nothing_when_encoder_fails(tmp_path):
     with pytest.raises(ValueError):
         save_image(tmp_path / "a.jpg", np.zeros((2, 2, 4), np.uint8))
     assert _leftover(tmp_path) == []
-
-
-def test_atomic_path_rejects_file_as_folder(tmp_path):
-    (tmp_path / "f").write_text("x")
-    with pytest.raises(InputError, match="is a file"):
-        atomic_write_text(tmp_path / "f" / "g.txt", "y")
 
 
 # --------------------------------------------------------------------------------------------
@@ -496,11 +444,6 @@ def test_resize_nearest_keeps_dtype():
 
 
 def test_hashes(tmp_path):
-    a = np.arange(6, dtype=np.float32)
-    assert array_sha256(a) == array_sha256(a.copy())
-    assert array_sha256(a) != array_sha256(a.reshape(2, 3))
-    assert array_sha256(a) != array_sha256(a.astype(np.float64))
-    assert array_sha256(a.reshape(2, 3).T) == array_sha256(np.ascontiguousarray(a.reshape(2, 3).T))
     (tmp_path / "f").write_bytes(b"abc")
     assert file_sha256(tmp_path / "f") == (
         "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"

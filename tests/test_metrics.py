@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from sb_mitsuba.metrics import direction_alignment, heldout_views, orientation_field
+from sb_mitsuba.metrics import direction_alignment
+from sb_mitsuba.orientation import orientation_field
+from sb_mitsuba.views import heldout_views
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 

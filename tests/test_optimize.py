@@ -5,9 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from sb_mitsuba.config import make_config
-from sb_mitsuba.imageio import load_image
-from sb_mitsuba.optimize import Style, prepare, scale_factors, scaled_size, style_regions, stylize
+from sb_mitsuba.config import make_config, scale_factors
+from sb_mitsuba.imageio import load_image, scaled_size
+from sb_mitsuba.optimize import stylize
+from sb_mitsuba.precompute import prepare, style_regions
+from sb_mitsuba.style import Style
 
 STYLE = "scenes/styles/starry_night.jpg"
 
@@ -41,7 +43,8 @@ def test_loss_falls_on_every_view(spot):
     than for the colour-matched start (views are random per step, so compare on all)."""
     import torch
 
-    from sb_mitsuba.optimize import make_objective, optimize
+    from sb_mitsuba.objectives import make_objective
+    from sb_mitsuba.optimize import optimize
     from sb_mitsuba.render import render_from_fragments
 
     cfg = make_config("tiny", iterations=25, scales=1)

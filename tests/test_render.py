@@ -6,8 +6,8 @@ import torch
 
 from sb_mitsuba.fragments import render_fragments
 from sb_mitsuba.imageio import resize_image
-from sb_mitsuba.render import TextureRenderer, render_from_fragments, render_lit, turntable_views
-from sb_mitsuba.views import make_views
+from sb_mitsuba.render import TextureRenderer, render_from_fragments, render_lit
+from sb_mitsuba.views import make_views, turntable_views
 
 RES = 48
 
@@ -104,7 +104,7 @@ def test_gradients_vanish_on_unseen_texels(setup, path):
 
 def test_lit_preview_is_shaded(spot):
     tex = resize_image(spot.texture, (64, 64)).astype(np.float32)
-    views = turntable_views(spot.mesh, n=2, size=48)
+    views = turntable_views(spot.mesh.vertices, n=2, size=48)
     imgs = render_lit(spot.mesh, tex, views, spp=4)
     assert len(imgs) == 2 and imgs[0].shape == (48, 48, 3)
     # Lit: the object is not flat — its brightness varies more than the texture alone would

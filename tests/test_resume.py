@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 
 from sb_mitsuba import optimize
+from sb_mitsuba.checkpoint import load_checkpoint
 from sb_mitsuba.config import make_config
 from sb_mitsuba.imageio import load_image
-from sb_mitsuba.optimize import Style, load_checkpoint, stylize
+from sb_mitsuba.optimize import stylize
+from sb_mitsuba.style import Style
 
 ROOT = Path(__file__).resolve().parents[1]
 SPOT = ROOT / "scenes" / "spot" / "spot.xml"

@@ -1,0 +1,260 @@
+"""The losses of one rendered view, one interface for every method: ``objective(img, view)
+→ (loss, terms)`` from :func:`make_objective` (stylebrush / nnfm: directional or undirected
+NNFM + λ·TV, paper eq. 4; gram: Gatys et al.; wu2019: Wu et al. 2019 as the paper adapted it).
+
+Owns the per-view objectives and the search precision; it must not choose views, step the
+optimizer or precompute (optimize.py, precompute.py do).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from .color import to_gray
+from .config import Config
+from .etf import set_angles
+from .features import feature_grid_labels, feature_grid_mask, get_extractor
+from .loss import (
+    CONTENT_LAYER,
+    GRAM_LAYERS,
+    content_loss,
+    layer_masks,
+    masked_layer_features,
+    multi_style_nnfm_loss,
+    nnfm_loss,
+    relative_gram_loss,
+    style_layer_grams,
+    tv_loss,
+)
+from .orientation import orientation_field
+from .precompute import ScaleData
+from .render import BACKGROUND, render_from_fragments
+
+_BF16_FAST: bool | None = None
+
+
+def _bf16_is_fast() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices faster than float32 (timed once).
+
+    CPUs without native bf16 (no AVX512-BF16/AMX) emulate it and are slower.
+    """
+    global _BF16_FAST
+    if _BF16_FAST is None:
+        a = torch.randn(256, 1152)
+        b = torch.randn(1152, 4096)
+        best = {}
+        for dt in (torch.float32, torch.bfloat16):
+            x, y = a.to(dt), b.to(dt)
+            x @ y
+            t0 = time.perf_counter()
+            for _ in range(3):
+                x @ y
+            best[dt] = time.perf_counter() - t0
+        _BF16_FAST = best[torch.bfloat16] < 0.8 * best[torch.float32]
+    return _BF16_FAST
+
+
+def search_dtype(precision: str, device: torch.device | str) -> torch.dtype | None:
+    """Dtype of the nearest-neighbour search: ``auto`` = bfloat16 on CPU, float16 on CUDA.
+
+    Low-precision search keeps 8 candidates per feature and re-scores them in float32
+    (loss.nnfm_loss ``rerank``): on real VGG features it picks the same neighbours as a float32
+    search (tests/test_loss.py, benchmarks/bench_loss.py) at about half the cost on CPU.
+    """
+    if precision == "auto":
+        if torch.device(device).type == "cuda":
+            return torch.float16
+        return torch.bfloat16 if _bf16_is_fast() else None
+    return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
+class Objective:
+    """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
+
+    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+        self.cfg = cfg
+        self.data = data
+        self.extractor = get_extractor(device, cfg.feature_downsample)
+
+    def __call__(self, img: torch.Tensor, view: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """img ``(R, R, 3)`` render in [0, 1] of view ``view`` → (loss, terms)."""
+        cfg, data = self.cfg, self.data
+        mask = data.fragments.mask(view).to(img.device)
+        x = img.permute(2, 0, 1)[None]
+        feats = self.extractor(x)[0]  # (C, h, w)
+        d = cfg.feature_downsample
+        fg = feature_grid_mask(mask, d)
+        sets = feature_grid_labels(data.sets[view].long().to(img.device), d)
+        keep = fg & (sets >= 0)
+        if data.regions is not None:
+            reg = feature_grid_labels(data.regions[view].long().to(img.device), d)
+            keep = keep & (reg >= 0)
+        terms: dict[str, float] = {}
+        if int(keep.sum()) == 0:
+            style = img.sum() * 0
+        else:
+            fr = feats[:, keep].T
+            sr = sets[keep] if cfg.method == "stylebrush" else torch.zeros_like(sets[keep])
+            kw = {"search_dtype": search_dtype(cfg.search_precision, img.device)}
+            if data.regions is not None:
+                style = multi_style_nnfm_loss(fr, sr, reg[keep], data.dictionaries, **kw)
+            else:
+                style = nnfm_loss(fr, sr, data.dictionaries[0], **kw)
+        tv = tv_loss(x[0], mask)
+        terms["style"] = float(style.detach())
+        terms["tv"] = float(tv.detach())
+        loss = style + cfg.tv_weight * tv
+        terms["total"] = float(loss.detach())
+        return loss, terms
+
+
+# --- Baselines: Gatys et al. (gram) and Wu et al. 2019 (wu2019) --------------------------------
+
+#: Content targets cached per view up to this many bytes; beyond, recomputed each step.
+CONTENT_CACHE_BYTES = 256 * 2**20
+
+
+class GramObjective:
+    """Gatys et al. 2015 on renders: relative Gram style loss + content loss + λ·TV.
+
+    Style: :func:`relative_gram_loss` of the foreground features of relu1_1, relu2_1, relu3_1
+    against the style image's Gram matrices at this scale (per style region with a style-mask
+    texture, weighted by region size). Content: ‖F_R − F_C‖² / ‖F_C‖² at relu3_2 over the
+    foreground, F_C the features of the colour-matched original rendered from the same view
+    (0 at the start, ≈ 1 when the render's features are unrelated to it). Total =
+    style + content_weight · content + tv_weight · tv; with content_weight = 1 both terms
+    start O(1) (style ≈ 0.3–1 on the colour-matched texture, content 0) and meet halfway.
+    """
+
+    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+        if not data.style_images:
+            raise ValueError(f"method {cfg.method} needs ScaleData.style_images (prepare())")
+        self.cfg = cfg
+        self.data = data
+        self.device = device
+        self.extractor = get_extractor(device, cfg.feature_downsample)
+        self.style_grams = [style_layer_grams(self.extractor, img, m, GRAM_LAYERS)
+                            for img, m in zip(data.style_images, data.style_masks, strict=True)]
+        self._original = torch.from_numpy(np.ascontiguousarray(data.original, np.float32))
+        self._content: dict[int, torch.Tensor] = {}
+        self._content_bytes = 0
+
+    def content_target(self, view: int, device: torch.device) -> torch.Tensor:
+        """(C, h, w) float32 relu3_2 features of the colour-matched original from ``view``."""
+        hit = self._content.get(view)
+        if hit is not None:
+            return hit.to(device)
+        frags = self.data.fragments
+        with torch.no_grad():
+            img = render_from_fragments(self._original.to(device), frags.uv(view).to(device),
+                                        frags.mask(view).to(device), BACKGROUND)
+            f = self.extractor.forward_layers(img.permute(2, 0, 1)[None])[CONTENT_LAYER][0]
+            f = f.float()
+        if self._content_bytes + f.numel() * 4 <= CONTENT_CACHE_BYTES:
+            self._content[view] = f
+            self._content_bytes += f.numel() * 4
+        return f
+
+    def _style_term(self, layers: list[torch.Tensor], masks: list[torch.Tensor],
+                    view: int) -> torch.Tensor:
+        data = self.data
+        if data.regions is None:
+            feats = masked_layer_features(layers, masks, GRAM_LAYERS)
+            if any(f.shape[1] == 0 for f in feats):
+                return layers[0].sum() * 0
+            return relative_gram_loss(feats, self.style_grams[0])
+        reg = data.regions[view].long().to(layers[0].device)
+        h = reg.shape[-2]
+        total, weight = layers[0].sum() * 0, 0
+        for k in torch.unique(reg[reg >= 0]).tolist():
+            mk = [m & (feature_grid_labels(reg, max(1, h // m.shape[-2])) == k) for m in masks]
+            feats = masked_layer_features(layers, mk, GRAM_LAYERS)
+            n = feats[0].shape[1]
+            if n == 0 or any(f.shape[1] == 0 for f in feats):
+                continue
+            total = total + n * relative_gram_loss(feats, self.style_grams[k])
+            weight += n
+        return total / max(1, weight)
+
+    def terms(self, img: torch.Tensor, view: int) -> dict[str, torch.Tensor]:
+        """img (R, R, 3) render in [0, 1] → differentiable terms style, content, tv."""
+        mask = self.data.fragments.mask(view).to(img.device)
+        x = img.permute(2, 0, 1)[None]
+        layers = self.extractor.forward_layers(x)
+        masks = layer_masks(mask, layers)
+        style = self._style_term(layers, masks, view)
+        cm = masks[CONTENT_LAYER]
+        if int(cm.sum()) == 0:
+            content = img.sum() * 0
+        else:
+            target = self.content_target(view, img.device)[:, cm]
+            content = (content_loss(layers[CONTENT_LAYER][0][:, cm].float(), target)
+                       / target.square().mean().clamp_min(1e-12))
+        return {"style": style, "content": content, "tv": tv_loss(x[0], mask)}
+
+    def combine(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        cfg = self.cfg
+        return t["style"] + cfg.content_weight * t["content"] + cfg.tv_weight * t["tv"]
+
+    def __call__(self, img: torch.Tensor, view: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """img ``(R, R, 3)`` render in [0, 1] of view ``view`` → (loss, terms)."""
+        t = self.terms(img, view)
+        loss = self.combine(t)
+        out = {k: float(v.detach()) for k, v in t.items()}
+        out["total"] = float(loss.detach())
+        return loss, out
+
+
+class Wu2019Objective(GramObjective):
+    """Wu et al. 2019 as the Style Brush paper adapted it (§4.3): Gatys style + content losses
+    (:class:`GramObjective`) + direction_weight · directional loss.
+
+    Directional loss: ½ · mean over guided foreground pixels of ‖u_R − u_G‖², u the doubled-angle
+    vectors (cos 2θ, sin 2θ) — axial, so θ and θ + π agree — of the render's orientation and of
+    the guidance. = 1 − cos 2Δθ per pixel: 0 aligned, 1 random, 2 perpendicular; O(1)
+    (½ where the render has no pattern at all: its vector is then ~0, see below).
+    Departures: Wu et al. differentiate an ETF estimate; we use the differentiable structure
+    tensor orientation (:func:`sb_mitsuba.metrics.orientation_field`, integration scale
+    σ = feature_downsample px), whose vector shrinks towards 0 in flat regions (so they pull
+    towards "some pattern" rather than a noisy direction). The guidance angle is the centre of
+    each pixel's angle set (width τ, from prepare()), i.e. quantized to ±τ/2.
+    """
+
+    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+        super().__init__(cfg, data, device)
+        self.centres = set_angles(cfg.tau)
+        self.sigma = float(cfg.feature_downsample)
+
+    def direction_term(self, img: torch.Tensor, view: int) -> torch.Tensor:
+        """½ mean ‖u_R − u_G‖² over the pixels of ``view`` that have a guidance direction."""
+        mask = self.data.fragments.mask(view).to(img.device)
+        sets = self.data.sets[view].long().to(img.device)
+        keep = mask & (sets >= 0)
+        if int(keep.sum()) == 0:
+            return img.sum() * 0
+        vec, _, _ = orientation_field(to_gray(img), mask, self.sigma)
+        theta = self.centres.to(img.device, img.dtype)[sets.clamp_min(0)]
+        guide = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)], dim=-1)
+        return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
+
+    def terms(self, img: torch.Tensor, view: int) -> dict[str, torch.Tensor]:
+        t = super().terms(img, view)
+        t["direction"] = self.direction_term(img, view)
+        return t
+
+    def combine(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        return super().combine(t) + self.cfg.direction_weight * t["direction"]
+
+
+def make_objective(cfg: Config, data: ScaleData, device: str = "cpu"):
+    """The loss of ``cfg.method``: callables ``(img (R, R, 3), view) → (loss, terms)``."""
+    if cfg.method in ("stylebrush", "nnfm"):
+        return Objective(cfg, data, device)
+    if cfg.method == "gram":
+        return GramObjective(cfg, data, device)
+    if cfg.method == "wu2019":
+        return Wu2019Objective(cfg, data, device)
+    raise ValueError(f"unknown method {cfg.method!r}")

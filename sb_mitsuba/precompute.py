@@ -1,0 +1,303 @@
+"""Per-scale precomputation (paper §3.1–3.4): views, fragments, contour angle sets, style
+dictionaries, style regions and the colour-matched start texture of every scale.
+
+Owns :class:`ScaleData`, :func:`preflight` and :func:`prepare`; it must not optimize, render
+for the loss or write outputs (objectives.py, optimize.py, outputs.py do).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .cache import CorruptCacheError, load_arrays, save_arrays
+from .color import match_colors, match_colors_regions
+from .config import Config, scale_factors
+from .dictionary import build_or_load, estimate_dictionary_bytes
+from .errors import InputError
+from .features import get_extractor
+from .fragments import Fragments, render_fragments
+from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
+from .imageio import resize_image, scaled_size
+from .progress import Callback, Event
+from .scene import SceneInput
+from .style import Style, prepare_style
+from .views import Views, make_views
+
+#: Refuse dictionaries above this size (bytes) before building them.
+MAX_DICTIONARY_BYTES = 6 * 2**30
+#: Methods optimized with Gram-matrix style losses (no style dictionary is built for them).
+GRAM_METHODS = ("gram", "wu2019")
+
+
+def style_regions(style_mask: np.ndarray, n_styles: int) -> np.ndarray:
+    """Style-mask texture ``(H, W, 3)`` → ``(H, W)`` int64 style index.
+
+    The ``n_styles`` most frequent colours are the regions, ordered by luminance: the darkest
+    region takes the first ``--style``, the brightest the last. Other colours (antialiased
+    edges) join the nearest region colour.
+
+    Raises:
+        InputError: fewer distinct colours than styles, or the main colours cover < 90 %.
+    """
+    q = np.round(np.asarray(style_mask, np.float32) * 255).astype(np.int32).reshape(-1, 3)
+    codes = (q[:, 0] << 16) | (q[:, 1] << 8) | q[:, 2]
+    uniq, counts = np.unique(codes, return_counts=True)
+    if len(uniq) < n_styles:
+        raise InputError(
+            f"style-mask texture has {len(uniq)} colour(s) but {n_styles} styles were given; "
+            "paint one flat colour per style (darkest = first --style)")
+    top = uniq[np.argsort(-counts)[:n_styles]]
+    cover = counts[np.isin(uniq, top)].sum() / counts.sum()
+    if cover < 0.9:
+        raise InputError(
+            f"style-mask texture: its {n_styles} main colours cover only {cover:.0%} of it; "
+            f"expected one flat colour per style ({n_styles} styles)")
+    rgb = np.stack([(top >> 16) & 255, (top >> 8) & 255, top & 255], 1).astype(np.float32)
+    rgb = rgb[np.argsort(rgb @ np.array([0.299, 0.587, 0.114]))]
+    d = ((q[:, None, :].astype(np.float32) - rgb[None]) ** 2).sum(-1)
+    return d.argmin(1).reshape(style_mask.shape[:2]).astype(np.int64)
+
+
+def sample_nearest(labels: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
+                   fill: int = -1) -> torch.Tensor:
+    """Integer texture ``(H, W)`` sampled at the texel under each fragment → ``(R, R)``."""
+    h, w = labels.shape
+    col = torch.remainder(torch.floor(uv[..., 0] * w).long(), w)
+    row = torch.remainder(torch.floor(uv[..., 1] * h).long(), h)
+    out = labels[row, col]
+    return torch.where(mask, out, torch.full_like(out, fill))
+
+
+def random_texture(shape: tuple[int, int], seed: int) -> np.ndarray:
+    """Uniform noise in [0, 1] (the paper's "random initial texture" ablation)."""
+    g = np.random.default_rng(seed)
+    return g.random((*shape, 3), dtype=np.float32)
+
+
+def preflight(scene: SceneInput, styles: list[Style], cfg: Config, *,
+              notices: list[str] | None = None
+              ) -> list[tuple[Style, list[tuple[np.ndarray, np.ndarray | None]]]]:
+    """Cheap checks of a run's inputs, before anything is computed or written.
+
+    The CLI calls this before it creates the output folder, so that bad input leaves nothing
+    behind; :func:`prepare` calls it again. Checks: styles vs. style-mask texture, guidance
+    present and with dark contour lines for the directional methods, style images large
+    enough for the feature pyramid (:func:`sb_mitsuba.style.prepare_style`), and dictionaries
+    within :data:`MAX_DICTIONARY_BYTES` at the finest scale.
+
+    Returns :func:`~sb_mitsuba.style.prepare_style`'s result for every style.
+
+    Raises:
+        InputError: with what is wrong, expected vs. actual, and how to fix it.
+    """
+    if not styles:
+        raise InputError("no style image given; pass at least one --style")
+    directional = cfg.method in ("stylebrush", "wu2019")
+    if len(styles) > 1:
+        if scene.style_mask is None:
+            raise InputError(f"{len(styles)} styles need a style-mask texture saying which goes "
+                             "where; pass --style-mask-texture M.png (one flat colour per style)")
+        style_regions(scene.style_mask, len(styles))
+    if directional:
+        if scene.guide is None:
+            raise InputError(f"method {cfg.method} needs a guidance texture (--guide G.png, or a "
+                             "bitmap with id 'guide' in the scene); use --method nnfm for "
+                             "undirected style")
+        darkest = float(np.min(scene.guide))
+        if not darkest < LINE_THRESHOLD:
+            raise InputError(f"the guidance texture has no contour lines: its darkest value is "
+                             f"{darkest:.2f}, lines must be darker than {LINE_THRESHOLD}; paint "
+                             "dark lines on a light background, or use --method nnfm")
+    d = cfg.feature_downsample
+    tau = cfg.tau if directional else 180.0
+    limit = MAX_DICTIONARY_BYTES  # read at call time (tests lower it)
+    prepared = []
+    for st in styles:
+        st, scaled = prepare_style(st, cfg, notices=notices)
+        prepared.append((st, scaled))
+        if cfg.method in GRAM_METHODS:  # the Gram baselines build no dictionary
+            continue
+        fh, fw = scaled[-1][0].shape[:2]
+        est = estimate_dictionary_bytes(fh, fw, tau, d)
+        if est > limit:
+            raise InputError(f"style image {st.name!r}: its dictionary at {fw}x{fh} px and "
+                             f"tau = {tau:g} would take up to {est / 2**20:.0f} MiB, over the "
+                             f"limit of {limit / 2**20:.0f} MiB; lower --style-size or raise "
+                             "--tau")
+    return prepared
+
+
+# ------------------------------------------------------------------------------------------
+# Per-scale precomputation
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ScaleData:
+    """Everything one scale's optimization reads: views, fragments, direction sets ..."""
+
+    factor: float
+    tex_shape: tuple[int, int]
+    views: Views
+    fragments: Fragments
+    sets: torch.Tensor  # (V, R, R) int8, -1 background / no guidance
+    regions: torch.Tensor | None  # (V, R, R) int8 style ids or None
+    dictionaries: list  # one StyleDictionary per style
+    original: np.ndarray  # colour-matched content texture at this scale
+    used: np.ndarray
+    # Style images (H, W, 3) float32 [0, 1] at this scale and their partial-style masks
+    # (H, W) bool or None, one per style: what the Gram baselines (gram, wu2019) read.
+    style_images: list = field(default_factory=list)
+    style_masks: list = field(default_factory=list)
+
+
+def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
+                  progress: Callable[[int, int], None] | None) -> torch.Tensor:
+    """(V, R, R) int8 angle sets of the guidance rendered from every view (−1 = none)."""
+    v, r = len(frags), frags.resolution
+    if scene.guide is None or cfg.method == "nnfm":
+        return torch.where(frags.masks(), 0, -1).to(torch.int8)
+    path = None
+    if cache_dir is not None:
+        h = hashlib.sha256()
+        h.update(frags.uv_q.tobytes()[:: 97])  # strided: the fragments' own key covers them
+        h.update(frags.mask_bits.tobytes())
+        guide_np = np.ascontiguousarray(scene.guide, np.float32)
+        h.update(f"{guide_np.shape}".encode())
+        h.update(guide_np.tobytes())
+        h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
+                 f"v{_CONTOURS_FORMAT}".encode())
+        path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
+        if path.exists():
+            sets_np = _load_contour_cache(path, (v, r, r), cfg.n_sets)
+            if sets_np is not None:
+                if progress:
+                    progress(v, v)
+                return torch.from_numpy(sets_np)
+    guides, masks = rendered_guides(scene.guide, frags)
+    _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
+                             iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
+                             progress=progress)
+    sets = torch.as_tensor(sets).to(torch.int8)
+    if path is not None:
+        save_arrays(path, sets=np.ascontiguousarray(sets.numpy()))
+    return sets
+
+
+#: Version of the contour-set cache files (``contours-*.npz``).
+_CONTOURS_FORMAT = 3  # 3: checked files (cache.py)
+
+
+def _load_contour_cache(path: Path, shape: tuple[int, int, int],
+                        n_sets: int) -> np.ndarray | None:
+    """The cached (V, R, R) int8 sets, or None when the file is truncated, corrupt or stale
+    (checked: the file's checksum (cache.py), the shape and the value range)."""
+    try:
+        sets = load_arrays(path)["sets"]
+    except (CorruptCacheError, KeyError):
+        return None
+    if (sets.dtype != np.int8 or sets.shape != shape
+            or sets.size and (int(sets.min()) < -1 or int(sets.max()) >= n_sets)):
+        return None
+    return sets
+
+
+def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
+            cache_dir: str | Path | None = None, callback: Callback | None = None,
+            device: str = "cpu") -> tuple[list[ScaleData], dict[str, float], list[str]]:
+    """Precompute every scale: views, fragments, contour sets, dictionaries, colour matching."""
+    cache = Path(cache_dir) if cache_dir is not None else None
+    timings: dict[str, float] = {}
+    notices: list[str] = []
+    prepared = preflight(scene, styles, cfg, notices=notices)
+    styles = [st for st, _ in prepared]
+
+    def report(phase):
+        if callback is None:
+            return None
+        return lambda done, total: callback(Event(phase, done, total))
+
+    multi = len(styles) > 1  # (preflight checked styles, masks and guidance)
+    if not multi and scene.style_mask is not None:
+        notices.append("the style-mask texture is unused: it chooses between several styles and "
+                       "one was given")
+
+    full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
+    tex_long = cfg.texture_size or max(scene.texture.shape[:2])
+    extractor = get_extractor(device, cfg.feature_downsample)
+    tau = cfg.tau if cfg.method in ("stylebrush", "wu2019") else 180.0
+    regions_tex = style_regions(scene.style_mask, len(styles)) if multi else None
+
+    out = []
+    for s, f in enumerate(scale_factors(cfg.scales)):
+        tag = f" {s + 1}/{cfg.scales}"
+        res = max(32, int(round(full_views.resolution * f)))
+        views = full_views.with_resolution(res)
+        tex_shape = scaled_size(scene.texture.shape[:2], max(8, int(round(tex_long * f))))
+
+        t0 = time.perf_counter()
+        frags = render_fragments(scene.mesh, views, cache_dir=cache,
+                                 progress=report("fragments" + tag))
+        timings[f"fragments{tag}"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        sets = _contour_sets(scene, frags, cfg, cache, report("contours" + tag))
+        timings[f"contours{tag}"] = time.perf_counter() - t0
+        if cfg.method == "stylebrush":
+            empty = int(((sets < 0) & frags.masks()).sum())
+            if empty == int(frags.masks().sum()):
+                raise InputError("the guidance texture has no contours visible in any view: "
+                                 "paint dark lines on a light background, or use --method nnfm")
+
+        regions = None
+        if regions_tex is not None:
+            lab = torch.from_numpy(regions_tex)
+            regions = torch.stack([sample_nearest(lab, frags.uv(i), frags.mask(i))
+                                   for i in range(len(frags))]).to(torch.int8)
+
+        t0 = time.perf_counter()
+        dicts, style_images, style_masks = [], [], []
+        for k, (st, scaled) in enumerate(prepared):
+            img_s, mask_s = scaled[s]
+            style_images.append(img_s)
+            style_masks.append(mask_s)
+            if cfg.method in GRAM_METHODS:  # Gram baselines need no dictionary
+                continue
+            d = build_or_load(img_s, mask_s, cache_dir=cache or Path(".cache/sb_mitsuba"),
+                              tau=tau, etf_radius=cfg.style_etf_radius,
+                              etf_iterations=cfg.style_etf_iterations, extractor=extractor,
+                              progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),
+                              max_bytes=MAX_DICTIONARY_BYTES)
+            dicts.append(d)
+            if s == len(scale_factors(cfg.scales)) - 1:
+                notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "
+                               f"{d.n_sets} angle sets, {d.nbytes / 2**20:.0f} MiB")
+        timings[f"dictionary{tag}"] = time.perf_counter() - t0
+
+        # Colour matching on the used texels (paper §3.4), per style region if several.
+        t0 = time.perf_counter()
+        used = frags.used_texels(*tex_shape)
+        content = resize_image(scene.texture, tex_shape)
+        if cfg.init == "random":
+            content = random_texture(tex_shape, cfg.seed)
+        if cfg.color_match:
+            pix = [(st.image[st.mask] if st.mask is not None else st.image.reshape(-1, 3))
+                   for st in styles]
+            if regions_tex is None:
+                content = match_colors(content, used, pix[0])
+            else:
+                reg = resize_image(regions_tex.astype(np.float32), tex_shape, nearest=True)
+                reg = np.where(used, np.round(reg).astype(np.int64), -1)
+                content = match_colors_regions(content, used, reg, pix)
+        timings[f"color{tag}"] = time.perf_counter() - t0
+        out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
+                             np.asarray(content, np.float32), used,
+                             style_images=style_images, style_masks=style_masks))
+    return out, timings, notices

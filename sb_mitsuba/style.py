@@ -1,0 +1,94 @@
+"""Style images: the :class:`Style` input and :func:`prepare_style`, the one place where a
+style image and its partial-style mask are checked and resized for each scale.
+
+Owns style loading, checking and per-scale resizing (used by the CLI, precompute and metrics);
+it must not build dictionaries or features (dictionary.py, features.py do).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config, scale_factors
+from .errors import InputError
+from .imageio import load_image, load_mask, resize_image, scaled_size
+
+
+@dataclass
+class Style:
+    """A style image ``(H, W, 3)`` float32 in [0, 1] with an optional partial-style mask
+    ``(H, W)`` bool; ``source``/``mask_source`` name the files in messages (default: name)."""
+
+    image: np.ndarray
+    mask: np.ndarray | None = None
+    name: str = "style"
+    source: str | None = None
+    mask_source: str | None = None
+
+
+def load_style(path: str | Path, mask_path: str | Path | None = None, *,
+               notices: list[str] | None = None) -> Style:
+    """Read a style image (and its partial-style mask) from files; raises InputError on
+    unreadable files. The checks are :func:`prepare_style`'s."""
+    img = load_image(path, what="style image", notices=notices)
+    mask = load_mask(mask_path, what="style-image mask") if mask_path is not None else None
+    return Style(img, mask, Path(path).stem, str(path),
+                 str(mask_path) if mask_path is not None else None)
+
+
+def style_shape(shape: tuple[int, int], cfg: Config, factor: float) -> tuple[int, int]:
+    """(h, w) of a style image of ``shape`` at scale ``factor``: long side
+    ``min(long side, max(16, style_size · factor))``, aspect ratio kept."""
+    return scaled_size(shape, min(max(shape), max(16, int(round(cfg.style_size * factor)))))
+
+
+def prepare_style(style: Style, cfg: Config, *, notices: list[str] | None = None
+                  ) -> tuple[Style, list[tuple[np.ndarray, np.ndarray | None]]]:
+    """Check a style and resize it for every scale of ``cfg``.
+
+    Checks (InputError, expected vs. actual): the image is at least 4·d px on each side
+    (d = feature_downsample), its mask keeps at least (8·d)² pixels, and the image is still
+    4·d px at the coarsest scale. A mask of another shape than the image is resampled to it
+    (with a notice).
+
+    Returns the style with its mask at the image's shape, and one ``(image (h, w, 3) float32
+    [0, 1], mask (h, w) bool or None)`` per scale, coarse to fine
+    (:func:`sb_mitsuba.config.scale_factors`).
+    """
+    img = style.image
+    label = style.source or style.name
+    d = cfg.feature_downsample
+    h, w = img.shape[:2]
+    if min(h, w) < 4 * d:
+        raise InputError(f"style image {label} is {w}x{h}: too small for the feature grid; "
+                         f"expected at least {4 * d} px on each side")
+    mask = style.mask
+    if mask is not None:
+        mlabel = style.mask_source or f"of {label}"
+        if mask.shape != img.shape[:2]:
+            if notices is not None:
+                notices.append(f"style-image mask {mlabel} resampled to its style's size "
+                               f"{w}x{h}")
+            mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
+        kept = float(mask.mean())
+        if kept * h * w < (8 * d) ** 2:
+            raise InputError(f"style-image mask {mlabel} keeps only {kept:.1%} of {label}; "
+                             "too few pixels for style features")
+    factors = scale_factors(cfg.scales)
+    ch, cw = style_shape((h, w), cfg, factors[0])
+    if min(ch, cw) < 4 * d:
+        raise InputError(f"style image {style.name!r} ({w}x{h}) is resized to {cw}x{ch} at the "
+                         f"coarsest of {cfg.scales} scales: too small for the feature "
+                         f"pyramid; expected at least {4 * d} px on each side. Use a larger "
+                         "style image, raise --style-size or lower --scales")
+    out = []
+    for f in factors:
+        shape = style_shape((h, w), cfg, f)
+        img_s = np.asarray(resize_image(img, shape), np.float32)
+        mask_s = (resize_image(mask.astype(np.float32), shape) > 0.5
+                  if mask is not None else None)
+        out.append((img_s, mask_s))
+    return replace(style, mask=mask), out

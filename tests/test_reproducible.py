@@ -1,0 +1,69 @@
+"""Fixed-seed golden run: the tiny preset on the bundled Spot scene gives the same texture bit for
+bit as the reference recorded when the code was restructured (issue 10). A refactor that changes
+any number in the pipeline (views, fragments, contour sets, dictionaries, colour matching, the
+objective, Adam) changes the hash.
+
+The reference values come from this repository's pinned CPU stack (x86_64, llvm_ad_rgb, torch
+CPU) with ``renderer="fragments"`` (Mitsuba's differentiable render uses LLVM atomics and is
+not bit-reproducible) and ``search_precision="fp32"`` ("auto" picks bf16 after timing the CPU).
+On another CPU family or library version the floats may legitimately differ; regenerate with
+``python tests/test_reproducible.py`` on the unmodified code first, then compare.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+
+import numpy as np
+import pytest
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.imageio import load_image
+from sb_mitsuba.optimize import stylize
+from sb_mitsuba.style import Style
+
+STYLE = "scenes/styles/starry_night.jpg"
+
+#: method → (sha256 of result.texture, sha256 of result.original), float32 C-order bytes.
+GOLDEN = {
+    "stylebrush": ("38ef8f5699c4e8da6892f00a6e34c178d04797f9eccb64689966617960109adb",
+                   "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "wu2019": ("d2b3ca6010c7eade9070588b5d77bb22ec1d2dff289741a61c7ee73d751acefe",
+               "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "nnfm": ("f2ef2e7a0905acd26fef9040593660a39fc4661ea07a7a4937dfade1cff4601f",
+             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "gram": ("c56292ced32353671f5804af269c42f2446247544d1c3136afa22f4379b7d441",
+             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+}
+
+
+def sha(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a, np.float32)
+    return hashlib.sha256(f"{a.shape}".encode() + a.tobytes()).hexdigest()
+
+
+def golden_run(spot, method: str, cache_dir):
+    cfg = make_config("tiny", method=method, renderer="fragments", search_precision="fp32")
+    return stylize(spot, [Style(load_image(STYLE))], cfg, cache_dir=cache_dir, device="cpu")
+
+
+@pytest.mark.parametrize("method", sorted(GOLDEN))
+def test_tiny_run_matches_the_golden_hash(spot, method, tmp_path):
+    r = golden_run(spot, method, tmp_path)
+    assert (sha(r.texture), sha(r.original)) == GOLDEN[method]
+
+
+if __name__ == "__main__":  # print the reference values of the code as it is now
+    import tempfile
+    from pathlib import Path
+
+    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.variant import choose_variant
+
+    choose_variant("llvm_ad_rgb")
+    scene = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "spot" / "spot.xml")
+    for m in sys.argv[1:] or sorted(GOLDEN):
+        with tempfile.TemporaryDirectory() as d:
+            r = golden_run(scene, m, Path(d))
+        print(f'    "{m}": ("{sha(r.texture)}",\n{" " * 8}"{sha(r.original)}"),')
