@@ -216,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     command = " ".join(shlex.quote(a) for a in ["python", "benchmarks/suite.py",
                                                  *(sys.argv[1:] if argv is None else argv)])
-    from sb_mitsuba.imageio import atomic_write_text, save_image
+    from sb_mitsuba.cache import atomic_write_text
+    from sb_mitsuba.imageio import save_image
     from sb_mitsuba.outputs import machine
     from sb_mitsuba.variant import choose_variant
 

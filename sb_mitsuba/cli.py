@@ -22,15 +22,33 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from tqdm import tqdm
+
+from .cache import atomic_write_text
 from .checkpoint import load_checkpoint
 from .config import PRESETS, Config, make_config
 from .errors import InputError, SetupError
 from .export import export_mesh
-from .imageio import atomic_write_text, save_image
+from .fragments import render_fragments
+from .guidance import generate_guidance, guidance_preview
+from .imageio import save_image
+from .metrics import evaluate_run
 from .optimize import stylize
-from .outputs import contact_sheet, final_texture, lit_previews, loss_plot, write_run_json
+from .outputs import (
+    contact_sheet,
+    final_texture,
+    lit_previews,
+    loss_plot,
+    scene_views,
+    write_run_json,
+)
 from .precompute import preflight
+from .progress import Event
+from .scene import SceneInput, load_scene
 from .style import load_style
+from .variant import choose_variant
+from .views import make_views
 
 EXIT_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -74,26 +92,18 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{self.prog}: {message}; see `{self.prog} --help`")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="stylebrush",
-        description="Guided neural style transfer for textured meshes (Style Brush, on Mitsuba 3).")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
-    p.add_argument("--variant", default="auto",
-                   help="Mitsuba variant: auto (cuda_ad_rgb if a GPU is usable, else "
-                        "llvm_ad_rgb), or any variant name")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def scene_args(q: argparse.ArgumentParser, scene_required: bool = True) -> None:
+    """The scene inputs every subcommand reads (SCENE or --mesh, --texture, --guide ...)."""
+    q.add_argument("scene", nargs=None if scene_required else "?",
+                   help="Mitsuba scene .xml, or a mesh (.obj/.ply/.glb) with UVs")
+    q.add_argument("--mesh", help="mesh file instead of a scene (same as SCENE)")
+    q.add_argument("--texture", help="content texture (default: the scene's/material's)")
+    q.add_argument("--guide", help="guidance texture with painted contour lines")
+    q.add_argument("--unwrap", action="store_true",
+                   help="unwrap a mesh without UVs automatically (xatlas)")
 
-    def scene_args(q: argparse.ArgumentParser, scene_required: bool = True) -> None:
-        q.add_argument("scene", nargs=None if scene_required else "?",
-                       help="Mitsuba scene .xml, or a mesh (.obj/.ply/.glb) with UVs")
-        q.add_argument("--mesh", help="mesh file instead of a scene (same as SCENE)")
-        q.add_argument("--texture", help="content texture (default: the scene's/material's)")
-        q.add_argument("--guide", help="guidance texture with painted contour lines")
-        q.add_argument("--unwrap", action="store_true",
-                       help="unwrap a mesh without UVs automatically (xatlas)")
 
-    r = sub.add_parser("run", help="stylize a texture")
+def run_args(r: argparse.ArgumentParser) -> None:
     scene_args(r, scene_required=False)
     r.add_argument("--style", action="append", default=[], metavar="S.jpg",
                    help="style image; repeat for several styles (needs a style-mask texture)")
@@ -112,7 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-previews", action="store_true", help="skip the path-traced previews")
     add_config_arguments(r)
 
-    v = sub.add_parser("render", help="render views and lit previews of a scene")
+
+def render_args(v: argparse.ArgumentParser) -> None:
     scene_args(v)
     v.add_argument("--out", required=True)
     v.add_argument("--views", type=int, default=8, help="Fibonacci views to show")
@@ -120,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spp", type=int, default=64)
     v.add_argument("--force", action="store_true")
 
-    gd = sub.add_parser("guidance", help="preview or generate guidance")
+
+def guidance_args(gd: argparse.ArgumentParser) -> None:
     gsub = gd.add_subparsers(dest="guidance_command", required=True, metavar="ACTION")
     gp = gsub.add_parser("preview", help="direction field over a few views, and angle sets")
     scene_args(gp)
@@ -139,9 +151,24 @@ def build_parser() -> argparse.ArgumentParser:
     gg.add_argument("--output", "-o", required=True, help="PNG to write")
     gg.add_argument("--force", action="store_true")
 
-    e = sub.add_parser("eval", help="metrics of a finished run (writes them into run.json)")
+
+def eval_args(e: argparse.ArgumentParser) -> None:
     e.add_argument("run_dir")
     e.add_argument("--views", type=int, default=16, help="held-out views to evaluate")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser: global options, then one subparser per row of :data:`COMMANDS`."""
+    p = _Parser(
+        prog="stylebrush",
+        description="Guided neural style transfer for textured meshes (Style Brush, on Mitsuba 3).")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p.add_argument("--variant", default="auto",
+                   help="Mitsuba variant: auto (cuda_ad_rgb if a GPU is usable, else "
+                        "llvm_ad_rgb), or any variant name")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (help_, add_args, _) in COMMANDS.items():
+        add_args(sub.add_parser(name, help=help_))
     return p
 
 
@@ -157,9 +184,7 @@ class Bars:
         self.enabled = enabled
         self.bars: dict[str, Any] = {}
 
-    def __call__(self, ev) -> None:
-        from tqdm import tqdm
-
+    def __call__(self, ev: Event) -> None:
         if ev.message:
             tqdm.write(f"note: {ev.message}")
         if not self.enabled:
@@ -200,9 +225,7 @@ def _out_dir(path: str | None, force: bool, what: str = "output folder") -> Path
     return out
 
 
-def _load_scene(args: argparse.Namespace, style_mask: str | None = None):
-    from .scene import load_scene
-
+def _load_scene(args: argparse.Namespace, style_mask: str | None = None) -> SceneInput:
     src = args.scene or args.mesh
     if not src:
         raise InputError("no scene given; pass SCENE.xml or --mesh M.obj")
@@ -263,7 +286,7 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"(resume with: stylebrush run --resume {out})", file=sys.stderr)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    bars = Bars(enabled=not getattr(args, "quiet", False))
+    bars = Bars()
     t0 = time.perf_counter()
     write_run_json(out / "run.json", cfg, scene=scene, styles=args.style, timings={},
                    history=[], extra={"invocation": invocation, "status": "running"})
@@ -314,42 +337,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    import numpy as np
-    import torch
-
-    from .fragments import render_fragments
-    from .imageio import save_image
-    from .outputs import lit_previews
-    from .render import render_from_fragments
-    from .views import make_views
-
     scene = _load_scene(args)
     out = _out_dir(args.out, args.force)
-    views = make_views(scene.mesh.vertices, args.views, args.size)
-    frags = render_fragments(scene.mesh, views)
-    tex = torch.from_numpy(scene.texture)
-    row = [render_from_fragments(tex, frags.uv(i), frags.mask(i), 1.0).numpy()
-           for i in range(len(views))]
-    save_image(out / "views.png", np.concatenate(row, axis=1))
-    uvs = [np.concatenate([frags.uv(i).numpy(), np.zeros((args.size, args.size, 1))], -1)
-           * frags.mask(i).numpy()[..., None] for i in range(len(views))]
-    save_image(out / "fragments_uv.png", np.clip(np.concatenate(uvs, axis=1), 0, 1))
-    cfg = Config(preview_spp=args.spp, preview_size=args.size)
-    lit_previews(scene, {"lit": scene.texture}, out, cfg)
-    print(f"wrote {out / 'views.png'}, {out / 'fragments_uv.png'}, {out / 'preview_lit.png'}")
+    paths = scene_views(scene, out, args.views, args.size, args.spp)
+    print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 
 def cmd_guidance(args: argparse.Namespace) -> int:
-    import numpy as np
-    import torch
-
-    from .imageio import save_image
-
+    scene = _load_scene(args)
     if args.guidance_command == "generate":
-        from .guidance import generate_guidance
-
-        scene = _load_scene(args)
         outp = Path(args.output)
         if outp.exists() and not args.force:
             raise InputError(f"{outp} exists; pass --force to overwrite it")
@@ -359,40 +356,20 @@ def cmd_guidance(args: argparse.Namespace) -> int:
         save_image(outp, g)
         print(f"wrote {outp} ({args.kind}, {args.size}x{args.size})")
         return 0
-
-    from .fragments import render_fragments
-    from .guidance import angle_hue_image, contour_fields, direction_overlay, rendered_guides
-    from .render import render_from_fragments
-    from .views import make_views
-
-    scene = _load_scene(args)
     if scene.guide is None:
         raise InputError("no guidance texture: pass --guide G.png or declare a bitmap with "
                          "id 'guide' in the scene")
     out = _out_dir(args.out, args.force)
     views = make_views(scene.mesh.vertices, max(args.views * 6, 12), args.size)
     views = views.subset(np.linspace(0, len(views) - 1, args.views).round().astype(int))
-    frags = render_fragments(scene.mesh, views)
-    guides, masks = rendered_guides(scene.guide, frags)
-    angle, sets = contour_fields(guides, masks, tau_deg=args.tau)
-    tex = torch.from_numpy(scene.texture)
-    rows = []
-    for i in range(len(views)):
-        img = render_from_fragments(tex, frags.uv(i), frags.mask(i), 1.0).numpy()
-        g = np.repeat(guides[i].numpy()[..., None], 3, -1)
-        m = masks[i].numpy()
-        over = direction_overlay(0.5 + 0.5 * img, angle[i].numpy(), m, tau_deg=args.tau)
-        hue = angle_hue_image(sets[i].numpy(), m, tau_deg=args.tau)
-        rows.append(np.concatenate([g, over, hue], axis=1))
-    save_image(out / "guidance_preview.png", np.concatenate(rows, axis=0))
+    save_image(out / "guidance_preview.png",
+               guidance_preview(scene, render_fragments(scene.mesh, views), args.tau))
     print(f"wrote {out / 'guidance_preview.png'} (columns: rendered guide, direction field, "
           "angle sets on a hue wheel)")
     return 0
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from .metrics import evaluate_run
-
     metrics = evaluate_run(args.run_dir, n_views=args.views)
 
     def show(d: dict, indent: str = "") -> None:
@@ -409,7 +386,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "render": cmd_render, "guidance": cmd_guidance, "eval": cmd_eval}
+#: The subcommands: name → (help, function adding its arguments, handler returning the exit
+#: status). A new subcommand is one row here plus its two functions.
+COMMANDS: dict[str, tuple[str, Any, Any]] = {
+    "run": ("stylize a texture", run_args, cmd_run),
+    "render": ("render views and lit previews of a scene", render_args, cmd_render),
+    "guidance": ("preview or generate guidance", guidance_args, cmd_guidance),
+    "eval": ("metrics of a finished run (writes them into run.json)", eval_args, cmd_eval),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -420,10 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT
     try:
-        from .variant import choose_variant
-
         choose_variant(args.variant)
-        return COMMANDS[args.command](args)
+        return COMMANDS[args.command][2](args)
     except (InputError, SetupError) as e:
         if args.debug:
             raise

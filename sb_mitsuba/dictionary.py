@@ -43,10 +43,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from . import __version__
 from .cache import CorruptCacheError, load_state, save_state
 from .color import to_gray
 from .config import n_angle_sets
 from .errors import InputError
+from .etf import angle_sets, edge_tangent_flow
 from .features import FeatureExtractor, feature_grid_labels, feature_grid_mask
 
 FORMAT_VERSION = 2  # 2: checked files (cache.py)
@@ -249,8 +251,6 @@ def build_dictionary(
     progress(done, total) is called after each of the 180/τ rotations. ``max_bytes``: refuse
     (InputError) before building when :func:`estimate_dictionary_bytes` exceeds it.
     """
-    from .etf import angle_sets, edge_tangent_flow
-
     style = _as_tensor(style, torch.float32)
     if style.ndim != 3 or style.shape[-1] != 3:
         raise InputError(f"style image must be (H, W, 3), got {tuple(style.shape)}")
@@ -313,8 +313,6 @@ def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
 
     ``extra`` names anything else that changes the features (e.g. the backbone's dtype).
     """
-    from . import __version__
-
     h = hashlib.sha256()
     s = np.ascontiguousarray(_as_tensor(style, torch.float32).cpu().numpy())
     h.update(str(s.shape).encode())

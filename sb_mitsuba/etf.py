@@ -96,15 +96,21 @@ def _disk_offsets(radius: int) -> list[tuple[int, int]]:
 
 def sobel(img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, H, W) float → (gx, gy), Sobel derivatives / 8 along columns (+x) and rows (+y),
-    replicate padding (the one Sobel of the package)."""
+    replicate padding: the one Sobel of the package (ETF here, orientation.py).
+
+    Each image is convolved on its own with two single-channel kernels: oneDNN picks its
+    algorithm by batch size and channel count, so this makes the result of an image the same
+    bits whatever batch it comes in (tests/test_etf.py, tests/test_reproducible.py).
+    """
     k = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]],
                      dtype=img.dtype, device=img.device) / 8.0
-    padded = torch.nn.functional.pad(img[:, None], (1, 1, 1, 1), mode="replicate")
-    # Two single-channel convolutions (not one with two output channels): the float results
-    # differ in the last bit between the two, and the golden-run test pins these.
-    gx = torch.nn.functional.conv2d(padded, k.view(1, 1, 3, 3))
-    gy = torch.nn.functional.conv2d(padded, k.T.contiguous().view(1, 1, 3, 3))
-    return gx[:, 0], gy[:, 0]
+    kx, ky = k.view(1, 1, 3, 3), k.T.contiguous().view(1, 1, 3, 3)
+    gxs, gys = [], []
+    for one in img:
+        padded = torch.nn.functional.pad(one[None, None], (1, 1, 1, 1), mode="replicate")
+        gxs.append(torch.nn.functional.conv2d(padded, kx)[0, 0])
+        gys.append(torch.nn.functional.conv2d(padded, ky)[0, 0])
+    return torch.stack(gxs), torch.stack(gys)
 
 
 @lru_cache(maxsize=4)

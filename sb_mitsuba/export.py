@@ -21,42 +21,30 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import ndimage
 
+from .cache import PathLike, atomic_write_bytes, atomic_write_text
 from .errors import InputError
-from .imageio import PathLike, atomic_write_bytes, atomic_write_text, save_image, to_uint8
+from .imageio import save_image, to_uint8
 
 if TYPE_CHECKING:
     import trimesh
 
 __all__ = ["export_mesh", "pad_texture", "write_glb", "write_obj"]
 
-# Flat-index neighbourhood offsets are built per image; these are the 8 (drow, dcol) moves.
-_NEIGHBOURS = np.array(
-    [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], dtype=np.int64
-)
-
-
 # --------------------------------------------------------------------------------------------
 # padding
 # --------------------------------------------------------------------------------------------
 
 
-def pad_texture(
-    texture: np.ndarray, used: np.ndarray, iterations: int | None = None
-) -> np.ndarray:
-    """Fill the texels outside the UV islands by repeated dilation, so mipmaps show no seams.
+def pad_texture(texture: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """Fill every texel outside the UV islands with the colour of its nearest island texel.
 
-    Each step fills every still-empty texel that touches a filled one with the mean of its
-    filled 8-neighbours (all texels of one step are computed from the previous step's state,
-    i.e. a Jacobi-style dilation ring by ring). Steps repeat until everything is filled or
-    ``iterations`` rings are done; texels still empty then get the mean colour of the used
-    texels. Only the frontier is touched at each step, so the total cost is O(H*W) whatever
-    the number of rings.
+    So mipmaps and bilinear lookups at island borders show no seams, and nothing is blended
+    across islands: each gutter texel is an exact copy of one chart texel (the nearest in
+    Euclidean distance, :func:`scipy.ndimage.distance_transform_edt`; ties broken by SciPy).
 
     Args:
-        texture: (H, W, C) float (C = 3 usually) or (H, W) float; values of unused texels are
-            ignored.
+        texture: (H, W, C) or (H, W) float; values of unused texels are ignored.
         used: (H, W) bool, True on texels covered by a UV island (at least one must be True).
-        iterations: maximum number of dilation rings (>= 0); ``None`` = until filled.
 
     Returns:
         float32 array of ``texture``'s shape; used texels are bit-for-bit ``texture``'s (as
@@ -68,50 +56,12 @@ def pad_texture(
         raise ValueError(
             f"pad_texture: texture {tex.shape} and used {used.shape} must share (H, W)"
         )
-    if iterations is not None and iterations < 0:
-        raise ValueError(f"pad_texture: iterations must be >= 0 or None, got {iterations}")
     if not used.any():
-        raise ValueError("pad_texture: 'used' is all False; there is nothing to dilate from")
-    out = tex.copy()
+        raise ValueError("pad_texture: 'used' is all False; there is nothing to pad from")
     if used.all():
-        return out
-    H, W = used.shape
-    C = 1 if tex.ndim == 2 else tex.shape[2]
-    # Work on a one-texel padded, flattened copy: the padding ring is never filled and never
-    # enters the frontier, so neighbour offsets need no bounds checks.
-    Wp = W + 2
-    filled = np.zeros((H + 2, Wp), dtype=bool)
-    filled[1:-1, 1:-1] = used
-    inside = np.zeros((H + 2, Wp), dtype=bool)
-    inside[1:-1, 1:-1] = True
-    vals = np.zeros(((H + 2) * Wp, C), dtype=np.float64)
-    vals.reshape(H + 2, Wp, C)[1:-1, 1:-1] = tex.reshape(H, W, C)
-    filled = filled.ravel()
-    inside = inside.ravel()
-    offsets = _NEIGHBOURS[:, 0] * Wp + _NEIGHBOURS[:, 1]
-
-    frontier_2d = ndimage.binary_dilation(used, structure=np.ones((3, 3), bool)) & ~used
-    rr, cc = np.nonzero(frontier_2d)
-    frontier = (rr + 1) * Wp + (cc + 1)
-    ring = 0
-    while frontier.size and (iterations is None or ring < iterations):
-        nb = frontier[:, None] + offsets[None, :]  # (k, 8)
-        nb_filled = filled[nb]
-        count = nb_filled.sum(axis=1)
-        sums = np.einsum("kn,knc->kc", nb_filled.astype(np.float64), vals[nb])
-        vals[frontier] = sums / count[:, None]
-        filled[frontier] = True
-        cand = nb[~filled[nb] & inside[nb]]
-        frontier = np.unique(cand)
-        ring += 1
-
-    result = vals.reshape(H + 2, Wp, C)[1:-1, 1:-1]
-    rest = ~filled.reshape(H + 2, Wp)[1:-1, 1:-1]
-    fill = out.reshape(H, W, C)
-    fill[~used] = result[~used].astype(np.float32)
-    if rest.any():
-        fill[rest] = tex.reshape(H, W, C)[used].mean(axis=0, dtype=np.float64)
-    return out
+        return tex.copy()
+    _, (rows, cols) = ndimage.distance_transform_edt(~used, return_indices=True)
+    return np.ascontiguousarray(tex[rows, cols])
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,7 +197,7 @@ def write_glb(
     Returns:
         ``Path(path)``.
     """
-    import trimesh
+    import trimesh  # local: ~0.3 s to import, needed only when a GLB is written
     from PIL import Image
 
     v, f, uv, n, tex = _check_mesh_arrays(vertices, faces, uvs, normals, texture)

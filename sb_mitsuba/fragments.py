@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import __version__
 from .cache import CorruptCacheError, load_arrays, save_arrays
+from .render import BACKGROUND, TextureRenderer, render_from_fragments, used_texel_mask
 from .scene import MeshData
 from .views import Views
 
@@ -77,17 +79,20 @@ class Fragments:
         bits = np.unpackbits(self.mask_bits, axis=1, count=r * r)
         return torch.from_numpy(bits.reshape(-1, r, r).astype(bool))
 
-    def sample(self, texture: torch.Tensor, i: int) -> torch.Tensor:
-        """``texture (H, W, C)`` sampled at view ``i``'s fragments → ``(R, R, C)`` (0 off-mesh)."""
-        from .render import render_from_fragments
-
-        return render_from_fragments(texture, self.uv(i).to(texture.device),
-                                     self.mask(i).to(texture.device), 0.0)
+    def render(self, texture, background: float = BACKGROUND,
+               views: list[int] | np.ndarray | None = None) -> torch.Tensor:
+        """Unlit renders of ``texture`` (H, W, C) float in [0, 1] (numpy or torch) through the
+        fragments of ``views`` (default: all) → ``(N, R, R, C)`` float32 on the texture's
+        device, ``background`` off the mesh (the batched lookup behind every preview)."""
+        t = (texture if torch.is_tensor(texture)
+             else torch.from_numpy(np.ascontiguousarray(texture, np.float32)))
+        idx = range(len(self)) if views is None else [int(i) for i in views]
+        return torch.stack([render_from_fragments(t, self.uv(i).to(t.device),
+                                                  self.mask(i).to(t.device), background)
+                            for i in idx])
 
     def used_texels(self, h: int, w: int) -> np.ndarray:
         """``(h, w)`` bool: texels that any view's bilinear lookups touch."""
-        from .render import used_texel_mask
-
         used = np.zeros((h, w), bool)
         for i in range(len(self)):
             used |= used_texel_mask(self.uv(i), self.mask(i), h, w)
@@ -117,9 +122,7 @@ class Fragments:
 
 def cache_key(mesh: MeshData, views: Views) -> str:
     """Content hash of the mesh, the views and the format/package versions."""
-    import mitsuba as mi
-
-    from . import __version__
+    import mitsuba as mi  # local: only for its version and the selected variant (set by now)
 
     h = hashlib.sha256()
     h.update(mesh.content_hash())
@@ -148,8 +151,6 @@ def render_fragments(mesh: MeshData, views: Views, *, cache_dir: str | Path | No
             except CorruptCacheError:
                 pass  # rebuilt below
     if renderer is None:
-        from .render import TextureRenderer
-
         renderer = TextureRenderer(mesh, views)
     r = views.resolution
     uv_q = np.zeros((len(views), r, r, 2), np.uint16)

@@ -31,6 +31,7 @@ import torch
 from scipy.ndimage import binary_erosion, distance_transform_edt
 
 from .etf import angle_sets, edge_tangent_flow, set_angles
+from .render import sample_texture
 
 __all__ = [
     "angle_hue_image",
@@ -93,8 +94,6 @@ def rendered_guides(guide, frags) -> tuple[torch.Tensor, torch.Tensor]:
     Returns (guides (V, R, R) float32, white (1.0) off the mesh; masks (V, R, R) bool), the
     inputs of :func:`contour_fields`.
     """
-    from .render import sample_texture
-
     g = torch.from_numpy(np.asarray(guide, np.float32))[..., None]
     masks = frags.masks()
     guides = torch.stack([sample_texture(g, frags.uv(i))[..., 0] for i in range(len(frags))])
@@ -391,7 +390,7 @@ def angle_hue_image(angle_or_sets, mask, tau_deg: float = 5.0) -> np.ndarray:
     angle_or_sets: (H, W) float radians or int64 angle sets (−1 = none). mask: (H, W) bool.
     Returns (H, W, 3) float32 in [0, 1]; white on the background and where no direction is set.
     """
-    from skimage.color import hsv2rgb
+    from skimage.color import hsv2rgb  # local: scikit-image takes ~1 s to import, previews only
 
     ang, defined = _as_angle(angle_or_sets, tau_deg)
     m = np.asarray(torch.as_tensor(mask).cpu(), bool) & defined
@@ -400,3 +399,23 @@ def angle_hue_image(angle_or_sets, mask, tau_deg: float = 5.0) -> np.ndarray:
     rgb = hsv2rgb(hsv).astype(np.float32)
     rgb[~m] = 1.0
     return rgb
+
+
+def guidance_preview(scene, frags, tau_deg: float = 5.0) -> np.ndarray:
+    """``stylebrush guidance preview``: one row per view of ``frags`` with the rendered guide,
+    the direction field over the (lightened) texture, and the angle sets on a hue wheel.
+
+    scene: a :class:`~sb_mitsuba.scene.SceneInput` with a guide. Returns ``(V·R, 3·R, 3)``
+    float32 in [0, 1].
+    """
+    guides, masks = rendered_guides(scene.guide, frags)
+    angle, sets = contour_fields(guides, masks, tau_deg=tau_deg)
+    renders = frags.render(scene.texture, 1.0).numpy()
+    rows = []
+    for i in range(len(frags)):
+        g = np.repeat(guides[i].numpy()[..., None], 3, -1)
+        m = masks[i].numpy()
+        over = direction_overlay(0.5 + 0.5 * renders[i], angle[i].numpy(), m, tau_deg=tau_deg)
+        hue = angle_hue_image(sets[i].numpy(), m, tau_deg=tau_deg)
+        rows.append(np.concatenate([g, over, hue], axis=1))
+    return np.concatenate(rows, axis=0)

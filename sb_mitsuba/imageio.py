@@ -31,6 +31,8 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from .cache import PathLike, atomic_path
@@ -108,9 +110,6 @@ def resize_image(
     x = np.asarray(img, dtype=np.float32)
     if (h, w) == (H, W):
         return x.copy()
-    import torch
-    import torch.nn.functional as F
-
     t = torch.from_numpy(np.ascontiguousarray(x))
     t = t[None, None] if x.ndim == 2 else t.permute(2, 0, 1)[None]
     with torch.no_grad():

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .cache import atomic_write_text
 from .color import to_gray
 from .config import Config
 from .dictionary import build_or_load
@@ -51,7 +52,7 @@ from .etf import edge_tangent_flow
 from .features import feature_grid_mask, get_extractor
 from .fragments import render_fragments
 from .guidance import contour_fields, rendered_guides
-from .imageio import atomic_write_text, load_image, resize_image
+from .imageio import load_image, resize_image
 from .loss import (
     GRAM_LAYERS,
     layer_masks,

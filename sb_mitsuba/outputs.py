@@ -7,38 +7,43 @@ leaves a half-written output behind.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from . import __version__
+from .cache import atomic_path, atomic_write_text
 from .config import Config
-from .imageio import atomic_path, atomic_write_text, resize_image, save_image
+from .export import pad_texture
+from .fragments import render_fragments
+from .imageio import resize_image, save_image
+from .render import render_lit
 from .scene import SceneInput
+from .views import make_views, turntable_views
 
 
 def final_texture(result_texture: np.ndarray, used: np.ndarray,
                   shape: tuple[int, int]) -> np.ndarray:
-    """Resize to the input texture's resolution and pad gutters outside UV islands by
-    dilation, so no seams show with mipmapping. ``(H, W, 3)`` float32 in [0, 1]."""
-    from .export import pad_texture
-
+    """Pad the gutters outside the UV islands with each one's nearest island colour
+    (:func:`~sb_mitsuba.export.pad_texture`), then resize to the input texture's resolution.
+    ``(H, W, 3)`` float32 in [0, 1]."""
     tex = np.clip(result_texture, 0, 1).astype(np.float32)
     if used.any():
-        tex = pad_texture(tex, used, iterations=16)
+        tex = pad_texture(tex, used)
     if tex.shape[:2] != tuple(shape):
         tex = resize_image(tex, shape)
     return np.clip(tex, 0, 1).astype(np.float32)
 
 
 def package_versions() -> dict[str, str]:
+    # Local: importing Mitsuba/Dr.Jit costs a second, and only run.json needs their versions.
     import drjit
     import mitsuba
-    import torch
-
-    from . import __version__
 
     return {"sb_mitsuba": __version__, "mitsuba": mitsuba.__version__,
             "drjit": drjit.__version__, "torch": torch.__version__,
@@ -46,10 +51,6 @@ def package_versions() -> dict[str, str]:
 
 
 def machine() -> dict[str, Any]:
-    import os
-
-    import torch
-
     info = {"platform": platform.platform(), "processor": platform.processor(),
             "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()}
     if torch.cuda.is_available():
@@ -59,6 +60,7 @@ def machine() -> dict[str, Any]:
 
 def loss_plot(history: list[dict[str, Any]], path: Path) -> None:
     """Loss curves (style term and total) per step, one colour per scale."""
+    # Local: matplotlib costs ~0.5 s to import and must get its Agg backend before pyplot.
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,30 +93,33 @@ def loss_plot(history: list[dict[str, Any]], path: Path) -> None:
 def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path: Path,
                   n: int = 4, size: int = 256) -> None:
     """A few Fibonacci views, unlit: top row before (colour-matched original), bottom after."""
-    import torch
-
-    from .fragments import render_fragments
-    from .render import render_from_fragments
-    from .views import make_views
-
     views = make_views(scene.mesh.vertices, max(n * 5, 20), size)
     pick = np.linspace(0, len(views) - 1, n).round().astype(int)
     frags = render_fragments(scene.mesh, views.subset(pick))
-    rows = []
-    for tex in (before, after):
-        t = torch.from_numpy(np.ascontiguousarray(tex, np.float32))
-        rows.append(np.concatenate(
-            [render_from_fragments(t, frags.uv(i), frags.mask(i), 1.0).numpy()
-             for i in range(len(frags))], axis=1))
+    rows = [np.concatenate(list(frags.render(tex, 1.0).numpy()), axis=1)
+            for tex in (before, after)]
     save_image(path, np.concatenate(rows, axis=0))
+
+
+def scene_views(scene: SceneInput, out: Path, n_views: int = 8, size: int = 256,
+                spp: int = 64) -> list[Path]:
+    """``stylebrush render``: unlit Fibonacci views of the scene's texture, their fragment UVs
+    (red = u, green = v, black off the mesh) and a lit turntable, as PNGs in ``out``."""
+    views = make_views(scene.mesh.vertices, n_views, size)
+    frags = render_fragments(scene.mesh, views)
+    save_image(out / "views.png", np.concatenate(list(frags.render(scene.texture, 1.0).numpy()),
+                                                 axis=1))
+    uvs = [np.concatenate([frags.uv(i).numpy(), np.zeros((size, size, 1))], -1)
+           * frags.mask(i).numpy()[..., None] for i in range(len(views))]
+    save_image(out / "fragments_uv.png", np.clip(np.concatenate(uvs, axis=1), 0, 1))
+    lit = lit_previews(scene, {"lit": scene.texture}, out,
+                       Config(preview_spp=spp, preview_size=size))
+    return [out / "views.png", out / "fragments_uv.png", *lit]
 
 
 def lit_previews(scene: SceneInput, textures: dict[str, np.ndarray], out: Path, cfg: Config,
                  n: int = 4) -> list[Path]:
     """Path-traced turntables (``n`` views side by side), one PNG per texture."""
-    from .render import render_lit
-    from .views import turntable_views
-
     views = turntable_views(scene.mesh.vertices, n=n, size=cfg.preview_size)
     paths = []
     for name, tex in textures.items():

@@ -27,6 +27,8 @@ BACKGROUND = 1.0
 
 
 def _mi():
+    # Local: Mitsuba is imported only after variant.choose_variant() picked the variant, and
+    # the plugins can only be registered once one is set.
     import mitsuba as mi
 
     from . import plugins
@@ -152,7 +154,7 @@ class TextureRenderer:
         Mitsuba's backward pass re-renders the scene with the texture parameter as it is at
         that time, and the next call replaces it (the optimizer backpropagates per view).
         """
-        import drjit as dr
+        import drjit as dr  # local: see _mi()
 
         mi = _mi()
         scene, params = self.scene, self.params

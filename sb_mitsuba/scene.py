@@ -47,7 +47,7 @@ class MeshData:
 
     def to_trimesh(self):
         """A trimesh with OBJ-convention UVs (``v`` up), for export and the guidance generator."""
-        import trimesh
+        import trimesh  # local: ~0.3 s to import; only for export and non-Mitsuba formats
 
         uv = self.uvs.astype(np.float64).copy()
         uv[:, 1] = 1.0 - uv[:, 1]
@@ -99,7 +99,7 @@ def _check_mesh(mesh: MeshData, src: Path) -> MeshData:
 
 
 def _mesh_from_mitsuba(shape) -> MeshData:
-    import mitsuba as mi
+    import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
     p = mi.traverse(shape)
     keys = set(p.keys())
@@ -113,7 +113,7 @@ def _mesh_from_mitsuba(shape) -> MeshData:
 
 
 def dr_width(x) -> int:
-    import drjit as dr
+    import drjit as dr  # local: as mitsuba
 
     return int(dr.width(x))
 
@@ -123,7 +123,7 @@ def _load_mesh_file(path: Path, unwrap: bool = False) -> tuple[MeshData, Path | 
 
     Returns the mesh and the texture named by its material, if any.
     """
-    import mitsuba as mi
+    import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
     suffix = path.suffix.lower()
     tex_path = None
@@ -173,7 +173,7 @@ def _obj_texture(path: Path) -> Path | None:
 
 
 def _load_with_trimesh(path: Path) -> tuple[MeshData, Path | None]:
-    import trimesh
+    import trimesh  # local: ~0.3 s to import
 
     try:
         tm = trimesh.load(str(path), force="mesh", process=False)
@@ -191,7 +191,7 @@ def _load_with_trimesh(path: Path) -> tuple[MeshData, Path | None]:
 def unwrap_mesh(mesh: MeshData) -> MeshData:
     """Automatic UV unwrapping with xatlas (``pip install xatlas``); vertices split at seams."""
     try:
-        import xatlas
+        import xatlas  # local: an optional dependency (extra "unwrap")
     except ImportError:
         raise InputError("--unwrap needs the xatlas package: pip install xatlas") from None
     vmap, faces, uvs = xatlas.parametrize(mesh.vertices, mesh.faces)
@@ -240,7 +240,7 @@ _MESH_TYPES = ("obj", "ply", "serialized", "rectangle", "cube")
 
 
 def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str, Path]]:
-    import mitsuba as mi
+    import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
     try:
         scene = mi.load_file(str(path))

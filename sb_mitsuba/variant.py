@@ -61,7 +61,7 @@ def find_libllvm() -> str | None:
 def cuda_available() -> bool:
     """True when a CUDA device is usable by Dr.Jit (checked without initialising LLVM)."""
     try:
-        import drjit as dr
+        import drjit as dr  # local: importing Dr.Jit needs libLLVM located first
 
         return bool(dr.has_backend(dr.JitBackend.CUDA))
     except Exception:
@@ -85,7 +85,7 @@ def choose_variant(variant: str | None = None) -> str:
     libllvm = find_libllvm()
     if libllvm:
         os.environ["DRJIT_LIBLLVM_PATH"] = libllvm
-    import mitsuba as mi
+    import mitsuba as mi  # local: after DRJIT_LIBLLVM_PATH is set above
 
     if variant in (None, "", "auto"):
         variant = "cuda_ad_rgb" if cuda_available() else "llvm_ad_rgb"
@@ -106,7 +106,7 @@ def choose_variant(variant: str | None = None) -> str:
 
 def torch_device() -> str:
     """The torch device matching the active variant (``"cuda"`` or ``"cpu"``)."""
-    import torch
+    import torch  # local: variant.py stays importable without torch (setup checks)
 
     v = _active or choose_variant()
     return "cuda" if v.startswith("cuda") and torch.cuda.is_available() else "cpu"

@@ -1,4 +1,4 @@
-"""Tests of sb_mitsuba.export: texture padding and OBJ / GLB round-trips through trimesh."""
+"""Tests of sb_mitsuba.export: OBJ / GLB round-trips through trimesh (padding: test_outputs)."""
 
 from __future__ import annotations
 
@@ -9,34 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from scipy import ndimage
 
 from sb_mitsuba.errors import InputError
-from sb_mitsuba.export import export_mesh, pad_texture, write_glb, write_obj
+from sb_mitsuba.export import export_mesh, write_glb, write_obj
 
 # --------------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------------
-
-
-def _reference_pad(tex: np.ndarray, used: np.ndarray, iterations: int | None) -> np.ndarray:
-    """Slow whole-image dilation, written independently of pad_texture's frontier algorithm."""
-    t = tex.astype(np.float64).copy()
-    filled = used.copy()
-    k = np.ones((3, 3))
-    k[1, 1] = 0
-    ring = 0
-    while not filled.all() and (iterations is None or ring < iterations):
-        s = np.stack(
-            [ndimage.correlate(t[..., c] * filled, k, mode="constant") for c in range(3)], -1
-        )
-        n = ndimage.correlate(filled.astype(float), k, mode="constant")
-        new = ~filled & (n > 0)
-        t[new] = s[new] / n[new, None]
-        filled = filled | new
-        ring += 1
-    t[~filled] = tex[used].mean(0)
-    return t
 
 
 QUADRANT_COLOURS = {  # (top/bottom, left/right) of the *image* -> colour
@@ -110,83 +89,6 @@ def _glb_texcoords(path: Path) -> np.ndarray:
     view = gltf["bufferViews"][acc["bufferView"]]
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
     return np.frombuffer(blob, np.float32, acc["count"] * 2, start).reshape(-1, 2)
-
-
-# --------------------------------------------------------------------------------------------
-# pad_texture
-# --------------------------------------------------------------------------------------------
-
-
-def test_pad_matches_reference_and_keeps_used():
-    rng = np.random.default_rng(0)
-    tex = rng.random((23, 31, 3)).astype(np.float32)
-    used = np.zeros((23, 31), bool)
-    used[3:8, 4:12] = True
-    used[15:20, 20:29] = True
-    used[0, 30] = True  # an island in the corner
-    out = pad_texture(tex, used)
-    assert out.shape == tex.shape and out.dtype == np.float32
-    np.testing.assert_array_equal(out[used], tex[used])
-    assert np.all(np.isfinite(out))
-    np.testing.assert_allclose(out, _reference_pad(tex, used, None), atol=1e-6)
-
-
-def test_pad_border_ring_takes_neighbour_colour():
-    tex = np.zeros((12, 12, 3), np.float32)
-    used = np.zeros((12, 12), bool)
-    used[2:5, 2:5] = True
-    tex[2:5, 2:5] = [0.9, 0.1, 0.3]  # island A
-    used[8:11, 8:11] = True
-    tex[8:11, 8:11] = [0.1, 0.7, 0.2]  # island B
-    out = pad_texture(tex, used)
-    ring_a = ndimage.binary_dilation(used[:6, :6], np.ones((3, 3), bool)) & ~used[:6, :6]
-    np.testing.assert_allclose(out[:6, :6][ring_a], np.broadcast_to([0.9, 0.1, 0.3], (16, 3)))
-    np.testing.assert_allclose(out[7, 9], [0.1, 0.7, 0.2], atol=1e-6)  # just above island B
-    np.testing.assert_allclose(out[11, 11], [0.1, 0.7, 0.2], atol=1e-6)
-    # Between the islands the colour lies between the two island colours.
-    mid = out[6, 6]
-    assert np.all(mid >= np.minimum([0.9, 0.1, 0.3], [0.1, 0.7, 0.2]) - 1e-6)
-    assert np.all(mid <= np.maximum([0.9, 0.1, 0.3], [0.1, 0.7, 0.2]) + 1e-6)
-
-
-def test_pad_iteration_limit_then_mean():
-    rng = np.random.default_rng(1)
-    tex = rng.random((20, 20, 3)).astype(np.float32)
-    used = np.zeros((20, 20), bool)
-    used[0:3, 0:3] = True
-    out = pad_texture(tex, used, iterations=2)
-    np.testing.assert_allclose(out, _reference_pad(tex, used, 2), atol=1e-6)
-    np.testing.assert_allclose(out[19, 19], tex[used].mean(0), atol=1e-6)
-    zero = pad_texture(tex, used, iterations=0)
-    np.testing.assert_allclose(zero[~used], np.broadcast_to(tex[used].mean(0), (391, 3)), atol=1e-6)
-    np.testing.assert_array_equal(zero[used], tex[used])
-
-
-def test_pad_all_used_and_gray_and_errors():
-    tex = np.random.default_rng(2).random((4, 5, 3))
-    np.testing.assert_array_equal(pad_texture(tex, np.ones((4, 5), bool)), tex.astype(np.float32))
-    used = np.zeros((4, 5), bool)
-    used[1, 1] = True
-    g = pad_texture(np.full((4, 5), 0.25), used)
-    assert g.shape == (4, 5)
-    np.testing.assert_allclose(g, 0.25)
-    with pytest.raises(ValueError, match="all False"):
-        pad_texture(tex, np.zeros((4, 5), bool))
-    with pytest.raises(ValueError, match="share"):
-        pad_texture(tex, np.ones((5, 4), bool))
-
-
-def test_pad_large_sparse_is_fast():
-    import time
-
-    tex = np.zeros((512, 512, 3), np.float32)
-    used = np.zeros((512, 512), bool)
-    used[10:14, 10:14] = True
-    tex[used] = 0.5
-    t0 = time.perf_counter()
-    out = pad_texture(tex, used)
-    assert time.perf_counter() - t0 < 20.0  # ~500 rings; frontier-only work stays O(H*W)
-    np.testing.assert_allclose(out, 0.5, atol=1e-6)
 
 
 # --------------------------------------------------------------------------------------------
