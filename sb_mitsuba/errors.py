@@ -1,8 +1,10 @@
 """User-facing errors.
 
-Everything the user can get wrong raises :class:`InputError` at the entry point (CLI or
-:func:`sb_mitsuba.stylize`). The CLI prints its message on one line and exits with status 2;
-``--debug`` shows the traceback.
+Everything the user can get wrong raises :class:`InputError` at the entry point (the CLI, or
+``sb_mitsuba.stylize``, i.e. :func:`sb_mitsuba.optimize.stylize`). The CLI prints its message
+on one line and exits with status 2; ``--debug`` shows the traceback.
+
+Owns the error types; it must not import anything of the package.
 """
 
 from __future__ import annotations

@@ -1,0 +1,106 @@
+"""Tests of sb_mitsuba.scene: scene XML with bitmap references, bare meshes, missing UVs and
+several shapes (the inputs a user can get wrong, each refused with one clear message)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sb_mitsuba.errors import InputError
+from sb_mitsuba.scene import load_scene
+
+QUAD_OBJ = """v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+{vt}f {f1}
+f {f2}
+"""
+
+
+def write_quad(path, uvs: bool = True, mtl: str | None = None) -> None:
+    vt = "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n" if uvs else ""
+    f1, f2 = ("1/1 2/2 3/3", "1/1 3/3 4/4") if uvs else ("1 2 3", "1 3 4")
+    head = f"mtllib {mtl}\nusemtl M\n" if mtl else ""
+    path.write_text(head + QUAD_OBJ.format(vt=vt, f1=f1, f2=f2))
+
+
+def write_png(path, rgb, size=(8, 8)) -> None:
+    Image.fromarray(np.full((*size, 3), rgb, np.uint8)).save(path)
+
+
+@pytest.fixture()
+def assets(tmp_path):
+    write_quad(tmp_path / "quad.obj")
+    write_png(tmp_path / "tex.png", (255, 0, 0))
+    write_png(tmp_path / "guide.png", (0, 0, 0), size=(4, 4))  # resampled to the texture
+    write_png(tmp_path / "mask.png", (255, 255, 255))
+    return tmp_path
+
+
+def shape_xml(name: str = "quad.obj", reflectance: str = "") -> str:
+    return (f'<shape type="obj"><string name="filename" value="{name}"/>'
+            f'<bsdf type="diffuse">{reflectance}</bsdf></shape>')
+
+
+BITMAP = ('<texture type="bitmap" name="reflectance">'
+          '<string name="filename" value="tex.png"/></texture>')
+
+
+def test_xml_with_bitmap_references(assets, variant):
+    (assets / "s.xml").write_text(
+        '<scene version="3.0.0">'
+        '<texture type="bitmap" id="albedo"><string name="filename" value="tex.png"/></texture>'
+        '<texture type="bitmap" id="guide"><string name="filename" value="guide.png"/></texture>'
+        '<texture type="bitmap" id="style_mask"><string name="filename" value="mask.png"/>'
+        '</texture>' + shape_xml(reflectance='<ref name="reflectance" id="albedo"/>')
+        + "</scene>")
+    sc = load_scene(assets / "s.xml")
+    assert sc.texture.shape == (8, 8, 3)
+    np.testing.assert_allclose(sc.texture[0, 0], [1.0, 0.0, 0.0])
+    assert sc.guide.shape == (8, 8) and float(sc.guide.max()) == 0.0  # resampled, still black
+    assert sc.style_mask.shape == (8, 8, 3)
+    assert any("guidance texture" in n and "resampled" in n for n in sc.notices)
+    assert sc.mesh.faces.shape == (2, 3) and sc.mesh.uvs.shape[1] == 2
+    assert set(sc.hashes) == {"texture", "guide", "style_mask"}
+
+
+def test_xml_with_inline_bitmap_and_texture_override(assets, variant):
+    (assets / "s.xml").write_text('<scene version="3.0.0">' + shape_xml(reflectance=BITMAP)
+                                  + "</scene>")
+    sc = load_scene(assets / "s.xml")
+    assert sc.guide is None and sc.style_mask is None
+    np.testing.assert_allclose(sc.texture[0, 0], [1.0, 0.0, 0.0])
+    write_png(assets / "blue.png", (0, 0, 255))
+    sc = load_scene(assets / "s.xml", texture=assets / "blue.png")
+    np.testing.assert_allclose(sc.texture[0, 0], [0.0, 0.0, 1.0])
+
+
+def test_bare_mesh_finds_its_mtl_texture(assets, variant):
+    (assets / "m.mtl").write_text("newmtl M\nmap_Kd tex.png\n")
+    write_quad(assets / "withmtl.obj", mtl="m.mtl")
+    sc = load_scene(assets / "withmtl.obj")
+    np.testing.assert_allclose(sc.texture[0, 0], [1.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="--texture"):
+        load_scene(assets / "quad.obj")  # no material, no texture: says how to give one
+    assert load_scene(assets / "quad.obj", texture=assets / "tex.png").texture.shape == (8, 8, 3)
+
+
+def test_mesh_without_uvs_is_refused(assets, variant):
+    write_quad(assets / "nouv.obj", uvs=False)
+    with pytest.raises(InputError, match="(?i)uv") as e:
+        load_scene(assets / "nouv.obj", texture=assets / "tex.png")
+    assert "--unwrap" in str(e.value)
+    (assets / "s.xml").write_text('<scene version="3.0.0">'
+                                  + shape_xml("nouv.obj", BITMAP) + "</scene>")
+    with pytest.raises(InputError, match="(?i)uv"):
+        load_scene(assets / "s.xml")
+
+
+def test_several_shapes_are_refused(assets, variant):
+    write_quad(assets / "quad2.obj")
+    (assets / "s.xml").write_text('<scene version="3.0.0">' + shape_xml("quad.obj", BITMAP)
+                                  + shape_xml("quad2.obj", BITMAP) + "</scene>")
+    with pytest.raises(InputError, match="2 mesh shapes"):
+        load_scene(assets / "s.xml")
