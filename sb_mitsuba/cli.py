@@ -9,6 +9,9 @@ Commands:
 
 Errors on bad input print one line (``error: ...``) and exit with status 2; ``--debug``
 shows the traceback.
+
+Owns argument parsing, progress display and error reporting only; the work is done by
+the library modules it calls.
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@ deviation of 1e-3 on the [0, 1] scale) so singular covariances (flat or grey tex
 blow up: directions without variance in src stay flat instead of being amplified from noise.
 The result is clipped to [0, 1] (as ARF does), which alters the statistics of texels pushed
 out of gamut; without clipping they match exactly.
+
+Owns colour conversions (the one ``to_gray``) and colour matching; it must not read files.
 """
 
 from __future__ import annotations

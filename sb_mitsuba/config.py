@@ -3,6 +3,9 @@
 The CLI is generated from the dataclass fields (their ``metadata["help"]``); presets are
 named overrides of it; a TOML file can set any field and the effective config is written
 back into each run's output folder.
+
+Owns the parameters, their defaults and range checks; it must not import any other
+module of the package except errors.
 """
 
 from __future__ import annotations

@@ -29,6 +29,9 @@ Example sizes (τ = 5°, d = 4, fp16, 1152 channels): for the 512×320 starry_ni
 bound of :func:`estimate_dictionary_bytes` is 813 MiB; the built dictionary holds 361 812
 features (9 935–10 137 per set), 798 MiB; built in 82 s with the float32 VGG on 2 shared CPU
 cores (``benchmarks/bench_loss.py``).
+
+Owns the rotated style dictionary and its cache file; it must not load images from disk
+or resize styles per scale (style.py does).
 """
 
 from __future__ import annotations

@@ -30,6 +30,9 @@ Departures / choices not fixed by Kang 2007:
   t = 0 and, as in Kang's formula (w_d = 0), stay 0; their returned angle is 0 and their magnitude
   is 0, so callers can detect them (``magnitude == 0``).
 * ĝ is normalised by its maximum over the mask (per image); ĝ = 0 outside the mask.
+
+Owns the edge tangent flow, angle sets and the one Sobel; it must not know about views,
+scenes or styles.
 """
 
 from __future__ import annotations

@@ -10,6 +10,9 @@ GLB (whose ``v`` points down) trimesh flips ``v`` on export and back on import.
 
 Every file is written atomically (see :mod:`sb_mitsuba.imageio`); in OBJ export the texture and
 MTL are written before the OBJ, so an OBJ on disk never names a file that is not there.
+
+Owns the mesh files (OBJ/MTL, GLB) and the gutter padding of their texture; it must not
+know about runs or configs.
 """
 
 from __future__ import annotations

@@ -8,6 +8,9 @@ Storage: UVs as 16-bit fixed point over [-0.5, 1.5) (3e-5 UV units, 0.06 texel a
 float16 would be off by up to a texel near u = 1 at 2048²) plus a bit-packed coverage mask:
 4.1 bytes per pixel, 258 MiB in memory for the paper's 250 views at 512²; the cache file
 is compressed (most pixels are background).
+
+Owns the fragments, their cache file and batched lookups through them; it must not
+compute guidance or losses.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ Departure from the paper (which does not say): pixels where the distance image h
 Sobel gradient — the edge pixels themselves and medial-axis ridges midway between two lines — have
 no tangent in Kang's formulation (it stays 0 forever). They take the angle of the nearest foreground
 pixel that has one.
+
+Owns the guidance in screen space (contour fields), its generator and its pictures; it
+must not build style dictionaries or optimize.
 """
 
 from __future__ import annotations

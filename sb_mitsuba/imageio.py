@@ -20,6 +20,8 @@ Conventions
 Every file written here is written atomically: to a temporary file in the destination folder,
 then ``os.replace``-d over the destination, so a crash or an exception never leaves a partial
 file behind.
+
+Owns image files and resizing; it must not write files except through cache.atomic_path.
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ Departures / choices not fixed by the paper:
 * Multiple styles: each style region is centred by its own mean (it is matched against its own
   style, whose dictionary is centred by its own mean); features with a negative style id are
   ignored.
+
+Owns the loss terms on features (NNFM, TV, Gram, content); it must not render or pick
+views (objectives.py puts them together per view).
 """
 
 from __future__ import annotations

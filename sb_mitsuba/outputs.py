@@ -2,6 +2,9 @@
 
 Every file is written atomically (temporary file + rename), so an interrupted run never
 leaves a half-written output behind.
+
+Owns the files a run writes and the ``render`` command's pictures; it must not optimize
+or print.
 """
 
 from __future__ import annotations

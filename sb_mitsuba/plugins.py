@@ -15,6 +15,8 @@
     render, the differentiable renderer of the optimization loop.
 
     Usable from scene XML: ``<integrator type="sb_fragments"/>`` after :func:`register`.
+
+Owns the Mitsuba plugin(s) of the package; it must not be imported before a variant is set.
 """
 
 from __future__ import annotations

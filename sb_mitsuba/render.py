@@ -11,6 +11,9 @@ with respect to the texture:
 (b) :func:`sample_texture` / :func:`render_from_fragments`: bilinear lookup of the texture at
     the precomputed fragments (pixel-centre UVs) in torch. Identical to Mitsuba's bitmap
     lookup (same texel centres, ``repeat`` wrapping), without antialiasing.
+
+Owns turning a texture into pixels (fragment lookup, Mitsuba AD render, lit previews);
+it must not choose views or compute losses.
 """
 
 from __future__ import annotations

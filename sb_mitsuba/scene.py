@@ -8,6 +8,8 @@ given on the command line, which wins.
 Geometry is taken from the scene Mitsuba loaded (``to_world`` baked in, vertices split at UV
 seams); file names of textures come from the XML itself, so textures are read in sRGB
 without Mitsuba's linearisation.
+
+Owns reading the user's scene and its textures; it must not render or precompute.
 """
 
 from __future__ import annotations

@@ -4,6 +4,9 @@
 backend needs libLLVM >= 16: Debian 12's LLVM 14/15 abort the process with
 "LLVM ERROR: Cannot select fmaximum" at the first kernel, so we look for a recent libLLVM
 ourselves and point ``DRJIT_LIBLLVM_PATH`` at it *before* Mitsuba is imported.
+
+Owns the choice of Mitsuba variant and libLLVM discovery; it must not import Mitsuba
+before libLLVM is located.
 """
 
 from __future__ import annotations

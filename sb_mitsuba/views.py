@@ -1,4 +1,7 @@
-"""Viewpoints on a Fibonacci sphere around the object (paper §3.3, "Implementation Details")."""
+"""Viewpoints on a Fibonacci sphere around the object (paper §3.3, "Implementation Details").
+
+Owns camera sets (training, held-out, turntable); it must not render or load scenes.
+"""
 
 from __future__ import annotations
 
