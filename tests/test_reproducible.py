@@ -48,7 +48,14 @@ def golden_run(spot, method: str, cache_dir):
     return stylize(spot, [Style(load_image(STYLE))], cfg, cache_dir=cache_dir, device="cpu")
 
 
-@pytest.mark.parametrize("method", sorted(GOLDEN))
+#: stylebrush and wu2019 (a GramObjective subclass) run every objective path in CI; the other
+#: two are the same code with other switches, kept for `pytest -m slow`.
+CI_METHODS = ("stylebrush", "wu2019")
+
+
+@pytest.mark.parametrize("method", [m if m in CI_METHODS else
+                                    pytest.param(m, marks=pytest.mark.slow)
+                                    for m in sorted(GOLDEN)])
 def test_tiny_run_matches_the_golden_hash(spot, method, tmp_path):
     r = golden_run(spot, method, tmp_path)
     assert (sha(r.texture), sha(r.original)) == GOLDEN[method]
