@@ -111,21 +111,34 @@ def describe(update: dict | None) -> str:
     return text
 
 
+def _index(token: str) -> tuple[int, int]:
+    """``"2/3"`` -> ``(1, 3)`` (0-based index, count); ``(0, 1)`` if it is not that."""
+    try:
+        k, n = token.split("/")
+        return max(0, int(k) - 1), max(1, int(n))
+    except ValueError:
+        return 0, 1
+
+
 def fraction(update: dict | None, scales: int) -> float:
-    """Overall progress in [0, 1]: optimization steps weigh 90 %, set-up and outputs 5 % each."""
+    """Overall progress in [0, 1], rising through the CLI's phases (see
+    ``sb_mitsuba.cli.JsonProgress``): set-up (``fragments``, ``contours``, ``dictionary j/m``
+    of each scale) 5 %, the optimization (``scale k/N``) 90 %, ``outputs`` the rest."""
     if not update:
         return 0.0
-    phase = update["phase"]
-    if phase == "outputs":
-        return 0.95
-    if phase.startswith("scale "):
-        try:
-            k = int(phase.split()[1].split("/")[0]) - 1
-        except (IndexError, ValueError):
-            k = 0
-        part = update["step"] / max(1, update["total"])
-        return 0.05 + 0.9 * min(1.0, (k + part) / max(1, scales))
-    return 0.05 * update["step"] / max(1, update["total"])
+    words = update["phase"].split()
+    part = min(1.0, update["step"] / max(1, update["total"]))
+    if words[0] == "outputs":
+        return 0.97
+    k, n = _index(words[-1])
+    if words[0] == "scale":
+        return 0.05 + 0.9 * min(1.0, (k + part) / max(1, n, scales))
+    kinds = ("fragments", "contours", "dictionary")
+    i = kinds.index(words[0]) if words[0] in kinds else 0
+    if words[0] == "dictionary" and len(words) == 3:  # "dictionary j/m k/N"
+        j, m = _index(words[1])
+        part = (j + part) / m
+    return 0.05 * (k + (i + part) / len(kinds)) / n
 
 
 class Job:
