@@ -134,13 +134,22 @@ class TextureRenderer:
         return uv, mask
 
     def render_mitsuba(self, texture: torch.Tensor, view: int, spp: int = 4,
-                       seed: int = 0, centered: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+                       seed: int = 0, centered: bool = False,
+                       seed_grad: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Differentiable antialiased albedo render through Mitsuba (path (a)).
 
         Args:
             texture: ``(H, W, 3)`` float32 torch tensor in [0, 1] (sRGB values, used raw).
             view: view index; spp: jittered samples per pixel; seed: sampler seed.
             centered: render 1 sample at each pixel centre (the fragment sensor) instead.
+            seed_grad: sampler seed of the backward pass; ``None`` (the optimization's
+                choice) lets Mitsuba derive one from ``seed`` (``mi.sample_tea_32(seed,
+                1)[0]``). Mitsuba refuses ``seed_grad == seed``: the jittered samples of the
+                backward pass are always another set than the forward pass's, so the
+                gradient is exactly that of the render with seed ``seed_grad`` and an unbiased
+                estimate of the gradient of the *expected* (fully antialiased) render, not the
+                gradient of the returned noisy image. The centred render has no randomness:
+                there it is the exact gradient of the returned image.
 
         Returns:
             ``(rgb (R, R, 3), coverage (R, R))``; rgb is premultiplied (background 0), coverage
@@ -157,12 +166,15 @@ class TextureRenderer:
         sensor = self.ad_sensor(view, centered)
 
         @dr.wrap(source="torch", target="drjit")
-        def _render(tex, spp, seed):
+        def _render(tex, spp, seed, seed_grad):
             params[TEXTURE_KEY] = tex
             params.update()
-            return mi.render(scene, params, sensor=sensor, spp=spp, seed=seed)
+            return mi.render(scene, params, sensor=sensor, spp=spp, seed=seed,
+                             seed_grad=seed_grad)
 
-        out = _render(texture.contiguous(), 1 if centered else spp, seed)
+        # seed_grad 0 = Mitsuba derives a decorrelated backward seed from ``seed``.
+        out = _render(texture.contiguous(), 1 if centered else spp, seed,
+                      0 if seed_grad is None else int(seed_grad))
         return out[..., :3], out[..., 5]
 
 
