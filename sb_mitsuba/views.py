@@ -96,3 +96,124 @@ def make_views(vertices: np.ndarray, n: int = 250, resolution: int = 0,
     ups[polar] = np.array([0.0, 0.0, 1.0])
     fov = float(2.0 * np.degrees(np.arcsin(min(margin / distance, 0.999))))
     return Views(origins, ups, center, fov, int(resolution))
+
+
+# ------------------------------------------------------------------------------------------
+# Held-out views for evaluation: share nothing with the training cameras
+# ------------------------------------------------------------------------------------------
+
+#: Training cameras' distance in bounding-sphere radii (:func:`make_views`' default).
+TRAIN_DISTANCE = 2.5
+#: Held-out groups: (name, distance in radii, magnification of the centre plane or None = the
+#: field of view fitted to the bounding sphere as in training). See :func:`heldout_view_groups`.
+HELDOUT_GROUPS = (("far", 4.0, None), ("wide", 1.6, None), ("close-up 2x", 1.8, 2.0),
+                  ("close-up 3x", 1.8, 3.0), ("close-up 4x", 1.8, 4.0))
+#: Roll of the held-out up vectors about the view axis, cycled (degrees; training: 0).
+HELDOUT_ROLLS = (17.0, -23.0, 31.0, -13.0)
+
+
+@dataclass(frozen=True)
+class ViewGroup:
+    """Cameras sharing a distance and a field of view, with what they share with training.
+
+    Attributes:
+        name: e.g. ``"far"``, ``"close-up 3x"``.
+        views: the cameras (:class:`Views`; one ``fov`` per group).
+        distance: camera distance in bounding-sphere radii.
+        magnification: scale of the plane through the look-at point (perpendicular to the view
+            axis) in pixels, relative to a training camera: ``(D_t tan(φ_t/2)) / (D tan(φ/2))``
+            (``D`` distances, ``φ`` fields of view) at the same resolution.
+        roll_deg: ``(V,)`` roll of each up vector away from the training convention (y up).
+        nearest_train_deg: ``(V,)`` angle between each camera's direction from the centre and
+            the nearest training camera's.
+    """
+
+    name: str
+    views: Views
+    distance: float
+    magnification: float
+    roll_deg: np.ndarray
+    nearest_train_deg: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+
+def view_directions(views: Views) -> np.ndarray:
+    """``(V, 3)`` float64 unit vectors from ``views.center`` to each camera."""
+    d = np.asarray(views.origins, np.float64) - views.center
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def nearest_angle_deg(dirs: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """``(A,)`` degrees from each unit vector of ``dirs (A, 3)`` to the nearest of ``others``."""
+    cos = np.clip(np.asarray(dirs) @ np.asarray(others).T, -1.0, 1.0)
+    return np.degrees(np.arccos(cos.max(axis=1)))
+
+
+def gap_directions(train_dirs: np.ndarray, n: int, candidates: int = 4096) -> np.ndarray:
+    """``n`` unit vectors ``(n, 3)`` in the gaps between the training directions.
+
+    Farthest-point selection from a dense (rotated) Fibonacci set: each pick maximizes its
+    angle to the nearest training direction *and* to the nearest earlier pick, so the picks
+    sit in the largest holes of the training set first and spread over the sphere.
+    """
+    c = fibonacci_sphere(candidates)
+    a = 0.5 * np.pi * (3.0 - np.sqrt(5.0))  # rotate: no candidate repeats a training point
+    rot = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    c = c @ rot.T
+    score = nearest_angle_deg(c, train_dirs)
+    picks = []
+    for _ in range(n):
+        i = int(np.argmax(score))
+        picks.append(c[i])
+        score = np.minimum(score, np.degrees(np.arccos(np.clip(c @ c[i], -1.0, 1.0))))
+    return np.stack(picks)
+
+
+def _rolled_ups(dirs: np.ndarray, roll_deg: np.ndarray) -> np.ndarray:
+    """Up vectors: world y (z near the poles) made perpendicular to the view axis, then
+    rotated by ``roll_deg`` about it."""
+    fwd = -dirs
+    up0 = np.tile(np.array([0.0, 1.0, 0.0]), (len(dirs), 1))
+    up0[np.abs(dirs[:, 1]) > 0.99] = np.array([0.0, 0.0, 1.0])
+    up0 = up0 - (up0 * fwd).sum(1, keepdims=True) * fwd
+    up0 /= np.linalg.norm(up0, axis=1, keepdims=True)
+    side = np.cross(fwd, up0)
+    r = np.radians(roll_deg)[:, None]
+    return np.cos(r) * up0 + np.sin(r) * side
+
+
+def heldout_view_groups(vertices: np.ndarray, train: Views, n: int = 16,
+                        resolution: int | None = None) -> list[ViewGroup]:
+    """Evaluation cameras that share no camera with ``train`` (see :data:`HELDOUT_GROUPS`).
+
+    ``n`` directions in the gaps of the training directions (:func:`gap_directions`), dealt
+    round-robin to the groups: *far* (4 radii, field of view fitted to the bounding sphere,
+    so the object fills the frame with flatter perspective), *wide* (1.6 radii, fitted: a
+    wide angle of ~79°), and close-ups at 1.8 radii with 2×, 3× and 4× the training
+    magnification of the centre plane (narrow fields of view). Every up vector is rolled
+    (:data:`HELDOUT_ROLLS`). Resolution: ``train``'s unless given. Empty groups are dropped.
+    """
+    center, radius = bounding_sphere(vertices)
+    res = int(resolution or train.resolution)
+    dirs = gap_directions(view_directions(train), n)
+    d_t = float(np.linalg.norm(train.origins[0] - train.center)) / radius
+    half_t = np.radians(train.fov / 2)
+    groups = []
+    for g, (name, dist, mag) in enumerate(HELDOUT_GROUPS):
+        idx = np.arange(g, n, len(HELDOUT_GROUPS))
+        if not len(idx):
+            continue
+        if mag is None:
+            half = np.arcsin(min(1.02 / dist, 0.999))
+            mag = (d_t * np.tan(half_t)) / (dist * np.tan(half))
+        else:
+            half = np.arctan(d_t * np.tan(half_t) / (mag * dist))
+        roll = np.array([HELDOUT_ROLLS[i % len(HELDOUT_ROLLS)] for i in idx])
+        ups = _rolled_ups(dirs[idx], roll)
+        v = Views(center + dirs[idx] * dist * radius, ups, center, float(np.degrees(2 * half)),
+                  res)
+        groups.append(ViewGroup(name, v, dist, float(mag), roll,
+                                nearest_angle_deg(dirs[idx], view_directions(train))))
+    return groups
