@@ -1,24 +1,30 @@
-"""Comparison suite (issue #6): methods × scenes × styles, evaluated, written to docs/.
+"""Comparison suite (issues 6, 12): methods × scenes × styles × seeds, evaluated, written to docs/.
 
 One command stylizes every bundled scene that has guidance with every method (stylebrush, nnfm,
-gram, wu2019) and a few styles, with a fixed seed and a named preset, evaluates each run
-(``stylebrush eval``: held-out views) and writes
+gram, wu2019), a few styles and several seeds (default 3), with a named preset, evaluates each
+run (``stylebrush eval``: held-out views that share no camera with training, see
+``sb_mitsuba.views.heldout_view_groups``) and writes
 
-* ``docs/RESULTS.md``: the metrics table (alignment error mean/median in degrees, style
-  distance NNFM/Gram, content distance, seconds, peak memory), per-phase timings, the exact
-  command and the machine;
-* ``docs/results_grid.png``: rows scene × style, columns the style image then one method
-  each, every cell the same (held-out) view of the stylized mesh, unlit — like the paper's
-  comparison figure.
+* ``docs/RESULTS.md``: per run and per (scene, style, method) mean ± standard deviation over the
+  seeds of every metric, each labelled with the methods that optimize it; verdict sentences
+  *computed* from those numbers (:func:`verdict_lines`: the winner of each metric per (scene,
+  style) and its margin, "not significant" where the mean ± std intervals of the winner and
+  the runner-up overlap); per-phase timings, the exact command and the machine;
+* ``docs/tradeoff.png``: per (scene, style), alignment error (against the guide field that is
+  not the project's ETF) against the unoptimized style distance (sliced Wasserstein on
+  relu4_1), all methods, one point per seed (:func:`tradeoff_plot`), so that a method that
+  aligns by washing the style out is visibly so;
+* ``docs/results_grid.png``: rows scene × style, columns the style image then one method each
+  (seed of the first ``--seeds``), every cell the same held-out view, unlit.
 
 Each run and each evaluation is a separate ``python -m sb_mitsuba.cli`` process, so its peak
-memory is its own (``ru_maxrss`` from ``os.wait4``). Per-phase timings come from each run's
-run.json and are printed as the suite goes.
+memory is its own (``ru_maxrss`` from ``os.wait4``).
 
-Usage (not part of CI; the full ``preview`` suite takes hours on a laptop CPU)::
+Usage (not part of CI; the full ``preview`` suite, 2 scenes × 2 styles × 4 methods × 3 seeds =
+48 runs, takes about 1.5–2 hours on a 2-core laptop CPU)::
 
-    python benchmarks/suite.py                      # preview preset, 2 styles, all methods
-    python benchmarks/suite.py --preset tiny        # smoke run (minutes)
+    python benchmarks/suite.py                      # preview preset, 2 styles, 3 seeds
+    python benchmarks/suite.py --preset tiny --docs out/suite_smoke   # smoke run (minutes)
     python benchmarks/suite.py --methods gram wu2019 --styles scenes/styles/the_scream.jpg
 """
 
@@ -40,8 +46,26 @@ ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("stylebrush", "nnfm", "gram", "wu2019")
 CANDIDATE_SCENES = ("scenes/spot/spot.xml", "scenes/bob/bob.xml")
 GRID_CELL = 256
-#: Which view of the grid: a held-out (rotated Fibonacci) view, index into 16 of them.
-GRID_VIEW = 5
+#: Which view of the grid: the first camera of the held-out "far" group (16 held-out views).
+GRID_GROUP = "far"
+
+#: The metrics of the tables and verdicts: (key in run.json's metrics, label, lower is better
+#: (None: no better direction, no verdict), the methods whose loss optimizes it).
+METRICS = (
+    ("align_dt_mean_deg", "align, DT guide °", True,
+     "none (wu2019 optimizes the same render orientation, against the ETF guide)"),
+    ("align_mean_deg", "align, ETF guide °", True,
+     "wu2019 (exactly this, at another scale); stylebrush's angle sets use the same ETF guide"),
+    ("align_etf_mean_deg", "align, ETF of render °", True,
+     "none directly; stylebrush's angle sets use the same ETF guide"),
+    ("swd_relu4_1", "SWD relu4_1", True, "none"),
+    ("swd_relu5_1", "SWD relu5_1", True, "none"),
+    ("nnfm", "NNFM", True, "nnfm (exactly), stylebrush (within angle sets)"),
+    ("gram", "Gram", True, "gram, wu2019"),
+    ("content_cm_relu4_1", "content relu4_1", None, "none (gram, wu2019: relu3_2)"),
+    ("content", "content relu3_3", None, "near gram's and wu2019's content term (relu3_2)"),
+    ("texel_noise", "texel noise", True, "none"),
+)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -53,7 +77,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--styles", nargs="+", default=None,
                    help="style images (default: the first --n-styles of scenes/styles/*.jpg)")
     p.add_argument("--n-styles", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                   help="seeds per (scene, style, method) (default: 0 1 2)")
     p.add_argument("--eval-views", type=int, default=16, help="held-out views per evaluation")
     p.add_argument("--out", default="out/suite", help="folder of the runs")
     p.add_argument("--docs", default="docs", help="where RESULTS.md and results_grid.png go")
@@ -99,6 +124,10 @@ def run_child(cmd: list[str], log: Path) -> tuple[int, float, float]:
     return proc.returncode, time.perf_counter() - t0, peak
 
 
+#: Training views of the suite's preset (set in main): the held-out grid view avoids them.
+_N_VIEWS = 64
+
+
 @functools.lru_cache(maxsize=4)
 def _scene(path: str):
     from sb_mitsuba.scene import load_scene
@@ -112,11 +141,14 @@ def render_cell(scene_path: str, texture: Path | None, cache: str) -> np.ndarray
 
     from sb_mitsuba.fragments import render_fragments
     from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.metrics import heldout_views
     from sb_mitsuba.render import render_from_fragments
+    from sb_mitsuba.views import heldout_view_groups, make_views
 
     scene = _scene(scene_path)
-    views = heldout_views(scene.mesh.vertices, 16, GRID_CELL).subset([GRID_VIEW])
+    train = make_views(scene.mesh.vertices, _N_VIEWS, GRID_CELL)
+    group = next(g for g in heldout_view_groups(scene.mesh.vertices, train, 16)
+                 if g.name == GRID_GROUP)
+    views = group.views.subset([0])
     frags = render_fragments(scene.mesh, views, cache_dir=cache)
     tex = load_image(texture) if texture is not None else scene.texture
     t = torch.from_numpy(np.ascontiguousarray(tex, np.float32))
@@ -156,72 +188,223 @@ def fmt(x, nd: int = 3) -> str:
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
-def summary(rows: list[dict]) -> list[str]:
-    """The verdict the issue asks for, computed: stylebrush against each baseline, per
-    (scene, style), on held-out alignment and on style distance (NNFM)."""
-    def held(r):
-        return r.get("metrics", {}).get("heldout", {})
+def _held(row: dict) -> dict:
+    return row.get("metrics", {}).get("heldout", {})
 
-    ours = {(r["scene"], r["style"]): held(r) for r in rows if r["method"] == "stylebrush"}
-    verdicts = []
-    out = ["", "## Verdict", "",
-           "Per scene × style: alignment margin = baseline's mean error − stylebrush's (positive: "
-           "stylebrush follows the guidance better); ΔNNFM = baseline − stylebrush (positive: "
-           "the baseline is further from the style).", "",
-           "| baseline | alignment margin, min … max ° | ETF alignment margin ° | ΔNNFM, min … max "
-           "| stylebrush aligns better in (structure tensor / ETF) |", "|---|---|---|---|---|"]
-    for method in sorted({r["method"] for r in rows} - {"stylebrush"}):
-        da, dn, de = [], [], []
-        for r in rows:
-            o = ours.get((r["scene"], r["style"]), {})
-            h = held(r)
-            if r["method"] == method and "align_mean_deg" in h and "align_mean_deg" in o:
-                da.append(h["align_mean_deg"] - o["align_mean_deg"])
-                dn.append(h["nnfm"] - o["nnfm"])
-                if "align_etf_mean_deg" in h and "align_etf_mean_deg" in o:
-                    de.append(h["align_etf_mean_deg"] - o["align_etf_mean_deg"])
-        if da:
-            etf = f"{min(de):+.1f} … {max(de):+.1f}" if de else "—"
-            out.append(f"| {method} | {min(da):+.1f} … {max(da):+.1f} | {etf} | {min(dn):+.3f} … "
-                       f"{max(dn):+.3f} | {sum(d > 0 for d in da)} / {sum(d > 0 for d in de)} "
-                       f"of {len(da)} |")
-            verdicts.append((method, da, dn, de))
-    out.append("")
-    for method, da, dn, de in verdicts:
-        wins = sum(d > 0 for d in da)
-        etf_note = (f" With the ETF estimator the margin is {min(de):+.1f} … {max(de):+.1f}° "
-                    f"({sum(d > 0 for d in de)} of {len(de)} won)." if de else "")
-        if wins == len(da):
-            close = (f"within {max(abs(x) for x in dn):.3f} NNFM of it" if max(dn) < 0.05
-                     else "closer to the style")
-            out.append(f"* **vs {method}:** stylebrush follows the guidance better in every case, "
-                       f"by {min(da):.1f}–{max(da):.1f}°, at a style distance {close} "
-                       f"({min(dn):+.3f} … {max(dn):+.3f})." + etf_note)
-        else:
-            out.append(
-                f"* **vs {method}: stylebrush does not win on alignment** ({wins} of {len(da)}). "
-                + ("The wu2019 directional loss is the squared difference between the render's "
-                   "structure-tensor orientation and the guidance field: the very quantity this "
-                   "alignment metric measures (at a finer scale), so it is optimized directly. It "
-                   f"pays in style distance (NNFM {min(dn):+.3f} … {max(dn):+.3f} further from "
-                   "the style than stylebrush): in the grid its textures keep the original "
-                   "content with fine hatching along the guidance rather than the painting's "
-                   "strokes, i.e. not a comparable style distance."
-                   if method == "wu2019" else
-                   f"Its style distance differs by NNFM {min(dn):+.3f} … {max(dn):+.3f}.")
-                + etf_note)
+
+def aggregate(rows: list[dict]) -> dict:
+    """Seeds → statistics: ``{(scene, style): {method: {key: (mean, std, n)}}}``.
+
+    Over the successful runs of each (scene, style, method), for every metric of
+    :data:`METRICS` present in their held-out metrics; ``std`` is the sample standard
+    deviation (ddof 1; 0 for one seed); NaN values are left out.
+    """
+    groups: dict = {}
+    for r in rows:
+        if r.get("rc", 1) != 0 or not _held(r):
+            continue
+        groups.setdefault((r["scene"], r["style"]), {}).setdefault(r["method"], []).append(
+            _held(r))
+    out: dict = {}
+    for pair, by_method in groups.items():
+        for method, hs in by_method.items():
+            st = {}
+            for key, *_ in METRICS:
+                vals = [h[key] for h in hs if isinstance(h.get(key), (int, float))
+                        and h[key] == h[key]]
+                if vals:
+                    a = np.asarray(vals, np.float64)
+                    st[key] = (float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0,
+                               len(a))
+            out.setdefault(pair, {})[method] = st
     return out
 
 
+def _pm(stat: tuple[float, float, int], nd: int) -> str:
+    m, sd, n = stat
+    return f"{m:.{nd}f} ± {sd:.{nd}f}" if n > 1 else f"{m:.{nd}f} (1 seed)"
+
+
+def _overlap(a: tuple[float, float, int], b: tuple[float, float, int]) -> bool:
+    """True when the mean ± std intervals overlap (or a spread is unknown: one seed)."""
+    if a[2] < 2 or b[2] < 2:
+        return True
+    return abs(a[0] - b[0]) <= a[1] + b[1]
+
+
+def verdict_lines(stats: dict, focus: str = "stylebrush", rivals: tuple[str, ...] = ("nnfm",)
+                  ) -> list[str]:
+    """Verdict sentences computed from :func:`aggregate`'s statistics (Markdown lines).
+
+    For each metric of :data:`METRICS` with a better direction: per (scene, style) the winner
+    (best mean), its margin over the runner-up, and "not significant" where their mean ± std
+    intervals overlap (or one has a single seed). Then, for ``focus`` against each of
+    ``rivals``: in how many pairs it is better, and in how many by a margin outside the spread.
+    """
+    lines: list[str] = []
+    pairs = sorted(stats)
+    for key, label, lower, optimized_by in METRICS:
+        if lower is None:
+            continue
+        parts = []
+        for pair in pairs:
+            have = {m: st[key] for m, st in stats[pair].items() if key in st}
+            if len(have) < 2:
+                continue
+            order = sorted(have, key=lambda m: have[m][0], reverse=not lower)
+            win, second = order[0], order[1]
+            margin = abs(have[second][0] - have[win][0])
+            nd = 1 if key.startswith("align") else 3
+            sig = (" — not significant (spreads overlap)" if _overlap(have[win], have[second])
+                   else "")
+            parts.append(f"{pair[0]} × {pair[1]}: **{win}** {_pm(have[win], nd)}, "
+                         f"ahead of {second} ({_pm(have[second], nd)}) by {margin:.{nd}f}{sig}")
+        if parts:
+            lines.append(f"* **{label}** ({'lower' if lower else 'higher'} is better; optimized "
+                         f"by: {optimized_by}): " + "; ".join(parts) + ".")
+    for rival in rivals:
+        for key, label, lower, _ in METRICS:
+            if lower is None:
+                continue
+            better = clear = total = 0
+            for pair in pairs:
+                st = stats[pair]
+                if key not in st.get(focus, {}) or key not in st.get(rival, {}):
+                    continue
+                a, b = st[focus][key], st[rival][key]
+                total += 1
+                if (a[0] < b[0]) == lower and a[0] != b[0]:
+                    better += 1
+                    clear += not _overlap(a, b)
+            if total:
+                lines.append(f"* {focus} vs {rival} on {label}: better in {better} of {total} "
+                             f"(scene, style) pairs, by a margin outside the seed spread in "
+                             f"{clear}.")
+    return lines
+
+
+def tradeoff_plot(rows: list[dict], path: Path,
+                  x_key: str = "swd_relu4_1", y_key: str = "align_dt_mean_deg") -> bool:
+    """Scatter per (scene, style): ``y_key`` (alignment error) against ``x_key`` (style
+    distance), one colour per method, one point per seed, the mean as a cross. Falls back
+    to NNFM / the ETF-guide alignment when a run lacks the unoptimized metrics. Returns
+    False (and writes nothing) when no run has both values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def xy(r):
+        h = _held(r)
+        x = h.get(x_key, h.get("nnfm"))
+        y = h.get(y_key, h.get("align_mean_deg"))
+        return (x, y) if x is not None and y is not None else None
+
+    pts = [(r, xy(r)) for r in rows if r.get("rc", 1) == 0 and xy(r) is not None]
+    if not pts:
+        return False
+    pairs = sorted({(r["scene"], r["style"]) for r, _ in pts})
+    methods = [m for m in METHODS if any(r["method"] == m for r, _ in pts)]
+    colors = dict(zip(METHODS, ("tab:red", "tab:blue", "tab:green", "tab:purple"),
+                      strict=True))
+    cols = min(len(pairs), 2)
+    nrows = (len(pairs) + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 4.2 * nrows), squeeze=False)
+    for ax, pair in zip(axes.ravel(), pairs, strict=False):
+        for m in methods:
+            p = np.array([v for r, v in pts if (r["scene"], r["style"]) == pair
+                          and r["method"] == m], np.float64)
+            if not len(p):
+                continue
+            ax.scatter(p[:, 0], p[:, 1], color=colors[m], label=m, s=28, alpha=0.8)
+            ax.scatter([p[:, 0].mean()], [p[:, 1].mean()], color=colors[m], marker="x", s=90)
+        ax.axhline(45.0, color="0.6", lw=0.8, ls="--")
+        ax.set_title(f"{pair[0]} × {pair[1]}")
+        ax.set_xlabel(f"style distance ({x_key}; lower = closer to the style)")
+        ax.set_ylabel(f"alignment error ° ({y_key}; random = 45)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes.ravel()[len(pairs):]:
+        ax.axis("off")
+    fig.suptitle("Trade-off: alignment vs style distance (points: seeds; ×: mean)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _run_one(args, py: str, out: Path, scene: str, style: str, method: str, seed: int) -> dict:
+    """Stylize and evaluate one (scene, style, method, seed), or reuse a finished one."""
+    name = f"{Path(scene).stem}-{Path(style).stem}-{method}-s{seed}"
+    run_dir = out / name
+    print(f"== {name}", flush=True)
+    eval_cmd = [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views",
+                str(args.eval_views)]
+    done = run_dir / "suite.json"
+    if args.reuse and done.exists():
+        row = json.loads(done.read_text())
+        row.update(run_dir=run_dir, reused=True)
+        print(f"   reused ({row['seconds']:.1f}s, peak {row['peak_mib']:.0f} MiB)")
+        if args.reeval:
+            erc, esecs, _ = run_child(eval_cmd, out / f"{name}.eval.log")
+            if erc == 0:
+                info = json.loads((run_dir / "run.json").read_text())
+                row.update(metrics=info.get("metrics", {}), eval_seconds=esecs)
+                done.write_text(json.dumps({k: v for k, v in row.items() if k != "run_dir"},
+                                           default=str))
+        return row
+    cmd = [py, "-m", "sb_mitsuba.cli", "run", scene, "--style", style, "--preset", args.preset,
+           "--method", method, "--seed", str(seed), "--out", str(run_dir), "--force",
+           "--no-previews", "--cache", args.cache, *shlex.split(args.extra)]
+    rc, secs, peak = run_child(cmd, out / f"{name}.run.log")
+    row = {"name": name, "scene": Path(scene).stem, "scene_path": scene,
+           "style": Path(style).stem, "style_path": style, "method": method, "seed": seed,
+           "rc": rc, "seconds": secs, "peak_mib": peak, "run_dir": run_dir}
+    if rc != 0:
+        print(f"   run failed (exit {rc}); see {out / f'{name}.run.log'}")
+        return row
+    erc, esecs, epeak = run_child(eval_cmd, out / f"{name}.eval.log")
+    info = json.loads((run_dir / "run.json").read_text())
+    row.update(eval_rc=erc, eval_seconds=esecs, eval_peak_mib=epeak,
+               phases=info.get("seconds", {}),
+               metrics=info.get("metrics", {}) if erc == 0 else {})
+    phases = ", ".join(f"{k} {v:.1f}s" for k, v in row["phases"].items())
+    print(f"   run {secs:.1f}s (peak {peak:.0f} MiB), eval {esecs:.1f}s; phases: {phases}",
+          flush=True)
+    if erc != 0:
+        print(f"   eval failed (exit {erc}); see {out / f'{name}.eval.log'}")
+    else:
+        done.write_text(json.dumps({k: v for k, v in row.items() if k != "run_dir"},
+                                   default=str))
+    return row
+
+
+def _held_out_description(rows: list[dict]) -> str:
+    """One sentence on the held-out cameras, from the first evaluated run's metrics."""
+    m = next((r["metrics"] for r in rows if r.get("metrics", {}).get("groups")), None)
+    if m is None:
+        return "held-out views"
+    parts = [f"{g['name']} ({g['n']} views, {g['distance']:.1f} radii, field of view "
+             f"{g['fov_deg']:.0f}°, magnification {g['magnification']:.2g})"
+             for g in m["groups"]]
+    return (f"{m['n_views']} held-out views in groups " + ", ".join(parts)
+            + f"; every up vector rolled 13–31°; each camera {m['heldout_min_angle_deg']:.1f}–"
+            f"{m['heldout_max_angle_deg']:.1f}° from the nearest training camera")
+
+
 def main(argv: list[str] | None = None) -> int:
+    global _N_VIEWS
     args = parse_args(argv)
     command = " ".join(shlex.quote(a) for a in ["python", "benchmarks/suite.py",
                                                  *(sys.argv[1:] if argv is None else argv)])
+    from sb_mitsuba.config import make_config
     from sb_mitsuba.imageio import atomic_write_text, save_image
     from sb_mitsuba.outputs import machine
     from sb_mitsuba.variant import choose_variant
 
     variant = choose_variant()
+    _N_VIEWS = make_config(args.preset).n_views
     scenes = guided_scenes(args.scenes or CANDIDATE_SCENES)
     styles = args.styles or [str(p.relative_to(ROOT)) for p in
                              sorted((ROOT / "scenes" / "styles").glob("*.jpg"))][: args.n_styles]
@@ -232,60 +415,13 @@ def main(argv: list[str] | None = None) -> int:
     if not out.is_absolute():
         out = ROOT / out
     out.mkdir(parents=True, exist_ok=True)
-    py = sys.executable
     rows = []
     t_suite = time.perf_counter()
     for scene in scenes:
         for style in styles:
             for method in args.methods:
-                name = f"{Path(scene).stem}-{Path(style).stem}-{method}"
-                run_dir = out / name
-                print(f"== {name}", flush=True)
-                cmd = [py, "-m", "sb_mitsuba.cli", "run", scene, "--style", style, "--preset",
-                       args.preset, "--method", method, "--seed", str(args.seed), "--out",
-                       str(run_dir), "--force", "--no-previews", "--cache", args.cache,
-                       *shlex.split(args.extra)]
-                done = run_dir / "suite.json"
-                if args.reuse and done.exists():
-                    row = json.loads(done.read_text())
-                    row["run_dir"] = run_dir
-                    row["reused"] = True
-                    print(f"   reused ({row['seconds']:.1f}s, peak {row['peak_mib']:.0f} MiB)")
-                    if args.reeval:
-                        erc, esecs, _ = run_child(
-                            [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views",
-                             str(args.eval_views)], out / f"{name}.eval.log")
-                        if erc == 0:
-                            info = json.loads((run_dir / "run.json").read_text())
-                            row.update(metrics=info.get("metrics", {}), eval_seconds=esecs)
-                            done.write_text(json.dumps(
-                                {k: v for k, v in row.items() if k != "run_dir"}, default=str))
-                    rows.append(row)
-                    continue
-                rc, secs, peak = run_child(cmd, out / f"{name}.run.log")
-                row = {"name": name, "scene": Path(scene).stem, "scene_path": scene,
-                       "style": Path(style).stem, "style_path": style, "method": method,
-                       "rc": rc, "seconds": secs, "peak_mib": peak, "run_dir": run_dir}
-                if rc != 0:
-                    print(f"   run failed (exit {rc}); see {out / f'{name}.run.log'}")
-                    rows.append(row)
-                    continue
-                erc, esecs, epeak = run_child(
-                    [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views",
-                     str(args.eval_views)], out / f"{name}.eval.log")
-                info = json.loads((run_dir / "run.json").read_text())
-                row.update(eval_rc=erc, eval_seconds=esecs, eval_peak_mib=epeak,
-                           phases=info.get("seconds", {}),
-                           metrics=info.get("metrics", {}) if erc == 0 else {})
-                phases = ", ".join(f"{k} {v:.1f}s" for k, v in row["phases"].items())
-                print(f"   run {secs:.1f}s (peak {peak:.0f} MiB), eval {esecs:.1f}s; "
-                      f"phases: {phases}", flush=True)
-                if erc != 0:
-                    print(f"   eval failed (exit {erc}); see {out / f'{name}.eval.log'}")
-                else:
-                    done.write_text(json.dumps({k: v for k, v in row.items() if k != "run_dir"},
-                                               default=str))
-                rows.append(row)
+                for seed in args.seeds:
+                    rows.append(_run_one(args, sys.executable, out, scene, style, method, seed))
     total = time.perf_counter() - t_suite
 
     docs = Path(args.docs)
@@ -293,23 +429,26 @@ def main(argv: list[str] | None = None) -> int:
         docs = ROOT / docs
     docs.mkdir(parents=True, exist_ok=True)
 
-    # --- image grid: rows scene × style, columns style image + methods ----------------------
+    # --- image grid: rows scene × style, columns style image + methods (first seed) ---------
     grid_rows = []
     for scene in scenes:
         for style in styles:
             cells = [label(style_cell(style), Path(style).stem),
                      label(render_cell(scene, None, args.cache), "original")]
             for method in args.methods:
-                r = next(x for x in rows if x["scene_path"] == scene
-                         and x["style_path"] == style and x["method"] == method)
-                tex = r["run_dir"] / "texture.png"
+                r = next(x for x in rows if x["scene_path"] == scene and x["style_path"] == style
+                         and x["method"] == method and x.get("seed", 0) == args.seeds[0])
+                tex = Path(r["run_dir"]) / "texture.png"
                 img = (render_cell(scene, tex, args.cache) if r["rc"] == 0 and tex.exists()
                        else np.full((GRID_CELL, GRID_CELL, 3), 0.8, np.float32))
                 cells.append(label(img, method))
             grid_rows.append(np.concatenate(cells, axis=1))
     save_image(docs / "results_grid.png", np.concatenate(grid_rows, axis=0))
+    has_plot = tradeoff_plot(rows, docs / "tradeoff.png")
 
     # --- RESULTS.md ----------------------------------------------------------------------------
+    stats = aggregate(rows)
+    present = [mt for mt in METRICS if any(mt[0] in _held(r) for r in rows)]
     n_reused = sum(1 for r in rows if r.get("reused"))
     m = machine()
     lines = ["# Comparison results", ""]
@@ -321,39 +460,62 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {m.get('platform')}, {m.get('cpus')} CPUs"
         + (f", GPU {m['gpu']}" if m.get("gpu") else "")
         + f", torch threads {m.get('torch_threads')}, Mitsuba variant `{variant}`. "
-        f"Preset `{args.preset}`, seed {args.seed}, suite wall time {total / 60:.1f} min"
+        f"Preset `{args.preset}`, seeds {', '.join(map(str, args.seeds))}, suite wall time "
+        f"{total / 60:.1f} min"
         + (f" ({n_reused} of {len(rows)} runs reused from an earlier invocation with "
            "`--reuse`; their seconds are their own)" if n_reused else "") + ".", "",
-        f"Metrics on {args.eval_views} held-out views (a Fibonacci set rotated away from the "
-        "training views; `sb_mitsuba/metrics.py`): **align** = axial angle between the pattern "
-        "orientation (structure tensor of the render) and the guidance contour field, "
-        "coherence-weighted mean / median in degrees (random = 45, lower is better; *before* = "
-        "the colour-matched original); **NNFM** = undirected nearest-neighbour cosine distance "
-        "to the style (0–2); **Gram** = relative Gram-matrix distance to the style "
-        "(relu1_1, relu2_1, relu3_1); **content** = relu3_3 cosine distance to renders of the "
-        "original texture (0–1); **align ETF** = the same angle error with a second, independent "
-        "orientation estimator: the edge tangent flow of the render (Kang et al., radius 10, 10 "
-        "iterations, as the paper uses for style images), weighted by gradient magnitude. "
-        "Seconds and peak RSS are of the `stylebrush run` process.", "",
-        "| method | scene | style | align mean ° | align median ° | align before ° | "
-        "align ETF ° | NNFM | Gram | content | seconds | peak MiB |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"Metrics on {_held_out_description(rows)} (`sb_mitsuba/views.py`, "
+        "`sb_mitsuba/metrics.py`). Alignment: axial angle in degrees between the pattern "
+        "orientation of the render and a guidance field, coherence- or magnitude-weighted mean "
+        "(random = 45, lower is better): **DT guide** = structure tensor of the render against "
+        "the structure tensor of the distance to the rendered guide lines (no ETF anywhere); "
+        "**ETF guide** = structure tensor of the render against the project's ETF contour "
+        "field; **ETF of render** = Kang ETF of the render against the ETF field. Style: "
+        "**SWD** = sliced Wasserstein distance between VGG-19 relu4_1 / relu5_1 features of "
+        "render and style image (layers no loss uses); **NNFM** = undirected nearest-neighbour "
+        "cosine distance (relu1_1…relu3_3 hypercolumns, 0–2); **Gram** = relative Gram distance "
+        "(relu1_1, relu2_1, relu3_1). Content: cosine distance to renders of the colour-matched "
+        "original at relu4_1 and of the original at relu3_3 (0–1, lower = more content kept; no "
+        "better direction). The *optimized by* column says whose loss optimizes each metric.",
+        "",
+        "| metric | lower is better | optimized by |", "|---|---|---|",
     ]
-    for r in rows:
-        h = r.get("metrics", {}).get("heldout", {})
-        status = "" if r["rc"] == 0 else " (run failed)"
-        lines.append(
-            f"| {r['method']}{status} | {r['scene']} | {r['style']} | "
-            f"{fmt(h.get('align_mean_deg'), 1)} | {fmt(h.get('align_median_deg'), 1)} | "
-            f"{fmt(h.get('align_mean_deg_before'), 1)} | {fmt(h.get('align_etf_mean_deg'), 1)} | "
-            f"{fmt(h.get('nnfm'))} | "
-            f"{fmt(h.get('gram'))} | {fmt(h.get('content'))} | {r['seconds']:.0f} | "
-            f"{r['peak_mib']:.0f} |")
-    lines += summary(rows)
+    for key, lab, lower, by in present:
+        lines.append(f"| {lab} (`{key}`) | {'yes' if lower else '—'} | {by} |")
+    lines += ["", "## Mean ± standard deviation over the seeds", "",
+              "| scene | style | method | seeds | " + " | ".join(lab for _, lab, *_ in present)
+              + " |", "|---|---|---|---:|" + "---:|" * len(present)]
+    for pair in sorted(stats):
+        for method in args.methods:
+            st = stats[pair].get(method)
+            if not st:
+                continue
+            n = max((v[2] for v in st.values()), default=0)
+            cells = [(_pm(st[k], 1 if k.startswith("align") else 3) if k in st else "–")
+                     for k, *_ in present]
+            lines.append(f"| {pair[0]} | {pair[1]} | {method} | {n} | " + " | ".join(cells)
+                         + " |")
+    lines += ["", "## Verdict (computed from the table above by `verdict_lines`)", ""]
+    lines += verdict_lines(stats, rivals=tuple(mt for mt in args.methods if mt != "stylebrush"))
+    if has_plot:
+        lines += ["", "![trade-off](tradeoff.png)", "",
+                  "Trade-off: per scene × style, alignment error against the DT guide (y) "
+                  "against the relu4_1 sliced Wasserstein style distance (x); one point per "
+                  "seed, × the mean; dashed: random orientation (45°)."]
     lines += ["", "![comparison grid](results_grid.png)", "",
-              "Grid: rows scene × style; columns the style image, the original texture, then "
-              "one column per method; every cell the same held-out view, unlit.", "",
-              "## Per-phase timings (seconds, from each run's run.json)", ""]
+              f"Grid: rows scene × style; columns the style image, the original texture, then "
+              f"one column per method (seed {args.seeds[0]}); every cell the same held-out "
+              "view, unlit.", "", "## Every run", "",
+              "| run | " + " | ".join(lab for _, lab, *_ in present) + " | seconds | peak MiB |",
+              "|---|" + "---:|" * (len(present) + 2)]
+    for r in rows:
+        h = _held(r)
+        status = "" if r["rc"] == 0 else " (run failed)"
+        lines.append(f"| {r['name']}{status} | "
+                     + " | ".join(fmt(h.get(k), 1 if k.startswith("align") else 3)
+                                  for k, *_ in present)
+                     + f" | {r['seconds']:.0f} | {r['peak_mib']:.0f} |")
+    lines += ["", "## Per-phase timings (seconds, from each run's run.json)", ""]
     keys: list[str] = []
     for r in rows:
         for k in r.get("phases", {}):
@@ -366,8 +528,8 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {r['name']} | " + " | ".join(fmt(ph.get(k), 1) for k in keys)
                      + f" | {fmt(r.get('eval_seconds'), 1)} |")
     atomic_write_text(docs / "RESULTS.md", "\n".join(lines) + "\n")
-    print(f"wrote {docs / 'RESULTS.md'} and {docs / 'results_grid.png'} "
-          f"({len(rows)} runs, {total / 60:.1f} min)")
+    print(f"wrote {docs / 'RESULTS.md'}, {docs / 'tradeoff.png'} and "
+          f"{docs / 'results_grid.png'} ({len(rows)} runs, {total / 60:.1f} min)")
     return 0 if all(r["rc"] == 0 and r.get("eval_rc", 1) == 0 for r in rows) else 1
 
 
