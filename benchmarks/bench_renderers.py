@@ -7,6 +7,10 @@ backward only, and whole step), and the quality of the result measured on held-o
 distances, content distance).
 
     .venv/bin/python benchmarks/bench_renderers.py [--preset preview] [--iterations 100]
+    .venv/bin/python benchmarks/bench_renderers.py --scene scenes/bob/bob.xml --timing-only
+
+The render timings use the scene's own texture at the resolution the preset optimizes
+(``texture_size``), as the optimization loop does.
 """
 
 from __future__ import annotations
@@ -53,11 +57,12 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--style", default="scenes/styles/starry_night.jpg")
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
+    ap.add_argument("--timing-only", action="store_true",
+                    help="only the render + backward timings, no stylization runs")
     a = ap.parse_args()
     variant = choose_variant()
     from sb_mitsuba import cli
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.imageio import load_image
     from sb_mitsuba.metrics import evaluate_run
     from sb_mitsuba.scene import load_scene
 
@@ -66,11 +71,19 @@ def main() -> None:
     res = cfg0.render_size or 512
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, variant {variant}, "
           f"preset {a.preset}, {a.iterations} iterations/scale")
-    tex = load_image("scenes/spot/spot_texture.png")
+    from sb_mitsuba.imageio import resize_image
+    from sb_mitsuba.optimize import scaled_size
+
+    tex_long = cfg0.texture_size or max(scene.texture.shape[:2])
+    tex = resize_image(scene.texture, scaled_size(scene.texture.shape[:2], tex_long))
+    tex = np.asarray(tex, np.float32)
+    print(f"texture {a.scene}: {tex.shape[1]}x{tex.shape[0]} (preset {a.preset})")
     for kind in ("fragments", "mitsuba"):
         s = time_render(kind, scene, tex, res, cfg0.spp)
         label = f"{kind}, spp {cfg0.spp}" if kind == "mitsuba" else kind
         print(f"render+backward at {res}² ({label}): {1000 * s:.1f} ms")
+    if a.timing_only:
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for kind in ("fragments", "mitsuba"):

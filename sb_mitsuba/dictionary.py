@@ -27,8 +27,9 @@ mask's border continue the strokes outside it).
 
 Example sizes (τ = 5°, d = 4, fp16, 1152 channels): for the 512×320 starry_night style the
 bound of :func:`estimate_dictionary_bytes` is 813 MiB; the built dictionary holds 361 812
-features (9 935–10 137 per set), 798 MiB; built in 82 s with the float32 VGG on 2 shared CPU
-cores (``benchmarks/bench_loss.py``).
+features (9 935–10 137 per set), 798 MiB; built in 39 s with the float32 VGG on 2 CPU cores
+(``benchmarks/bench_loss.py``, as recorded in ``docs/PERFORMANCE.md``; an earlier 82 s was
+measured while other jobs shared the CPU).
 """
 
 from __future__ import annotations
