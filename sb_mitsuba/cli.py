@@ -421,9 +421,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     def show(d: dict, indent: str = "") -> None:
         for k, v in d.items():
+            if k == "optimized_by":
+                continue
             if isinstance(v, dict):
                 print(f"{indent}{k}:")
                 show(v, indent + "  ")
+            elif k == "groups":
+                print(f"{indent}held-out groups:")
+                for g in v:
+                    near = g["nearest_train_deg"]
+                    print(f"{indent}  {g['name']}: {g['n']} views at {g['distance']:.1f} radii, "
+                          f"fov {g['fov_deg']:.1f}°, magnification {g['magnification']:.2f}, "
+                          f"{min(near):.1f}–{max(near):.1f}° from the nearest training camera")
             else:
                 print(f"{indent}{k:>24}: {v:.4f}" if isinstance(v, float)
                       else f"{indent}{k:>24}: {v}")

@@ -219,6 +219,8 @@ def get_extractor(device: str | torch.device = "cpu", downsample: int = 4,
 #: content distances compare (sb_mitsuba.metrics).
 DEEP_LAYERS = ("relu4_1", "relu5_1")
 DEEP_CHANNELS = (512, 512)
+#: Pixels per cell of each deep layer (the max pools before it).
+DEEP_STRIDES = (8, 16)
 _DEEP_CONVS = ("block3_conv4", "block4_conv1", "block4_conv2", "block4_conv3", "block4_conv4",
                "block5_conv1")
 
@@ -234,6 +236,7 @@ class DeepVGG(nn.Module):
 
     layer_names = DEEP_LAYERS
     layer_channels = DEEP_CHANNELS
+    strides = DEEP_STRIDES
 
     def __init__(self, path: str | None = None) -> None:
         super().__init__()
@@ -261,6 +264,10 @@ class DeepVGG(nn.Module):
         x = F.relu(c44(F.relu(c43(F.relu(c42(r41))))))
         x = F.max_pool2d(x, 2, 2)
         return [r41, F.relu(c51(x))]
+
+    def cell_masks(self, mask: torch.Tensor) -> list[torch.Tensor]:
+        """Pixel mask (H, W) bool → per layer (H//s, W//s) bool: cells wholly inside it."""
+        return [feature_grid_mask(mask, s) for s in self.strides]
 
 
 _DEEP: dict[str, DeepVGG] = {}

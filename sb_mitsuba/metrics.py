@@ -1,28 +1,37 @@
-"""Metrics of a stylized mesh (issue #6): direction alignment, style distance, content distance.
+"""Metrics of a stylized mesh (issues #6, #12): direction alignment, style and content distance.
 
 All metrics are measured on renders of the stylized texture (the fragment path, unlit, at the
-run's render resolution), on *held-out* views — a Fibonacci set rotated about the vertical axis
-so that none of its cameras is one the optimization saw — and, for reference, on a subset of
-the training views.
+run's render resolution), on *held-out* views that share no camera with the optimization
+(:func:`sb_mitsuba.views.heldout_view_groups`: directions in the gaps of the training set, other
+distances, fields of view, rolled up vectors, close-ups at 2–4× magnification; each camera's
+angle to the nearest training camera is reported), and, for reference, on a subset of the
+training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses optimize it.
 
 * **Direction alignment.** The orientation of the synthesized pattern at a pixel is the
   eigenvector of least variation of the structure tensor of the grey render (Sobel gradients,
   tensor smoothed with a Gaussian of ``sigma`` pixels; 2 feature-grid cells = 2·d px by
-  default). It is compared with the guidance direction of the contour field (the guide
-  rendered through the fragments, then :func:`sb_mitsuba.guidance.contour_fields`, exactly as
-  the optimization's angle sets are made but without quantizing). The axial error is in
-  [0°, 90°]; random orientations give 45° on average. We report its coherence-weighted mean
-  (coherence (λ₁ − λ₂)/(λ₁ + λ₂) ∈ [0, 1]: flat, patternless regions count little) and its
-  plain median, for the stylized texture and, as a reference, for the colour-matched original.
+  default), compared with a guidance direction field. The axial error is in [0°, 90°]; random
+  orientations give 45° on average. Coherence-weighted mean (coherence (λ₁ − λ₂)/(λ₁ + λ₂):
+  flat, patternless regions count little) and plain median, for the stylized texture and, as
+  a reference, for the colour-matched original (``_before``). Two guide fields:
+  ``align_*`` against the project's contour field (the guide rendered through the fragments,
+  then :func:`sb_mitsuba.guidance.contour_fields`: distance transform → Kang ETF, as the
+  optimization's angle sets are made but without quantizing), and ``align_dt_*`` against
+  :func:`guide_field_structure` (structure tensor of the distance to the rendered guide lines:
+  no ETF). ``align_etf_*`` measures the render with the ETF instead (:func:`etf_alignment`).
 * **Style distance.** Undirected NNFM (``loss.nnfm_loss`` against a τ = 180° dictionary of the
   style image at the run's ``style_size``: mean cosine distance to the nearest style feature,
-  in [0, 2]) and the relative Gram distance of the Gatys layers
-  (:func:`sb_mitsuba.optimize.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers).
-  With several styles each is measured over the whole foreground (``nnfm_<name>``), not per
-  style region: a multi-style run's per-region distances are not implemented yet.
-* **Content distance.** Mean cosine distance 1 − cos between the relu3_3 features of renders
-  of the stylized texture and of the original (and of the colour-matched original), over the
-  foreground feature grid; VGG features are non-negative, so it lies in [0, 1].
+  in [0, 2]); the relative Gram distance of the Gatys layers
+  (:func:`sb_mitsuba.optimize.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers); and,
+  on layers no loss uses, the sliced Wasserstein distance (:func:`sliced_wasserstein`) between
+  the relu4_1 / relu5_1 features (:class:`sb_mitsuba.features.DeepVGG`) of all scored views
+  pooled and those of the style image (``swd_relu4_1``, ``swd_relu5_1``; ``_before``: the
+  colour-matched original). With several styles each is measured over the whole foreground
+  (``nnfm_<name>``), not per style region.
+* **Content distance.** Mean cosine distance 1 − cos between the features of renders of the
+  stylized texture and of the original (``content``, relu3_3) or the colour-matched original
+  (``content_cm``, relu3_3; ``content_cm_relu4_1``), over the foreground cells; VGG features are
+  non-negative, so it lies in [0, 1].
 
 :func:`direction_alignment` and :func:`orientation_field` are pure; :func:`orientation_field`
 is differentiable and also drives the directional loss of the ``wu2019`` baseline.
@@ -42,13 +51,30 @@ import torch.nn.functional as F
 
 from .errors import InputError
 
-__all__ = ["direction_alignment", "evaluate_run", "heldout_views", "orientation_field"]
+__all__ = ["OPTIMIZED_BY", "direction_alignment", "etf_alignment", "evaluate_run",
+           "guide_field_structure", "orientation_field", "sliced_wasserstein"]
 
 #: Layer whose features the content distance compares (index into features.VGG_LAYERS).
 CONTENT_METRIC_LAYER = 6  # relu3_3
-#: Azimuth offset of the held-out Fibonacci set: half the golden angle, so its spiral interleaves
-#: with any training spiral instead of repeating it.
-HELDOUT_AZIMUTH = 0.5 * math.pi * (3.0 - math.sqrt(5.0))
+#: Fewest pooled feature vectors for a sliced Wasserstein distance (else NaN).
+MIN_SWD_SAMPLES = 16
+#: Which methods' losses optimize each metric (``_before`` and per-style keys inherit).
+OPTIMIZED_BY = {
+    "align_mean_deg": "wu2019 (exactly this, at another scale); stylebrush's angle sets use "
+                      "the same ETF guide",
+    "align_median_deg": "as align_mean_deg",
+    "align_etf_mean_deg": "none directly; stylebrush's angle sets use the same ETF guide",
+    "align_dt_mean_deg": "none (wu2019 optimizes the same render orientation, against the ETF "
+                         "guide)",
+    "align_dt_median_deg": "as align_dt_mean_deg",
+    "nnfm": "nnfm (exactly), stylebrush (within angle sets)",
+    "gram": "gram, wu2019",
+    "swd_relu4_1": "none",
+    "swd_relu5_1": "none",
+    "content": "none exactly (gram, wu2019: relu3_2 against the colour-matched original)",
+    "content_cm": "near gram's and wu2019's content term (relu3_2, colour-matched original)",
+    "content_cm_relu4_1": "none",
+}
 _LUMA = (0.299, 0.587, 0.114)
 
 
@@ -207,33 +233,58 @@ def etf_alignment(image, guide_angle, mask, radius: int = 10,
 
 
 # ------------------------------------------------------------------------------------------
-# Views
+# Metrics no method optimizes (issue #12)
 # ------------------------------------------------------------------------------------------
 
 
-def heldout_views(vertices: np.ndarray, n: int, resolution: int):
-    """``n`` Fibonacci views rotated by :data:`HELDOUT_AZIMUTH` about the vertical (y) axis.
+def sliced_wasserstein(a: torch.Tensor, b: torch.Tensor, n_proj: int = 128,
+                       n_quantiles: int = 256, seed: int = 0) -> float:
+    """Sliced 2-Wasserstein distance between two point sets ``a (N, C)`` and ``b (M, C)``.
 
-    The rotation makes them differ from the training views of any ``n_views`` (which are an
-    unrotated Fibonacci set), including ``n_views == n``.
+    ``sqrt(mean over θ of W2²(a·θ, b·θ))`` over ``n_proj`` random unit directions θ (fixed
+    ``seed``); each 1-D W2² compares ``n_quantiles`` evenly spaced quantiles, so ``N != M``
+    is fine. Same units as the features; 0 for identical distributions. For isotropic
+    Gaussians with means μ_a, μ_b and standard deviations σ_a, σ_b it tends to
+    ``sqrt(|μ_a − μ_b|²/C + (σ_a − σ_b)²)``.
     """
-    from .views import Views, make_views
+    a, b = a.double(), b.double()
+    g = torch.Generator().manual_seed(seed)
+    theta = torch.randn(a.shape[1], n_proj, generator=g, dtype=torch.float64)
+    theta = (theta / theta.norm(dim=0, keepdim=True)).to(a.device)
+    q = (torch.arange(n_quantiles, dtype=torch.float64, device=a.device) + 0.5) / n_quantiles
+    pa = torch.quantile(a @ theta, q, dim=0)
+    pb = torch.quantile(b @ theta, q, dim=0)
+    return float(((pa - pb) ** 2).mean().sqrt())
 
-    v = make_views(vertices, n, resolution)
-    c, s = math.cos(HELDOUT_AZIMUTH), math.sin(HELDOUT_AZIMUTH)
-    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    origins = v.center + (v.origins - v.center) @ rot.T
-    return Views(origins, v.ups @ rot.T, v.center, v.fov, v.resolution)
 
+def guide_field_structure(guide, mask, sigma: float = 4.0,
+                          threshold: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Guidance direction from the *structure tensor of the distance transform* of the lines.
 
-def _min_angle_deg(a, b) -> float:
-    """Smallest angle (degrees) between any camera of view set ``a`` and any of ``b``."""
-    da = a.origins - a.center
-    db = b.origins - b.center
-    da = da / np.linalg.norm(da, axis=1, keepdims=True)
-    db = db / np.linalg.norm(db, axis=1, keepdims=True)
-    cos = np.clip(da @ db.T, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos.max())))
+    A second guide field, computed without the project's ETF: the painted-line pixels
+    (``guide < threshold`` inside ``mask``; default :data:`sb_mitsuba.guidance.LINE_THRESHOLD`)
+    → Euclidean distance to the nearest line pixel → the direction of least variation of
+    that distance (:func:`orientation_field`, Gaussian ``sigma`` px), i.e. along its iso-lines,
+    parallel to the nearest painted line; the doubled-angle tensor is indifferent to the
+    gradient flipping sign on the ridges midway between lines.
+
+    guide: (H, W) float in [0, 1]; mask: (H, W) bool. Returns ``(angle (H, W) float32
+    radians in [0, π), ETF convention; valid (H, W) bool)`` — valid where the mask is and the
+    view has a line.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    from .guidance import LINE_THRESHOLD
+
+    g = np.asarray(guide.cpu() if torch.is_tensor(guide) else guide, np.float32)
+    m = np.asarray(mask.cpu() if torch.is_tensor(mask) else mask, bool)
+    lines = m & (g < (LINE_THRESHOLD if threshold is None else threshold))
+    if not lines.any():
+        return torch.zeros(g.shape), torch.zeros(g.shape, dtype=torch.bool)
+    dist = torch.from_numpy(distance_transform_edt(~lines).astype(np.float32))
+    vec, _, _ = orientation_field(dist, torch.from_numpy(m), sigma)
+    angle = torch.remainder(0.5 * torch.atan2(vec[..., 1], vec[..., 0]), math.pi)
+    return angle.float(), torch.from_numpy(m)
 
 
 # ------------------------------------------------------------------------------------------
@@ -247,9 +298,11 @@ def _mean(xs: list[float]) -> float:
 
 
 def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[dict], cfg,
-                  extractor, device: str) -> dict[str, float]:
-    """Metrics averaged over the views of ``frags`` (see the module docstring)."""
-    from .features import feature_grid_mask
+                  extractor, device: str) -> dict[str, list]:
+    """Per-view values of the metrics over the views of ``frags`` (see the module docstring):
+    ``{key: [float per scored view]}``, plus ``{"deep_<layer>_<texture>": [(N, C) tensors]}``
+    (the pooled deep features, for :func:`_summarize`)."""
+    from .features import DEEP_LAYERS, feature_grid_mask, get_deep_vgg
     from .guidance import contour_fields, rendered_guides
     from .loss import nnfm_loss
     from .optimize import (
@@ -262,17 +315,18 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
     from .render import render_from_fragments
 
     v = len(frags)
-    angle = sets = None
+    angle = sets = guides = masks = None
     if scene.guide is not None:
         guides, masks = rendered_guides(scene.guide, frags)
         angle, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                                      iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau)
     sigma = 2.0 * cfg.feature_downsample
     d = cfg.feature_downsample
-    acc: dict[str, list[float]] = {}
+    deep = get_deep_vgg(device)
+    acc: dict[str, list] = {}
 
-    def add(k: str, val: float) -> None:
-        acc.setdefault(k, []).append(float(val))
+    def add(k: str, val) -> None:
+        acc.setdefault(k, []).append(val if torch.is_tensor(val) else float(val))
 
     tex_t = {k: torch.from_numpy(np.ascontiguousarray(t, np.float32)).to(device)
              for k, t in textures.items()}
@@ -285,18 +339,24 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
             x = {k: r.permute(2, 0, 1)[None] for k, r in renders.items()}
             if angle is not None:
                 guided = m.cpu() & (sets[i] >= 0)
+                dt_angle, dt_valid = guide_field_structure(guides[i], masks[i], sigma=sigma)
                 for name in ("stylized", "color_matched"):
                     if name not in renders:
                         continue
+                    tag = "" if name == "stylized" else "_before"
                     a = direction_alignment(renders[name].cpu(), angle[i], guided, sigma=sigma)
                     if a["pixels"]:
-                        tag = "" if name == "stylized" else "_before"
                         add(f"align_mean_deg{tag}", a["mean_deg"])
                         add(f"align_median_deg{tag}", a["median_deg"])
                     e = etf_alignment(renders[name].cpu(), angle[i], guided)
                     if e["pixels"]:
-                        tag = "" if name == "stylized" else "_before"
                         add(f"align_etf_mean_deg{tag}", e["mean_deg"])
+                    if bool(dt_valid.any()):
+                        b = direction_alignment(renders[name].cpu(), dt_angle,
+                                                m.cpu() & dt_valid, sigma=sigma)
+                        if b["pixels"]:
+                            add(f"align_dt_mean_deg{tag}", b["mean_deg"])
+                            add(f"align_dt_median_deg{tag}", b["median_deg"])
             layers = {k: extractor.forward_layers(xx) for k, xx in x.items()}
             lm = layer_masks(m, layers["stylized"])
             # style distances
@@ -312,6 +372,17 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
             if all(f.shape[1] > 0 for f in rf):
                 for st in styles:
                     add(f"gram_{st['name']}", float(relative_gram_loss(rf, st["grams"])))
+            # deep layers (no loss uses them): pooled features, content at relu4_1
+            dl = {k: deep(xx) for k, xx in x.items() if k in ("stylized", "color_matched")}
+            dm = deep.cell_masks(m)
+            for k, maps in dl.items():
+                for name, fmap, mk in zip(DEEP_LAYERS, maps, dm, strict=True):
+                    if int(mk.sum()) > 0:
+                        add(f"deep_{name}_{k}", fmap[0][:, mk].T.float().cpu())
+            if "color_matched" in dl and int(dm[0].sum()) > 0:
+                fs, fo = dl["stylized"][0][0][:, dm[0]], dl["color_matched"][0][0][:, dm[0]]
+                add("content_cm_relu4_1",
+                    float((1 - F.cosine_similarity(fs, fo, dim=0, eps=1e-8)).mean()))
             # content distances
             cm = lm[CONTENT_METRIC_LAYER]
             if int(cm.sum()) > 0:
@@ -321,12 +392,54 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
                         fo = layers[ref][CONTENT_METRIC_LAYER][0][:, cm].float()
                         cos = F.cosine_similarity(fs, fo, dim=0, eps=1e-8)
                         add(key, float((1 - cos).mean()))
-    out = {k: _mean(vals) for k, vals in acc.items()}
-    for kind in ("nnfm", "gram"):
-        vals = [out[k] for k in out if k.startswith(kind + "_")]
+    return acc
+
+
+def _summarize(acc: dict[str, list], styles: list[dict]) -> dict[str, float]:
+    """Per-view values → metrics: means over views; sliced Wasserstein distances of the pooled
+    deep features against each style's; ``nnfm``, ``gram``, ``swd_*`` averaged over styles."""
+    from .features import DEEP_LAYERS
+
+    out = {k: _mean(vals) for k, vals in acc.items() if not k.startswith("deep_")}
+    for name in DEEP_LAYERS:
+        for tex, tag in (("stylized", ""), ("color_matched", "_before")):
+            pooled = acc.get(f"deep_{name}_{tex}", [])
+            feats = torch.cat(pooled) if pooled else torch.zeros(0, 1)
+            for st in styles:
+                ref = st["deep"][name]
+                ok = len(feats) >= MIN_SWD_SAMPLES and len(ref) >= MIN_SWD_SAMPLES
+                out[f"swd_{name}{tag}_{st['name']}"] = (
+                    sliced_wasserstein(feats, ref) if ok else float("nan"))
+    for kind in ["nnfm", "gram"] + [f"swd_{n}{t}" for n in DEEP_LAYERS for t in ("", "_before")]:
+        names = [f"{kind}_{st['name']}" for st in styles]
+        vals = [out[k] for k in names if k in out]
         if vals:
             out[kind] = _mean(vals)
     return dict(sorted(out.items()))
+
+
+def _merge(accs: list[dict[str, list]]) -> dict[str, list]:
+    out: dict[str, list] = {}
+    for a in accs:
+        for k, vals in a.items():
+            out.setdefault(k, []).extend(vals)
+    return out
+
+
+def _style_deep_features(image: np.ndarray, mask: np.ndarray | None,
+                         device: str) -> dict[str, torch.Tensor]:
+    """relu4_1 / relu5_1 features ``{layer: (N, 512) float32 cpu}`` of a style image
+    ``(H, W, 3)`` over the cells inside its partial-style ``mask`` (None: all)."""
+    from .features import DEEP_LAYERS, get_deep_vgg
+
+    x = torch.from_numpy(np.ascontiguousarray(image, np.float32)).permute(2, 0, 1)[None]
+    m = (torch.from_numpy(np.asarray(mask, bool)) if mask is not None
+         else torch.ones(image.shape[:2], dtype=torch.bool)).to(device)
+    with torch.no_grad():
+        deep = get_deep_vgg(device)
+        maps = deep(x.to(device))
+    return {name: f[0][:, mk].T.float().cpu()
+            for name, f, mk in zip(DEEP_LAYERS, maps, deep.cell_masks(m), strict=True)}
 
 
 def _resolve(p: str | None, run_dir: Path) -> str | None:
@@ -344,14 +457,18 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     """Evaluate a finished run folder and store the metrics in its ``run.json``.
 
     run_dir: a ``stylebrush run`` output folder (``run.json``, ``texture.png``, optionally
-    ``texture_color_matched.png``). n_views: held-out views (:func:`heldout_views`).
-    train_views: how many of the run's own views (evenly spaced) are also measured (0: none).
+    ``texture_color_matched.png``). n_views: held-out views
+    (:func:`sb_mitsuba.views.heldout_view_groups`). train_views: how many of the run's own
+    views (evenly spaced) are also measured (0: none).
 
-    Returns ``{"heldout": {...}, "train": {...}, "n_views", "render_size",
-    "heldout_min_angle_deg", "seconds"}`` with the per-group metrics of the module docstring
-    (``align_*`` in degrees, ``nnfm``/``gram`` averaged over the styles and per style as
-    ``nnfm_<name>``, ``content`` against the original texture, ``content_cm`` against the
-    colour-matched one). The same dict is written under ``"metrics"`` in ``run.json``
+    Returns ``{"heldout": {...}, "groups": [...], "train": {...}, "n_views", "render_size",
+    "heldout_min_angle_deg", "heldout_max_angle_deg", "optimized_by", "seconds"}``:
+    ``heldout`` over all held-out views, ``groups`` per held-out group (name, n, distance,
+    fov_deg, magnification, roll_deg, each camera's ``nearest_train_deg``, its ``metrics``),
+    with the metrics of the module docstring (``align_*`` in degrees, ``nnfm``/``gram``/``swd_*``
+    averaged over the styles and per style as ``nnfm_<name>``, ``content`` against the original
+    texture, ``content_cm*`` against the colour-matched one); ``optimized_by`` is
+    :data:`OPTIMIZED_BY`. The same dict is written under ``"metrics"`` in ``run.json``
     (atomically); nothing is printed.
 
     Raises:
@@ -414,23 +531,37 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                                    etf_radius=cfg.style_etf_radius,
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
         grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
-        styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams})
+        styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams,
+                       "deep": _style_deep_features(img_s, mask_s, dev)})
     if not styles:
         raise InputError(f"{rj} names no style image")
 
-    from .views import make_views
+    from .views import heldout_view_groups, make_views
 
     train = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
-    held = heldout_views(scene.mesh.vertices, n_views, cfg.render_size)
-    out: dict[str, Any] = {"n_views": n_views, "render_size": held.resolution,
-                           "heldout_min_angle_deg": _min_angle_deg(held, train)}
-    frags = render_fragments(scene.mesh, held, cache_dir=cache)
-    out["heldout"] = _view_metrics(scene, frags, textures, styles, cfg, extractor, dev)
+    groups = heldout_view_groups(scene.mesh.vertices, train, n_views)
+    near = np.concatenate([g.nearest_train_deg for g in groups])
+    out: dict[str, Any] = {"n_views": n_views, "render_size": train.resolution,
+                           "heldout_min_angle_deg": float(near.min()),
+                           "heldout_max_angle_deg": float(near.max()),
+                           "optimized_by": OPTIMIZED_BY, "groups": []}
+    accs = []
+    for g in groups:
+        frags = render_fragments(scene.mesh, g.views, cache_dir=cache)
+        acc = _view_metrics(scene, frags, textures, styles, cfg, extractor, dev)
+        accs.append(acc)
+        out["groups"].append({
+            "name": g.name, "n": len(g), "distance": g.distance, "fov_deg": g.views.fov,
+            "magnification": g.magnification, "roll_deg": [float(r) for r in g.roll_deg],
+            "nearest_train_deg": [round(float(a), 2) for a in g.nearest_train_deg],
+            "metrics": _summarize(acc, styles)})
+    out["heldout"] = _summarize(_merge(accs), styles)
     if train_views > 0:
         pick = np.unique(np.linspace(0, len(train) - 1, min(train_views, len(train)))
                          .round().astype(int))
         frags_t = render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
-        out["train"] = _view_metrics(scene, frags_t, textures, styles, cfg, extractor, dev)
+        out["train"] = _summarize(
+            _view_metrics(scene, frags_t, textures, styles, cfg, extractor, dev), styles)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
     info["metrics"] = out

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb_mitsuba.metrics import direction_alignment, heldout_views, orientation_field
+from sb_mitsuba.metrics import direction_alignment, orientation_field
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
@@ -68,18 +68,6 @@ def test_orientation_field_is_differentiable():
     assert img.grad is not None and torch.isfinite(img.grad).all() and img.grad.abs().sum() > 0
 
 
-def test_heldout_views_differ_from_training_views(spot):
-    from sb_mitsuba.metrics import _min_angle_deg
-    from sb_mitsuba.views import make_views
-
-    for n in (8, 16, 64):
-        train = make_views(spot.mesh.vertices, n, 64)
-        held = heldout_views(spot.mesh.vertices, 16, 64)
-        assert _min_angle_deg(held, train) > 1.0
-        assert np.allclose(np.linalg.norm(held.origins - held.center, axis=1),
-                           np.linalg.norm(train.origins - train.center, axis=1)[0])
-
-
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory, variant):
     from sb_mitsuba.cli import main
@@ -103,12 +91,23 @@ def test_evaluate_run_writes_metrics(tiny_run):
     assert saved["status"] == "done"  # the rest of run.json is kept
     h = m["heldout"]
     for k in ("align_mean_deg", "align_median_deg", "align_mean_deg_before", "nnfm", "gram",
-              "content", "content_cm"):
+              "content", "content_cm", "align_dt_mean_deg", "align_dt_mean_deg_before",
+              "swd_relu4_1", "swd_relu4_1_before", "content_cm_relu4_1"):
         assert k in h and math.isfinite(h[k]), k
     assert 0 <= h["align_mean_deg"] <= 90 and 0 <= h["align_median_deg"] <= 90
-    assert 0 < h["nnfm"] <= 2 and h["gram"] > 0
+    assert 0 <= h["align_dt_mean_deg"] <= 90
+    assert 0 < h["nnfm"] <= 2 and h["gram"] > 0 and h["swd_relu4_1"] > 0
     assert 0 <= h["content_cm"] <= 1 and 0 <= h["content"] <= 1
-    assert "train" in m and m["heldout_min_angle_deg"] > 1.0
+    assert 0 <= h["content_cm_relu4_1"] <= 1
+    assert "train" in m
+    # Held-out groups: each camera's angle to the nearest training camera is reported.
+    assert sum(g["n"] for g in m["groups"]) == 4
+    near = [a for g in m["groups"] for a in g["nearest_train_deg"]]
+    assert len(near) == 4 and min(near) == pytest.approx(m["heldout_min_angle_deg"], abs=0.01)
+    assert m["heldout_min_angle_deg"] > 10.0  # tiny: 8 training views, far apart
+    assert {g["name"] for g in m["groups"]} <= {"far", "wide", "close-up 2x", "close-up 3x",
+                                                 "close-up 4x"}
+    assert all(k in m["optimized_by"] for k in ("swd_relu4_1", "nnfm", "align_dt_mean_deg"))
 
 
 def test_cli_eval_prints_and_stores(tiny_run, capsys):
@@ -147,3 +146,79 @@ def test_etf_alignment_of_stripes_against_analytic_guides():
     assert along["pixels"] > 1000
     assert along["mean_deg"] < 5.0
     assert across["mean_deg"] > 85.0
+
+
+# ------------------------------------------------------------------------------------------
+# Metrics no method optimizes (issue #12)
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shift,sa,sb", [(0.0, 1.0, 1.0), (1.0, 1.0, 1.0), (0.0, 1.0, 2.0),
+                                         (2.0, 0.5, 1.5)])
+def test_sliced_wasserstein_of_gaussians(shift, sa, sb):
+    """Isotropic Gaussians in C dims, means μ_a, μ_b, deviations σ_a, σ_b: every 1-D
+    projection is N(μ·θ, σ²), W2² = (Δμ·θ)² + (σ_a − σ_b)², whose mean over directions is
+    |Δμ|²/C + (σ_a − σ_b)². Here Δμ = shift · (1, …, 1), so |Δμ|²/C = shift²."""
+    from sb_mitsuba.metrics import sliced_wasserstein
+
+    g = torch.Generator().manual_seed(1)
+    c = 12
+    a = torch.randn(20000, c, generator=g) * sa
+    b = torch.randn(14000, c, generator=g) * sb + shift
+    expected = math.sqrt(shift ** 2 + (sa - sb) ** 2)
+    got = sliced_wasserstein(a, b, n_proj=256)
+    assert abs(got - expected) < 0.04 + 0.03 * expected, (got, expected)
+    assert sliced_wasserstein(b, a, n_proj=256) == pytest.approx(got, rel=1e-9)  # symmetric
+
+
+def test_sliced_wasserstein_sees_direction_not_just_moments():
+    """Same mean and per-axis variance, different shapes: a uniform and a two-point
+    distribution along each axis are told apart; permuting the samples changes nothing."""
+    from sb_mitsuba.metrics import sliced_wasserstein
+
+    g = torch.Generator().manual_seed(2)
+    u = (torch.rand(8000, 4, generator=g) * 2 - 1) * math.sqrt(3)  # var 1 per axis
+    two = torch.randint(0, 2, (8000, 4), generator=g).float() * 2 - 1  # ±1: var 1
+    assert sliced_wasserstein(u, two) > 0.1
+    assert sliced_wasserstein(u, u[torch.randperm(8000, generator=g)]) < 1e-9
+
+
+def _axial_deg(a, b):
+    d = np.remainder(np.asarray(a) - np.asarray(b), np.pi)
+    return np.degrees(np.minimum(d, np.pi - d))
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.5, 1.2, 2.6])
+def test_guide_field_of_parallel_lines_is_their_direction(theta):
+    from sb_mitsuba.metrics import guide_field_structure
+
+    h = w = 160
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    across = -x * math.sin(theta) + y * math.cos(theta)  # distance across the lines
+    guide = np.where(np.abs((across / 14 + 0.5) % 1 - 0.5) * 14 < 1.2, 0.0, 1.0)
+    angle, valid = guide_field_structure(guide, np.ones((h, w), bool))
+    assert valid.all()
+    err = _axial_deg(angle.numpy(), theta)[10:-10, 10:-10]
+    assert err.mean() < 1.0 and np.percentile(err, 99) < 3.0
+
+
+def test_guide_field_of_circles_is_tangent():
+    """Concentric rings: the field is tangent to the circle through each pixel (analytic
+    angle atan2(y, x) + 90°), away from the centre and the image border."""
+    from sb_mitsuba.metrics import guide_field_structure
+
+    h = w = 160
+    cy, cx = 79.6, 80.3
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    r = np.hypot(x - cx, y - cy)
+    guide = np.where(np.abs((r / 12 + 0.5) % 1 - 0.5) * 12 < 1.2, 0.0, 1.0)
+    mask = np.ones((h, w), bool)
+    angle, _ = guide_field_structure(guide, mask)
+    true = np.remainder(np.arctan2(y - cy, x - cx) + np.pi / 2, np.pi)
+    keep = (r > 15) & (r < 70)
+    err = _axial_deg(angle.numpy(), true)[keep]
+    assert err.mean() < 2.0 and np.percentile(err, 99) < 5.0
+    # Not the same answer for the perpendicular (radial) field.
+    assert _axial_deg(angle.numpy(), true + np.pi / 2)[keep].mean() > 85.0
+    # No lines: nothing is valid.
+    assert not guide_field_structure(np.ones((h, w)), mask)[1].any()
