@@ -2,7 +2,8 @@
 as its first checkpoint appears, resumed, and must end with the texture of an uninterrupted run.
 
 A micro configuration (two views at 48², a 32² texture, 2 × 3 steps) keeps it to seconds of
-optimization; the slow variant with more steps is ``test_resume.py::test_sigterm_saves_and_resumes``.
+optimization; the slow variant with more steps is
+``test_resume.py::test_sigterm_saves_and_resumes``.
 """
 
 from __future__ import annotations
