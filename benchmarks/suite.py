@@ -21,7 +21,7 @@ Each run and each evaluation is a separate ``python -m sb_mitsuba.cli`` process,
 memory is its own (``ru_maxrss`` from ``os.wait4``).
 
 Usage (not part of CI; the full ``preview`` suite, 2 scenes × 2 styles × 4 methods × 3 seeds =
-48 runs, takes about 1.5–2 hours on a 2-core laptop CPU)::
+48 runs, each ~2 min plus its evaluation, takes about 2–3 hours on an idle 2-core CPU)::
 
     python benchmarks/suite.py                      # preview preset, 2 styles, 3 seeds
     python benchmarks/suite.py --preset tiny --docs out/suite_smoke   # smoke run (minutes)
