@@ -340,7 +340,7 @@ def _run_one(args, py: str, out: Path, scene: str, style: str, method: str, seed
     run_dir = out / name
     print(f"== {name}", flush=True)
     eval_cmd = [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views",
-                str(args.eval_views)]
+                str(args.eval_views), "--train-views", "0"]
     done = run_dir / "suite.json"
     if args.reuse and done.exists():
         row = json.loads(done.read_text())

@@ -135,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="metrics of a finished run (writes them into run.json)")
     e.add_argument("run_dir")
     e.add_argument("--views", type=int, default=16, help="held-out views to evaluate")
+    e.add_argument("--train-views", type=int, default=8,
+                   help="training views also measured, for reference (0: none)")
     return p
 
 
@@ -417,7 +419,7 @@ def cmd_guidance(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from .metrics import evaluate_run
 
-    metrics = evaluate_run(args.run_dir, n_views=args.views)
+    metrics = evaluate_run(args.run_dir, n_views=args.views, train_views=args.train_views)
 
     def show(d: dict, indent: str = "") -> None:
         for k, v in d.items():
