@@ -50,22 +50,27 @@ GRID_CELL = 256
 GRID_GROUP = "far"
 
 #: The metrics of the tables and verdicts: (key in run.json's metrics, label, lower is better
-#: (None: no better direction, no verdict), the methods whose loss optimizes it).
+#: (None: no better direction, no verdict)). Which methods optimize each:
+#: ``sb_mitsuba.metrics.OPTIMIZED_BY`` (:func:`optimized_by`).
 METRICS = (
-    ("align_dt_mean_deg", "align, DT guide °", True,
-     "none (wu2019 optimizes the same render orientation, against the ETF guide)"),
-    ("align_mean_deg", "align, ETF guide °", True,
-     "wu2019 (exactly this, at another scale); stylebrush's angle sets use the same ETF guide"),
-    ("align_etf_mean_deg", "align, ETF of render °", True,
-     "none directly; stylebrush's angle sets use the same ETF guide"),
-    ("swd_relu4_1", "SWD relu4_1", True, "none"),
-    ("swd_relu5_1", "SWD relu5_1", True, "none"),
-    ("nnfm", "NNFM", True, "nnfm (exactly), stylebrush (within angle sets)"),
-    ("gram", "Gram", True, "gram, wu2019"),
-    ("content_cm_relu4_1", "content relu4_1", None, "none (gram, wu2019: relu3_2)"),
-    ("content", "content relu3_3", None, "near gram's and wu2019's content term (relu3_2)"),
-    ("texel_noise", "texel noise", True, "none"),
+    ("align_dt_mean_deg", "align, DT guide °", True),
+    ("align_mean_deg", "align, ETF guide °", True),
+    ("align_etf_mean_deg", "align, ETF of render °", True),
+    ("swd_relu4_1", "SWD relu4_1", True),
+    ("swd_relu5_1", "SWD relu5_1", True),
+    ("nnfm", "NNFM", True),
+    ("gram", "Gram", True),
+    ("content_cm_relu4_1", "content relu4_1", None),
+    ("content", "content relu3_3", None),
+    ("texel_noise", "texel noise", True),
 )
+
+
+def optimized_by(key: str) -> str:
+    """The methods whose loss optimizes metric ``key`` (``none`` when no entry says so)."""
+    from sb_mitsuba.metrics import OPTIMIZED_BY
+
+    return OPTIMIZED_BY.get(key, "none")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -209,7 +214,7 @@ def aggregate(rows: list[dict]) -> dict:
     for pair, by_method in groups.items():
         for method, hs in by_method.items():
             st = {}
-            for key, *_ in METRICS:
+            for key, _, _ in METRICS:
                 vals = [h[key] for h in hs if isinstance(h.get(key), (int, float))
                         and h[key] == h[key]]
                 if vals:
@@ -243,7 +248,7 @@ def verdict_lines(stats: dict, focus: str = "stylebrush", rivals: tuple[str, ...
     """
     lines: list[str] = []
     pairs = sorted(stats)
-    for key, label, lower, optimized_by in METRICS:
+    for key, label, lower in METRICS:
         if lower is None:
             continue
         parts = []
@@ -261,9 +266,9 @@ def verdict_lines(stats: dict, focus: str = "stylebrush", rivals: tuple[str, ...
                          f"ahead of {second} ({_pm(have[second], nd)}) by {margin:.{nd}f}{sig}")
         if parts:
             lines.append(f"* **{label}** ({'lower' if lower else 'higher'} is better; optimized "
-                         f"by: {optimized_by}): " + "; ".join(parts) + ".")
+                         f"by: {optimized_by(key)}): " + "; ".join(parts) + ".")
     for rival in rivals:
-        for key, label, lower, _ in METRICS:
+        for key, label, lower in METRICS:
             if lower is None:
                 continue
             better = clear = total = 0
@@ -480,8 +485,8 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "| metric | lower is better | optimized by |", "|---|---|---|",
     ]
-    for key, lab, lower, by in present:
-        lines.append(f"| {lab} (`{key}`) | {'yes' if lower else '—'} | {by} |")
+    for key, lab, lower in present:
+        lines.append(f"| {lab} (`{key}`) | {'yes' if lower else '—'} | {optimized_by(key)} |")
     lines += ["", "## Mean ± standard deviation over the seeds", "",
               "| scene | style | method | seeds | " + " | ".join(lab for _, lab, *_ in present)
               + " |", "|---|---|---|---:|" + "---:|" * len(present)]
