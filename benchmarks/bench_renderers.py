@@ -71,8 +71,7 @@ def main() -> None:
     res = cfg0.render_size or 512
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, variant {variant}, "
           f"preset {a.preset}, {a.iterations} iterations/scale")
-    from sb_mitsuba.imageio import resize_image
-    from sb_mitsuba.optimize import scaled_size
+    from sb_mitsuba.imageio import resize_image, scaled_size
 
     tex_long = cfg0.texture_size or max(scene.texture.shape[:2])
     tex = resize_image(scene.texture, scaled_size(scene.texture.shape[:2], tex_long))

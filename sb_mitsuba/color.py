@@ -7,6 +7,8 @@ deviation of 1e-3 on the [0, 1] scale) so singular covariances (flat or grey tex
 blow up: directions without variance in src stay flat instead of being amplified from noise.
 The result is clipped to [0, 1] (as ARF does), which alters the statistics of texels pushed
 out of gamut; without clipping they match exactly.
+
+Owns colour conversions (the one ``to_gray``) and colour matching; it must not read files.
 """
 
 from __future__ import annotations
@@ -15,6 +17,19 @@ import numpy as np
 import torch
 
 from .errors import InputError
+
+#: Rec. 601 luma weights of R, G, B.
+LUMA = (0.299, 0.587, 0.114)
+
+
+def to_gray(rgb):
+    """(…, 3) RGB → (…) Rec. 601 luma, the one grey conversion of the package.
+
+    torch in → torch out (same dtype and device, differentiable); numpy in → float32 numpy.
+    """
+    if torch.is_tensor(rgb):
+        return rgb @ torch.tensor(LUMA, dtype=rgb.dtype, device=rgb.device)
+    return np.asarray(rgb).astype(np.float32) @ np.array(LUMA, dtype=np.float32)
 
 
 def _sqrtm(cov: torch.Tensor, eps: float, inverse: bool = False) -> torch.Tensor:

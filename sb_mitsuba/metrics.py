@@ -22,7 +22,7 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
 * **Style distance.** Undirected NNFM (``loss.nnfm_loss`` against a τ = 180° dictionary of the
   style image at the run's ``style_size``: mean cosine distance to the nearest style feature,
   in [0, 2]); the relative Gram distance of the Gatys layers
-  (:func:`sb_mitsuba.optimize.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers); and,
+  (:func:`sb_mitsuba.loss.relative_gram_loss`: ‖G_R − G_S‖²/‖G_S‖², mean over layers); and,
   on layers no loss uses, the sliced Wasserstein distance (:func:`sliced_wasserstein`) between
   the relu4_1 / relu5_1 features (:class:`sb_mitsuba.features.DeepVGG`) of all scored views
   pooled and those of the style image (``swd_relu4_1``, ``swd_relu5_1``; ``_before``: the
@@ -33,8 +33,11 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   (``content_cm``, relu3_3; ``content_cm_relu4_1``), over the foreground cells; VGG features are
   non-negative, so it lies in [0, 1].
 
-:func:`direction_alignment` and :func:`orientation_field` are pure; :func:`orientation_field`
-is differentiable and also drives the directional loss of the ``wu2019`` baseline.
+:func:`direction_alignment` is pure; the orientation estimate it reads
+(:func:`sb_mitsuba.orientation.orientation_field`) also drives the ``wu2019`` directional loss.
+
+Owns the metrics of a finished run; it must not be imported by the optimizer (data flows
+one way: the optimizer's outputs → metrics).
 """
 
 from __future__ import annotations
@@ -48,11 +51,35 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.ndimage import distance_transform_edt
 
+from .cache import atomic_write_text
+from .color import to_gray
+from .config import Config
+from .dictionary import build_or_load
 from .errors import InputError
+from .etf import edge_tangent_flow
+from .features import DEEP_LAYERS, feature_grid_mask, get_deep_vgg, get_extractor
+from .fragments import render_fragments
+from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
+from .imageio import load_image, resize_image
+from .loss import (
+    GRAM_LAYERS,
+    layer_masks,
+    masked_layer_features,
+    nnfm_loss,
+    relative_gram_loss,
+    style_layer_grams,
+)
+from .orientation import orientation_field
+from .render import BACKGROUND, render_from_fragments
+from .scene import load_scene
+from .style import load_style, prepare_style
+from .variant import choose_variant, torch_device
+from .views import heldout_view_groups, make_views
 
 __all__ = ["OPTIMIZED_BY", "direction_alignment", "etf_alignment", "evaluate_run",
-           "guide_field_structure", "orientation_field", "sliced_wasserstein"]
+           "guide_field_structure", "sliced_wasserstein"]
 
 #: Layer whose features the content distance compares (index into features.VGG_LAYERS).
 CONTENT_METRIC_LAYER = 6  # relu3_3
@@ -75,87 +102,6 @@ OPTIMIZED_BY = {
     "content_cm": "near gram's and wu2019's content term (relu3_2, colour-matched original)",
     "content_cm_relu4_1": "none",
 }
-_LUMA = (0.299, 0.587, 0.114)
-
-
-# ------------------------------------------------------------------------------------------
-# Structure tensor orientation (differentiable)
-# ------------------------------------------------------------------------------------------
-
-
-def _gaussian_kernel(sigma: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    r = max(1, int(math.ceil(3.0 * sigma)))
-    x = torch.arange(-r, r + 1, dtype=dtype, device=device)
-    k = torch.exp(-0.5 * (x / sigma) ** 2)
-    return k / k.sum()
-
-
-def _blur(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-    """Separable Gaussian blur of (B, C, H, W) with zero padding."""
-    r = (k.numel() - 1) // 2
-    c = x.shape[1]
-    kx = k.view(1, 1, 1, -1).expand(c, 1, 1, -1)
-    ky = k.view(1, 1, -1, 1).expand(c, 1, -1, 1)
-    x = F.conv2d(F.pad(x, (r, r, 0, 0)), kx, groups=c)
-    return F.conv2d(F.pad(x, (0, 0, r, r)), ky, groups=c)
-
-
-def orientation_field(gray: torch.Tensor, mask: torch.Tensor | None = None,
-                      sigma: float = 2.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Pattern orientation from the smoothed structure tensor, differentiable in ``gray``.
-
-    gray: (H, W) or (B, H, W) float. mask: same shape bool or None (all pixels).
-    sigma: std (pixels) of the Gaussian that integrates the tensor.
-
-    Gradients are Sobel (replicate padding); a gradient counts only where its whole 3×3
-    stencil lies inside the mask (so the silhouette against the background is never seen), and
-    the Gaussian smoothing is a normalized convolution over those pixels.
-
-    Returns (vec, coherence, support), shaped like gray with vec having a trailing axis of 2:
-      vec (…, 2): the doubled-angle vector (cos 2θ, sin 2θ) of the direction of *least*
-        variation θ (along stripes), scaled by a soft coherence
-        √(a² + b²)/√(a² + b² + ε²) ∈ [0, 1) (a = J11 − J22, b = 2 J12, ε = 1e-3 × the mean
-        tensor trace), so flat regions get ~0 instead of a noisy unit vector; angles follow
-        the ETF convention (from +x = columns towards +y = rows, downwards);
-      coherence: (λ₁ − λ₂)/(λ₁ + λ₂) in [0, 1] (0 where undefined);
-      support: the normalized-convolution weight in [0, 1] (≈ 1 deep inside the mask).
-    """
-    g = gray[None] if gray.ndim == 2 else gray
-    if mask is None:
-        m = torch.ones_like(g, dtype=torch.bool)
-    else:
-        m = (mask[None] if mask.ndim == 2 else mask).to(g.device).bool()
-    x = g[:, None]
-    xp = F.pad(x, (1, 1, 1, 1), mode="replicate")
-    sob = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]],
-                       dtype=g.dtype, device=g.device) / 8.0
-    gx = F.conv2d(xp, sob.view(1, 1, 3, 3))
-    gy = F.conv2d(xp, sob.T.contiguous().view(1, 1, 3, 3))
-    inner = -F.max_pool2d(-(m[:, None].to(g.dtype)), 3, 1, 1)  # erosion by the 3×3 stencil
-    w = inner
-    k = _gaussian_kernel(sigma, g.dtype, g.device)
-    prods = torch.cat([gx * gx * w, gx * gy * w, gy * gy * w, w], dim=1)
-    s = _blur(prods, k)
-    support = s[:, 3]
-    den = support.clamp_min(1e-6)
-    j11, j12, j22 = s[:, 0] / den, s[:, 1] / den, s[:, 2] / den
-    a, b = j11 - j22, 2.0 * j12
-    trace = j11 + j22
-    eps = 1e-3 * (trace * m).sum().detach() / m.sum().clamp_min(1)
-    mag2 = a * a + b * b
-    scale = torch.rsqrt(mag2 + eps * eps + 1e-30)
-    # Least variation is perpendicular to the dominant gradient: doubled angle flips sign.
-    vec = torch.stack([-a * scale, -b * scale], dim=-1)
-    coherence = torch.sqrt(mag2 + 1e-30) / (trace + 1e-12)
-    coherence = torch.where(trace > 1e-12, coherence.clamp(0, 1), torch.zeros_like(trace))
-    if gray.ndim == 2:
-        return vec[0], coherence[0], support[0]
-    return vec, coherence, support
-
-
-def to_gray(img: torch.Tensor) -> torch.Tensor:
-    """(…, 3) RGB → (…) luminance (Rec. 601 weights)."""
-    return img @ torch.tensor(_LUMA, dtype=img.dtype, device=img.device)
 
 
 def _alignment_inputs(image, guide_angle, mask) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -214,8 +160,6 @@ def etf_alignment(image, guide_angle, mask, radius: int = 10,
     bool. Returns ``mean_deg`` (magnitude-weighted mean, degrees in [0, 90]; random ≈ 45),
     ``median_deg`` and ``pixels``.
     """
-    from .etf import edge_tangent_flow
-
     with torch.no_grad():
         img, ang, m = _alignment_inputs(image, guide_angle, mask)
         # Score only pixels whose 3×3 neighbourhood is foreground: no silhouette gradients.
@@ -272,10 +216,6 @@ def guide_field_structure(guide, mask, sigma: float = 4.0,
     radians in [0, π), ETF convention; valid (H, W) bool)`` — valid where the mask is and the
     view has a line.
     """
-    from scipy.ndimage import distance_transform_edt
-
-    from .guidance import LINE_THRESHOLD
-
     g = np.asarray(guide.cpu() if torch.is_tensor(guide) else guide, np.float32)
     m = np.asarray(mask.cpu() if torch.is_tensor(mask) else mask, bool)
     lines = m & (g < (LINE_THRESHOLD if threshold is None else threshold))
@@ -302,18 +242,6 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
     """Per-view values of the metrics over the views of ``frags`` (see the module docstring):
     ``{key: [float per scored view]}``, plus ``{"deep_<layer>_<texture>": [(N, C) tensors]}``
     (the pooled deep features, for :func:`_summarize`)."""
-    from .features import DEEP_LAYERS, feature_grid_mask, get_deep_vgg
-    from .guidance import contour_fields, rendered_guides
-    from .loss import nnfm_loss
-    from .optimize import (
-        BACKGROUND,
-        GRAM_LAYERS,
-        layer_masks,
-        masked_layer_features,
-        relative_gram_loss,
-    )
-    from .render import render_from_fragments
-
     v = len(frags)
     angle = sets = guides = masks = None
     if scene.guide is not None:
@@ -398,8 +326,6 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
 def _summarize(acc: dict[str, list], styles: list[dict]) -> dict[str, float]:
     """Per-view values → metrics: means over views; sliced Wasserstein distances of the pooled
     deep features against each style's; ``nnfm``, ``gram``, ``swd_*`` averaged over styles."""
-    from .features import DEEP_LAYERS
-
     out = {k: _mean(vals) for k, vals in acc.items() if not k.startswith("deep_")}
     for name in DEEP_LAYERS:
         for tex, tag in (("stylized", ""), ("color_matched", "_before")):
@@ -430,8 +356,6 @@ def _style_deep_features(image: np.ndarray, mask: np.ndarray | None,
                          device: str) -> dict[str, torch.Tensor]:
     """relu4_1 / relu5_1 features ``{layer: (N, 512) float32 cpu}`` of a style image
     ``(H, W, 3)`` over the cells inside its partial-style ``mask`` (None: all)."""
-    from .features import DEEP_LAYERS, get_deep_vgg
-
     x = torch.from_numpy(np.ascontiguousarray(image, np.float32)).permute(2, 0, 1)[None]
     m = (torch.from_numpy(np.asarray(mask, bool)) if mask is not None
          else torch.ones(image.shape[:2], dtype=torch.bool)).to(device)
@@ -474,15 +398,6 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     Raises:
         InputError: the folder is not a finished run, or its inputs moved.
     """
-    from .config import Config
-    from .dictionary import build_or_load
-    from .features import get_extractor
-    from .fragments import render_fragments
-    from .imageio import atomic_write_text, load_image, load_mask, resize_image
-    from .optimize import GRAM_LAYERS, scaled_size, style_layer_grams
-    from .scene import load_scene
-    from .variant import choose_variant, torch_device
-
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
     rj = run_dir / "run.json"
@@ -518,15 +433,10 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     masks_paths = inv.get("style_image_mask") or []
     styles = []
     for k, sp in enumerate(style_paths):
-        img = load_image(_resolve(sp, run_dir), what="style image")
-        mask = None
-        if k < len(masks_paths):
-            mask = load_mask(_resolve(masks_paths[k], run_dir), what="style-image mask")
-            if mask.shape != img.shape[:2]:
-                mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
-        shp = scaled_size(img.shape[:2], min(max(img.shape[:2]), cfg.style_size))
-        img_s = resize_image(img, shp)
-        mask_s = resize_image(mask.astype(np.float32), shp) > 0.5 if mask is not None else None
+        st = load_style(_resolve(sp, run_dir),
+                        _resolve(masks_paths[k], run_dir) if k < len(masks_paths) else None)
+        _, scaled = prepare_style(st, cfg)
+        img_s, mask_s = scaled[-1]
         dictionary = build_or_load(img_s, mask_s, cache_dir=cache, tau=180.0,
                                    etf_radius=cfg.style_etf_radius,
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
@@ -535,8 +445,6 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                        "deep": _style_deep_features(img_s, mask_s, dev)})
     if not styles:
         raise InputError(f"{rj} names no style image")
-
-    from .views import heldout_view_groups, make_views
 
     train = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     groups = heldout_view_groups(scene.mesh.vertices, train, n_views)

@@ -1,4 +1,7 @@
-"""Viewpoints on a Fibonacci sphere around the object (paper §3.3, "Implementation Details")."""
+"""Viewpoints on a Fibonacci sphere around the object (paper §3.3, "Implementation Details").
+
+Owns camera sets (training, held-out, turntable); it must not render or load scenes.
+"""
 
 from __future__ import annotations
 
@@ -96,6 +99,19 @@ def make_views(vertices: np.ndarray, n: int = 250, resolution: int = 0,
     ups[polar] = np.array([0.0, 0.0, 1.0])
     fov = float(2.0 * np.degrees(np.arcsin(min(margin / distance, 0.999))))
     return Views(origins, ups, center, fov, int(resolution))
+
+
+def turntable_views(vertices: np.ndarray, n: int = 4, size: int = 384,
+                    elevation: float = 20.0) -> Views:
+    """``n`` views of ``vertices`` (V, 3) around the vertical axis at ``elevation`` degrees,
+    for previews."""
+    center, radius = bounding_sphere(vertices)
+    dist = 2.5 * radius
+    az = np.radians(np.arange(n) * 360.0 / n + 30.0)
+    el = np.radians(elevation)
+    dirs = np.stack([np.cos(el) * np.sin(az), np.full(n, np.sin(el)), np.cos(el) * np.cos(az)], 1)
+    fov = float(2 * np.degrees(np.arcsin(1.02 / 2.5)))
+    return Views(center + dist * dirs, np.tile([0.0, 1.0, 0.0], (n, 1)), center, fov, size)
 
 
 # ------------------------------------------------------------------------------------------

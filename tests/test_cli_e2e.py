@@ -61,7 +61,7 @@ def test_two_styles_by_style_mask_texture_land_in_their_regions(tmp_path, cache,
     """Spot's head (bright in the mask) gets the second style, the body the first: each
     region's colours are those of its own painting (The Starry Night: blue; The Scream:
     orange), not the other's."""
-    from sb_mitsuba.optimize import style_regions
+    from sb_mitsuba.precompute import style_regions
 
     out = tmp_path / "two"
     first, second = STYLES / "starry_night.jpg", STYLES / "the_scream.jpg"

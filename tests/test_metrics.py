@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from sb_mitsuba.metrics import direction_alignment, orientation_field
+from sb_mitsuba.metrics import direction_alignment
+from sb_mitsuba.orientation import orientation_field
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 

@@ -28,11 +28,13 @@ MICRO = ["--preset", "tiny", "--no-previews", "--n-views", "2", "--render-size",
 
 
 def test_sigterm_at_first_checkpoint_then_resume_equals_uninterrupted(tmp_path, variant):
+    from sb_mitsuba.checkpoint import load_checkpoint
     from sb_mitsuba.cli import main
     from sb_mitsuba.config import Config
     from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.optimize import Style, load_checkpoint, stylize
+    from sb_mitsuba.optimize import stylize
     from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.style import Style
 
     cache, out = tmp_path / "cache", tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
