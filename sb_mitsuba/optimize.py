@@ -710,8 +710,9 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
     if cfg.renderer == "mitsuba":
         rgb, cov = renderer.render_mitsuba(tex, view, spp=cfg.spp, seed=step)
         return rgb + (1 - cov)[..., None] * BACKGROUND
-    frags = data.fragments
-    return render_from_fragments(tex, frags.uv(view), frags.mask(view), BACKGROUND)
+    frags = data.fragments  # stored on the CPU: move them to the texture's device
+    return render_from_fragments(tex, frags.uv(view).to(tex.device),
+                                 frags.mask(view).to(tex.device), BACKGROUND)
 
 
 def _checkpoint_state(scale: int, it: int, tex: torch.Tensor, opt: torch.optim.Optimizer,

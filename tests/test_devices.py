@@ -1,0 +1,42 @@
+"""Device consistency at the render/loss boundary (issue 13 item 6), on a CPU-only machine.
+
+Everything the optimization combines with the texture must live on the texture's device. On a
+CUDA machine a CPU tensor there is a crash; on the CPU nothing shows. The ``meta`` device
+makes it show here: an elementwise operation between a ``meta`` tensor and a CPU tensor of
+the same shape raises ("Tensor on device cpu is not on the expected device meta"), so a
+texture on ``meta`` goes through the render step only if every tensor it meets was moved.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.fragments import render_fragments
+from sb_mitsuba.views import make_views
+
+
+def test_meta_device_catches_a_cpu_tensor_next_to_the_texture():
+    """The premise: mixing devices raises even with the CPU-only torch."""
+    with pytest.raises(RuntimeError, match="device"):
+        torch.zeros(4, 4, 3, device="meta") * torch.ones(4, 4, 3)
+
+
+@pytest.fixture(scope="module")
+def frags(spot):
+    return render_fragments(spot.mesh, make_views(spot.mesh.vertices, 2, 32))
+
+
+def test_optimization_render_step_moves_fragments_to_the_textures_device(frags):
+    from sb_mitsuba import optimize
+
+    cfg = make_config("tiny")
+    data = SimpleNamespace(fragments=frags)
+    tex = torch.zeros(64, 64, 3, device="meta")
+    for view in range(len(frags)):
+        img = optimize._render(cfg, data, tex, view, 0, None)
+        assert img.device == tex.device and tuple(img.shape) == (32, 32, 3)
+
