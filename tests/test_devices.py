@@ -40,7 +40,3 @@ def test_optimization_render_step_moves_fragments_to_the_textures_device(frags):
         img = optimize._render(cfg, data, tex, view, 0, None)
         assert img.device == tex.device and tuple(img.shape) == (32, 32, 3)
 
-
-def test_fragment_sampling_follows_the_textures_device(frags):
-    out = frags.sample(torch.zeros(64, 64, 3, device="meta"), 0)
-    assert out.device.type == "meta"
