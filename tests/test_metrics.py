@@ -114,10 +114,11 @@ def test_evaluate_run_writes_metrics(tiny_run):
 def test_cli_eval_prints_and_stores(tiny_run, capsys):
     from sb_mitsuba.cli import main
 
-    assert main(["eval", str(tiny_run), "--views", "2"]) == 0
+    assert main(["eval", str(tiny_run), "--views", "2", "--train-views", "0"]) == 0
     out = capsys.readouterr().out
-    assert "align_mean_deg" in out and "nnfm" in out
-    assert json.loads((tiny_run / "run.json").read_text())["metrics"]["n_views"] == 2
+    assert "align_mean_deg" in out and "nnfm" in out and "held-out groups:" in out
+    saved = json.loads((tiny_run / "run.json").read_text())["metrics"]
+    assert saved["n_views"] == 2 and "train" not in saved
 
 
 def test_evaluate_run_refuses_a_non_run(tmp_path):
