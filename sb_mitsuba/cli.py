@@ -161,6 +161,8 @@ def guidance_args(gd: argparse.ArgumentParser) -> None:
 def eval_args(e: argparse.ArgumentParser) -> None:
     e.add_argument("run_dir")
     e.add_argument("--views", type=int, default=16, help="held-out views to evaluate")
+    e.add_argument("--train-views", type=int, default=8,
+                   help="training views also measured, for reference (0: none)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -425,13 +427,22 @@ def cmd_guidance(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    metrics = evaluate_run(args.run_dir, n_views=args.views)
+    metrics = evaluate_run(args.run_dir, n_views=args.views, train_views=args.train_views)
 
     def show(d: dict, indent: str = "") -> None:
         for k, v in d.items():
+            if k == "optimized_by":
+                continue
             if isinstance(v, dict):
                 print(f"{indent}{k}:")
                 show(v, indent + "  ")
+            elif k == "groups":
+                print(f"{indent}held-out groups:")
+                for g in v:
+                    near = g["nearest_train_deg"]
+                    print(f"{indent}  {g['name']}: {g['n']} views at {g['distance']:.1f} radii, "
+                          f"fov {g['fov_deg']:.1f}°, magnification {g['magnification']:.2f}, "
+                          f"{min(near):.1f}–{max(near):.1f}° from the nearest training camera")
             else:
                 print(f"{indent}{k:>24}: {v:.4f}" if isinstance(v, float)
                       else f"{indent}{k:>24}: {v}")
