@@ -14,5 +14,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 # torch first and pinned: 2.13.0 is the CPU wheel; an unpinned torch pulls a CUDA build.
 .venv/bin/pip install -q --disable-pip-version-check torch==2.13.0
-.venv/bin/pip install -q --disable-pip-version-check -e ".[dev,unwrap]"
+.venv/bin/pip install -q --disable-pip-version-check -e ".[dev,unwrap,batch]"
 echo "setup: ok (DRJIT_LIBLLVM_PATH=$(bash .ci/find_llvm.sh))"

@@ -6,6 +6,7 @@ Commands:
   render     fragments, unlit views and lit previews of a scene (no stylization)
   guidance   ``preview``: what the guidance says, per view; ``generate``: a guidance texture
   eval       metrics of a finished run (direction alignment, style and content distance)
+  batch      many runs from a TOML manifest, on Ray (sb_mitsuba/batch.py)
 
 Errors on bad input print one line (``error: ...``) and exit with status 2; ``--debug``
 shows the traceback.
@@ -135,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="metrics of a finished run (writes them into run.json)")
     e.add_argument("run_dir")
     e.add_argument("--views", type=int, default=16, help="held-out views to evaluate")
+    from .batch import add_parser as add_batch_parser  # `stylebrush batch`: sb_mitsuba/batch.py
+
+    add_batch_parser(sub)
     return p
 
 
@@ -433,7 +437,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "render": cmd_render, "guidance": cmd_guidance, "eval": cmd_eval}
+def cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import cmd_batch
+
+    return cmd_batch(args)
+
+
+COMMANDS = {"run": cmd_run, "render": cmd_render, "guidance": cmd_guidance, "eval": cmd_eval,
+            "batch": cmd_batch}
 
 
 def main(argv: list[str] | None = None) -> int:
