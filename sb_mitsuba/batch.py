@@ -219,7 +219,8 @@ def parse_manifest(path: str | Path) -> list[Job]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"line (\d+)", str(e))
-        raise InputError(f"{manifest}:{m.group(1) if m else '?'}: not valid TOML: {e}") from None
+        line = m.group(1) if m else str(max(1, len(text.splitlines())))  # "at end of document"
+        raise InputError(f"{manifest}:{line}: not valid TOML: {e}") from None
     loc = _Locator(text)
     base = manifest.resolve().parent
 
