@@ -402,7 +402,8 @@ _TQDM = re.compile(r"^\s*([^\r\n:|]{1,40}?):\s+(\d+)%\|")
 
 
 def last_phase(log: Path, tail: int = 4096) -> str:
-    """The phase a running job shows last in its log (``"optimize 1/2 45%"``), or ``""``."""
+    """The phase a running job shows last in its log (``"scale 1/2 45%"``), or ``""``; reads
+    the run's tqdm bars or its ``--progress json`` lines."""
     try:
         with open(log, "rb") as f:
             f.seek(0, os.SEEK_END)
@@ -414,6 +415,12 @@ def last_phase(log: Path, tail: int = 4096) -> str:
         m = _TQDM.match(piece)
         if m:
             return f"{m.group(1).strip()} {m.group(2)}%"
+        if piece.startswith('{"phase"'):  # `run --progress json` lines
+            try:
+                ev = json.loads(piece)
+                return f"{ev['phase']} {100 * ev['step'] // max(1, ev['total'])}%"
+            except (ValueError, KeyError, TypeError):
+                continue
     return ""
 
 

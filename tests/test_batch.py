@@ -175,6 +175,9 @@ def test_last_phase(tmp_path):
                 "       scale 1/2:  10%|#   | 1/10 [00:01<00:09]\r"
                 "       scale 1/2:  40%|##  | 4/10 [00:02<00:06, loss=0.5]\r")
     assert last_phase(log) == "scale 1/2 40%"
+    with open(log, "a") as f:
+        f.write('{"phase": "scale 2/2", "step": 3, "total": 4, "elapsed": 1.0}\n')
+    assert last_phase(log) == "scale 2/2 75%"
     assert last_phase(tmp_path / "none.log") == ""
 
 
