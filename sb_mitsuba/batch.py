@@ -352,6 +352,11 @@ def log_path(out: Path, name: str) -> Path:
     return out / STATE_DIR / f"{name}.log"
 
 
+def stop_path(out: Path) -> Path:
+    """While this file exists, running jobs save a checkpoint and stop (batch interrupted)."""
+    return out / STATE_DIR / "STOP"
+
+
 def job_state(out: Path, name: str) -> str:
     """``done`` (its run.json says so), ``failed`` (its status file says so), ``resume``
     (a checkpoint to continue from) or ``new``."""
@@ -473,12 +478,18 @@ def execute_job(name: str, argv: list[str], out: str, env: dict[str, str],
         f.flush()
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=full_env,
                                 stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        stop = stop_path(outp)
         try:
-            rc = proc.wait()
+            while (rc := proc.poll()) is None:
+                if stop.exists():  # the batch was interrupted: let the run save and stop
+                    proc.send_signal(signal.SIGTERM)
+                    break
+                time.sleep(0.5)
+            rc = proc.wait(timeout=300) if rc is None else rc
         except BaseException:  # cancelled (KeyboardInterrupt from ray.cancel): save, then stop
             proc.send_signal(signal.SIGTERM)
             try:
-                rc = proc.wait(timeout=120)
+                rc = proc.wait(timeout=300)
             except BaseException:
                 proc.kill()
                 rc = proc.wait()
@@ -669,6 +680,11 @@ def _init_ray(address: str | None):
         ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
                  _temp_dir=tmp, object_store_memory=128 * 2**20,
                  logging_level=logging.WARNING)
+
+    def on_term(signum, frame):  # replaces Ray's handler: SIGTERM is a Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
     return ray
 
 
@@ -698,6 +714,7 @@ def run_batch(jobs: list[Job], out: Path, opts: BatchOptions,
             interrupted = _run_on_ray(ray, todo, out, opts, echo, atomic_write_text)
         finally:
             ray.shutdown()
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
     records = write_summary(out, jobs)
     n_ok = sum(r["status"] == "done" for r in records)
     n_bad = sum(r["status"] == "failed" for r in records)
@@ -741,6 +758,7 @@ def _run_on_ray(ray, todo, out: Path, opts: BatchOptions, echo, write_text) -> b
                   + (f": {rec['error']}" if rec["status"] != "done" else ""))
         bar.update(1)
 
+    stop_path(out).unlink(missing_ok=True)
     try:
         while pending or inflight:
             while pending and len(inflight) < limit:
@@ -761,11 +779,10 @@ def _run_on_ray(ray, todo, out: Path, opts: BatchOptions, echo, write_text) -> b
     except KeyboardInterrupt:
         bar.write("interrupt: stopping the running jobs (they save a checkpoint and resume "
                   "on the next run)")
-        for ref in inflight:
-            ray.cancel(ref)
+        write_text(stop_path(out), "stop\n")
         for ref, job in list(inflight.items()):
             try:
-                rec = ray.get(ref, timeout=150)
+                rec = ray.get(ref, timeout=300)
             except Exception:
                 rec = {"name": job.name, "status": "interrupted", "seconds": 0.0,
                        "error": "interrupted; resumes on the next run"}
@@ -775,6 +792,7 @@ def _run_on_ray(ray, todo, out: Path, opts: BatchOptions, echo, write_text) -> b
         return True
     finally:
         bar.close()
+        stop_path(out).unlink(missing_ok=True)
     return False
 
 
