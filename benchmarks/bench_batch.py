@@ -44,9 +44,11 @@ def run_mode(manifest: Path, work: Path, parallel: int, cpus: float) -> dict:
     cmd = [sys.executable, "-m", "sb_mitsuba.cli", "batch", str(manifest), "--out", str(out),
            "--max-parallel", str(parallel), "--cpus-per-job", str(cpus), "--cache", str(cache),
            "--no-progress"]
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    load1 = os.getloadavg()[0]
     if r.returncode != 0:
         raise SystemExit(f"batch failed ({r.returncode}):\n{r.stdout}\n{r.stderr[-3000:]}")
     jobs = {}
@@ -56,7 +58,8 @@ def run_mode(manifest: Path, work: Path, parallel: int, cpus: float) -> dict:
                         "torch_threads": info["machine"]["torch_threads"]}
     n = len(jobs)
     return {"parallel": parallel, "cpus_per_job": cpus, "wall_s": round(wall, 1), "jobs": n,
-            "jobs_per_hour": round(3600 * n / wall, 2), "per_job": jobs}
+            "jobs_per_hour": round(3600 * n / wall, 2), "load_avg_1min": [load0, load1],
+            "per_job": jobs}
 
 
 def main() -> None:
