@@ -28,11 +28,11 @@ from typing import Any
 from .errors import InputError, SetupError
 from .jobs import (
     STATE_DIR,
-    read_json,
     execute_job,
     job_state,
     last_phase,
     log_path,
+    read_json,
     run_argv,
     status_path,
     stop_path,
