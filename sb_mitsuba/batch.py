@@ -88,7 +88,7 @@ def run_batch(jobs: list[Job], out: Path, opts: BatchOptions,
     130 interrupted). Writes ``batch.csv`` and ``batch.png`` at the end."""
     out.mkdir(parents=True, exist_ok=True)
     (out / STATE_DIR).mkdir(exist_ok=True)
-    from .imageio import atomic_write_text
+    from .cache import atomic_write_text
 
     todo: list[tuple[Job, bool]] = []
     for j in jobs:
@@ -195,9 +195,8 @@ def _run_on_ray(ray, todo, out: Path, opts: BatchOptions, echo, write_text) -> b
 # ------------------------------------------------------------------------------------------
 
 
-def add_parser(sub) -> None:
-    """Add ``batch`` to the ``stylebrush`` subcommands."""
-    b = sub.add_parser("batch", help="many runs from a TOML manifest, on Ray (local or cluster)")
+def add_arguments(b) -> None:
+    """The arguments of ``stylebrush batch`` (its row in :data:`sb_mitsuba.cli.COMMANDS`)."""
     b.add_argument("manifest", help="TOML manifest of jobs (see docs/SCALING.md, README)")
     b.add_argument("--out", required=True, help="output folder: one subfolder per job, "
                    "batch.csv, batch.png")

@@ -8,13 +8,14 @@ Storage: UVs as 16-bit fixed point over [-0.5, 1.5) (3e-5 UV units, 0.06 texel a
 float16 would be off by up to a texel near u = 1 at 2048²) plus a bit-packed coverage mask:
 4.1 bytes per pixel, 258 MiB in memory for the paper's 250 views at 512²; the cache file
 is compressed (most pixels are background).
+
+Owns the fragments, their cache file and batched lookups through them; it must not
+compute guidance or losses.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,11 +23,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import __version__
+from .cache import CorruptCacheError, load_arrays, save_arrays
+from .render import BACKGROUND, TextureRenderer, render_from_fragments, used_texel_mask
 from .scene import MeshData
 from .views import Views
 
 _UV_LO, _UV_SPAN = -0.5, 2.0
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: checked files (cache.py)
 
 
 def quantize_uv(uv: np.ndarray) -> np.ndarray:
@@ -78,50 +82,50 @@ class Fragments:
         bits = np.unpackbits(self.mask_bits, axis=1, count=r * r)
         return torch.from_numpy(bits.reshape(-1, r, r).astype(bool))
 
-    def sample(self, texture: torch.Tensor, i: int) -> torch.Tensor:
-        """``texture (H, W, C)`` sampled at view ``i``'s fragments → ``(R, R, C)`` (0 off-mesh)."""
-        from .render import render_from_fragments
-
-        return render_from_fragments(texture, self.uv(i).to(texture.device),
-                                     self.mask(i).to(texture.device), 0.0)
+    def render(self, texture, background: float = BACKGROUND,
+               views: list[int] | np.ndarray | None = None) -> torch.Tensor:
+        """Unlit renders of ``texture`` (H, W, C) float in [0, 1] (numpy or torch) through the
+        fragments of ``views`` (default: all) → ``(N, R, R, C)`` float32 on the texture's
+        device, ``background`` off the mesh (the batched lookup behind every preview)."""
+        t = (texture if torch.is_tensor(texture)
+             else torch.from_numpy(np.ascontiguousarray(texture, np.float32)))
+        idx = range(len(self)) if views is None else [int(i) for i in views]
+        return torch.stack([render_from_fragments(t, self.uv(i).to(t.device),
+                                                  self.mask(i).to(t.device), background)
+                            for i in idx])
 
     def used_texels(self, h: int, w: int) -> np.ndarray:
         """``(h, w)`` bool: texels that any view's bilinear lookups touch."""
-        from .render import used_texel_mask
-
         used = np.zeros((h, w), bool)
         for i in range(len(self)):
             used |= used_texel_mask(self.uv(i), self.mask(i), h, w)
         return used
 
     def save(self, path: str | Path) -> None:
-        from .imageio import atomic_path
-
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, uv_q=self.uv_q, mask_bits=self.mask_bits,
-                     resolution=np.int64(self.resolution), version=np.int64(FORMAT_VERSION))
+        """A checked cache file (:func:`sb_mitsuba.cache.save_arrays`), written atomically."""
+        save_arrays(path, compressed=True, uv_q=self.uv_q, mask_bits=self.mask_bits,
+                    resolution=np.int64(self.resolution), version=np.int64(FORMAT_VERSION))
 
     @classmethod
     def load(cls, path: str | Path) -> Fragments:
-        """Load a cache file; raises ``ValueError`` if it is truncated, corrupt or stale."""
+        """Load a cache file; raises :class:`~sb_mitsuba.cache.CorruptCacheError` (a
+        ``ValueError``) if it is truncated, corrupt or stale."""
+        z = load_arrays(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                if int(z["version"]) != FORMAT_VERSION:
-                    raise ValueError("old format")
-                frag = cls(z["uv_q"], z["mask_bits"], int(z["resolution"]))
-        except (OSError, KeyError, EOFError, zipfile.BadZipFile, io.UnsupportedOperation) as e:
-            raise ValueError(f"corrupt fragment cache {path}: {e}") from None
+            if int(z["version"]) != FORMAT_VERSION:
+                raise CorruptCacheError(f"fragment cache {path}: old format")
+            frag = cls(z["uv_q"], z["mask_bits"], int(z["resolution"]))
+        except KeyError as e:
+            raise CorruptCacheError(f"corrupt fragment cache {path}: no {e}") from None
         r = frag.resolution
         if frag.uv_q.shape[1:] != (r, r, 2) or frag.mask_bits.shape[1] != (r * r + 7) // 8:
-            raise ValueError(f"corrupt fragment cache {path}: inconsistent shapes")
+            raise CorruptCacheError(f"corrupt fragment cache {path}: inconsistent shapes")
         return frag
 
 
 def cache_key(mesh: MeshData, views: Views) -> str:
     """Content hash of the mesh, the views and the format/package versions."""
-    import mitsuba as mi
-
-    from . import __version__
+    import mitsuba as mi  # local: only for its version and the selected variant (set by now)
 
     h = hashlib.sha256()
     h.update(mesh.content_hash())
@@ -147,11 +151,9 @@ def render_fragments(mesh: MeshData, views: Views, *, cache_dir: str | Path | No
                     if progress is not None:
                         progress(len(views), len(views))
                     return frag
-            except ValueError:
+            except CorruptCacheError:
                 pass  # rebuilt below
     if renderer is None:
-        from .render import TextureRenderer
-
         renderer = TextureRenderer(mesh, views)
     r = views.resolution
     uv_q = np.zeros((len(views), r, r, 2), np.uint16)

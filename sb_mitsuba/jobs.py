@@ -239,7 +239,7 @@ def job_record(out: Path, job: Job) -> dict[str, Any]:
 
 
 def write_csv(path: Path, records: list[dict[str, Any]]) -> None:
-    from .imageio import atomic_write_text
+    from .cache import atomic_write_text
 
     cols = ["name", "status", "seconds", "error", "folder"]
     for r in records:
