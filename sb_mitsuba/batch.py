@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .cache import default_cache_dir
 from .errors import InputError, SetupError
 from .jobs import (
     STATE_DIR,
@@ -243,7 +244,7 @@ def cmd_batch(args) -> int:
     except OSError as e:
         raise InputError(f"output folder {out} cannot be written: {e.strerror or e}; choose "
                          "another --out") from None
-    cache = args.cache or str(Path(".cache/sb_mitsuba").resolve())
+    cache = args.cache or str(default_cache_dir())
     env = {k: os.environ[k] for k in ("PYTHONPATH", "DRJIT_LIBLLVM_PATH", "SB_MITSUBA_CACHE")
            if k in os.environ and not args.address}
     opts = BatchOptions(max_parallel=args.max_parallel, address=args.address,

@@ -6,26 +6,32 @@ checkpoint is a *checked* file: ``MAGIC + sha256(payload) + payload``, read back
 :func:`read_checked`, which raises :class:`CorruptCacheError` on any damage (truncation, bit
 rot, another format). Owns reading and writing of these files; it must not know what is in
 them (fragments.py, dictionary.py, precompute.py, checkpoint.py do).
+
+Where the cache lives (:func:`default_cache_dir`: ``$SB_MITSUBA_CACHE`` or the user's cache
+folder) and how an entry is built once when several processes want it at the same time
+(:func:`load_or_build`: a file lock per entry, then the atomic write) are decided here too.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import io
 import os
 import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 
-from .errors import InputError
+from .errors import InputError, OutputError
 
 PathLike = str | os.PathLike
+T = TypeVar("T")
 #: First bytes of every checked file (the trailing digit is the container's version).
 MAGIC = b"SBMCACHE1"
 _DIGEST = 32  # sha256 bytes
@@ -81,10 +87,13 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
     deleted and ``path`` is left untouched. Parent folders are created.
     """
     dest = Path(path)
-    _prepare_destination(dest)
-    fd, tmp_name = tempfile.mkstemp(
-        dir=dest.parent, prefix=f".{dest.stem}.", suffix=f".tmp{dest.suffix}"
-    )
+    try:
+        _prepare_destination(dest)
+        fd, tmp_name = tempfile.mkstemp(
+            dir=dest.parent, prefix=f".{dest.stem}.", suffix=f".tmp{dest.suffix}"
+        )
+    except OSError as e:
+        raise _output_error(dest, e) from e
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -93,10 +102,24 @@ def atomic_path(path: PathLike) -> Iterator[Path]:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, dest)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as e:
+        with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(e, OSError) and e.errno in WRITE_ERRNOS:
+            raise _output_error(dest, e) from e
         raise
+
+
+#: errno values that mean "this output cannot be written here" (not a bug of the program).
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES,
+                errno.EPERM, errno.ENOTDIR, errno.EEXIST}
+
+
+def _output_error(dest: Path, e: OSError) -> Exception:
+    """The :class:`OutputError` for failing to write ``dest``; other errors as they are."""
+    if e.errno not in WRITE_ERRNOS:
+        return e
+    return OutputError(f"cannot write {dest}: {e.strerror or e}")
 
 
 def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
@@ -179,3 +202,74 @@ def load_state(path: PathLike, *, weights_only: bool = True) -> Any:
         return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=weights_only)
     except Exception as e:  # a checksum-valid payload that torch cannot read: another format
         raise CorruptCacheError(f"{path}: unreadable state ({e})") from e
+
+
+# --------------------------------------------------------------------------------------------
+# Where the cache lives, and building an entry once across processes
+# --------------------------------------------------------------------------------------------
+
+#: Environment variable naming the cache folder (overridden by ``--cache``).
+CACHE_ENV = "SB_MITSUBA_CACHE"
+
+
+def default_cache_dir() -> Path:
+    """The cache folder when none is given: ``$SB_MITSUBA_CACHE``, else the user's cache folder
+    by the platform's convention (platformdirs: ``$XDG_CACHE_HOME/sb_mitsuba``, by default
+    ``~/.cache/sb_mitsuba`` on Linux, ``~/Library/Caches/sb_mitsuba`` on macOS)."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("sb_mitsuba", appauthor=False))
+
+
+@contextlib.contextmanager
+def entry_lock(path: PathLike) -> Iterator[None]:
+    """Hold an exclusive lock on the cache entry ``path`` across processes (``fcntl.flock`` on
+    ``PATH.lock`` beside it; the kernel releases it if the holder dies). Where the filesystem
+    offers no locks, nothing is locked: the atomic rename alone still leaves one valid entry."""
+    import fcntl
+
+    lock = Path(str(path) + ".lock")
+    try:
+        _prepare_destination(lock)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+    except OSError:  # a read-only cache: nothing to lock (a write would fail clearly later)
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:  # e.g. a filesystem without locks
+            pass
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def load_or_build(path: PathLike | None, load: Callable[[Path], T], build: Callable[[], T],
+                  save: Callable[[Path, T], Any]) -> T:
+    """The cache entry at ``path``, built at most once however many processes ask at once.
+
+    ``load(path)`` returns the entry or raises ``FileNotFoundError`` / :class:`CorruptCacheError`
+    (a half-written, truncated or stale entry: rebuilt). On a miss the entry is locked
+    (:func:`entry_lock`), looked up again (another process may have built it meanwhile: it is
+    loaded, not rebuilt), else built and saved (atomically, by ``save``). ``path=None``: no
+    cache, just ``build()``.
+    """
+    if path is None:
+        return build()
+    path = Path(path)
+    try:
+        return load(path)
+    except (FileNotFoundError, CorruptCacheError):
+        pass
+    with entry_lock(path):
+        try:
+            return load(path)
+        except (FileNotFoundError, CorruptCacheError):
+            pass
+        obj = build()
+        save(path, obj)
+        return obj

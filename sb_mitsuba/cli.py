@@ -22,6 +22,7 @@ import dataclasses
 import json
 import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -31,10 +32,10 @@ from tqdm import tqdm
 
 from .batch import add_arguments as batch_args
 from .batch import cmd_batch
-from .cache import atomic_write_text
+from .cache import atomic_write_text, default_cache_dir
 from .checkpoint import load_checkpoint
 from .config import PRESETS, Config, make_config
-from .errors import InputError, SetupError
+from .errors import InputError, OutputError, SetupError
 from .export import export_mesh
 from .fragments import render_fragments
 from .guidance import generate_guidance, guidance_preview
@@ -56,6 +57,7 @@ from .style import load_style
 from .variant import choose_variant
 from .views import make_views
 
+EXIT_OUTPUT = 1  # an output could not be written (disk full, read-only): nothing else is lost
 EXIT_INPUT = 2
 EXIT_INTERRUPTED = 130
 
@@ -124,7 +126,9 @@ def run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--preset", default="paper", choices=sorted(PRESETS),
                    help="named parameter overrides (default: paper)")
     r.add_argument("--config", metavar="C.toml", help="TOML file of parameters")
-    r.add_argument("--cache", default=".cache/sb_mitsuba", help="cache folder")
+    r.add_argument("--cache", default=None,
+                   help="cache folder (default: $SB_MITSUBA_CACHE, else the user's cache "
+                        "folder, e.g. ~/.cache/sb_mitsuba)")
     r.add_argument("--no-previews", action="store_true", help="skip the path-traced previews")
     r.add_argument("--progress", choices=("bars", "json"), default="bars",
                    help="bars: tqdm bars on stderr; json: one JSON object per line on stdout "
@@ -269,7 +273,16 @@ def _out_dir(path: str | None, force: bool, what: str = "output folder") -> Path
     if out.exists() and any(out.iterdir()) and not force:
         raise InputError(f"{what} {out} already exists and is not empty; pass --force to "
                          "overwrite it, --resume to continue it, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):  # writable? (root ignores permission bits)
+            pass
+    except OSError as e:
+        reason = e.strerror or str(e)
+        if isinstance(e, (FileExistsError, NotADirectoryError)):
+            reason = "a part of the path is a file"
+        raise InputError(f"{what} {out} cannot be created or written ({reason}); choose "
+                         "another --out") from None
     return out
 
 
@@ -318,6 +331,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for n in scene.notices:
         print(f"note: {n}", file=sys.stderr)
 
+    args.cache = str(Path(args.cache or default_cache_dir()).resolve())
     invocation = {k: getattr(args, k) for k in
                   ("scene", "mesh", "texture", "guide", "unwrap", "style", "style_mask_texture",
                    "style_image_mask", "cache", "no_previews", "preset")}
@@ -456,6 +470,16 @@ COMMANDS: dict[str, tuple[str, Any, Any]] = {
 }
 
 
+def _after_output_error(args: argparse.Namespace) -> str:
+    """What to do after an output could not be written (the message's second half)."""
+    folder = getattr(args, "resume", None) or getattr(args, "out", None)
+    if args.command == "run" and folder and (Path(folder) / "checkpoint.pt").is_file():
+        return (f"; the last checkpoint {Path(folder) / 'checkpoint.pt'} is intact: free some "
+                f"space, then continue with `stylebrush run --resume {folder}`")
+    return "; files written before are intact: free some space (or choose another --out) and "\
+           "run again"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -471,6 +495,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT
+    except OutputError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}{_after_output_error(args)}", file=sys.stderr)
+        return EXIT_OUTPUT
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -47,7 +47,7 @@ import torch
 import torch.nn.functional as F
 
 from . import __version__
-from .cache import CorruptCacheError, load_state, save_state
+from .cache import CorruptCacheError, load_or_build, load_state, save_state
 from .color import to_gray
 from .config import n_angle_sets
 from .errors import InputError
@@ -336,7 +336,8 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
                   max_bytes: int | None = None) -> StyleDictionary:
     """Load the cached dictionary for these inputs, or build and save it.
 
-    A corrupt or truncated cache file is rebuilt (and overwritten).
+    A corrupt or truncated cache file is rebuilt (and overwritten); several processes asking
+    for the same dictionary at once build it once (:func:`sb_mitsuba.cache.load_or_build`).
     """
     bb_dtype = getattr(extractor.backbone, "compute_dtype", "")
     key = cache_key(style, mask, tau=tau, etf_radius=etf_radius, etf_iterations=etf_iterations,
@@ -347,13 +348,9 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
         device = next(extractor.parameters()).device
     except StopIteration:
         device = torch.device("cpu")
-    if path.exists():
-        try:
-            return StyleDictionary.load(path, device)
-        except CorruptCacheError:
-            pass
-    d = build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
-                         etf_iterations=etf_iterations, extractor=extractor, dtype=dtype,
-                         progress=progress, max_bytes=max_bytes)
-    d.save(path)
-    return d
+    return load_or_build(
+        path, lambda p: StyleDictionary.load(p, device),
+        lambda: build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
+                                 etf_iterations=etf_iterations, extractor=extractor,
+                                 dtype=dtype, progress=progress, max_bytes=max_bytes),
+        lambda p, d: d.save(p))

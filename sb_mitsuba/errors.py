@@ -19,3 +19,10 @@ class InputError(ValueError):
 
 class SetupError(RuntimeError):
     """The machine lacks something the program needs (libLLVM, a CUDA device ...)."""
+
+
+class OutputError(RuntimeError):
+    """An output cannot be written: the disk is full, the folder is read-only, a file is over
+    the size limit. The message names the file and the reason; every file written before it
+    is intact (all writes are atomic). The CLI prints it on one line and exits with status 1.
+    """

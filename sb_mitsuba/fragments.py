@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from . import __version__
-from .cache import CorruptCacheError, load_arrays, save_arrays
+from .cache import CorruptCacheError, load_arrays, load_or_build, save_arrays
 from .render import BACKGROUND, TextureRenderer, render_from_fragments, used_texel_mask
 from .scene import MeshData
 from .views import Views
@@ -139,32 +139,32 @@ def render_fragments(mesh: MeshData, views: Views, *, cache_dir: str | Path | No
                      renderer=None) -> Fragments:
     """Render (or load from ``cache_dir``) the fragments of all ``views`` of ``mesh``.
 
-    A corrupt or truncated cache file is detected and rebuilt.
+    A corrupt or truncated cache file is detected and rebuilt; several processes asking for
+    the same entry at once render it once (:func:`sb_mitsuba.cache.load_or_build`).
     """
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"fragments-{cache_key(mesh, views)}.npz"
-        if path.exists():
-            try:
-                frag = Fragments.load(path)
-                if len(frag) == len(views) and frag.resolution == views.resolution:
-                    if progress is not None:
-                        progress(len(views), len(views))
-                    return frag
-            except CorruptCacheError:
-                pass  # rebuilt below
-    if renderer is None:
-        renderer = TextureRenderer(mesh, views)
-    r = views.resolution
-    uv_q = np.zeros((len(views), r, r, 2), np.uint16)
-    bits = np.zeros((len(views), (r * r + 7) // 8), np.uint8)
-    for i in range(len(views)):
-        uv, mask = renderer.fragments(i)
-        uv_q[i] = quantize_uv(uv) * mask[..., None]
-        bits[i] = np.packbits(mask.ravel())
+
+    def load(p: Path) -> Fragments:
+        frag = Fragments.load(p)
+        if len(frag) != len(views) or frag.resolution != views.resolution:
+            raise CorruptCacheError(f"fragment cache {p}: other views")
         if progress is not None:
-            progress(i + 1, len(views))
-    frag = Fragments(uv_q, bits, r)
-    if path is not None:
-        frag.save(path)
-    return frag
+            progress(len(views), len(views))
+        return frag
+
+    def build() -> Fragments:
+        rend = renderer if renderer is not None else TextureRenderer(mesh, views)
+        r = views.resolution
+        uv_q = np.zeros((len(views), r, r, 2), np.uint16)
+        bits = np.zeros((len(views), (r * r + 7) // 8), np.uint8)
+        for i in range(len(views)):
+            uv, mask = rend.fragments(i)
+            uv_q[i] = quantize_uv(uv) * mask[..., None]
+            bits[i] = np.packbits(mask.ravel())
+            if progress is not None:
+                progress(i + 1, len(views))
+        return Fragments(uv_q, bits, r)
+
+    return load_or_build(path, load, build, lambda p, frag: frag.save(p))

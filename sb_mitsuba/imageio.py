@@ -42,6 +42,7 @@ from .color import to_gray
 from .errors import InputError
 
 __all__ = [
+    "check_image_size",
     "file_sha256",
     "load_image",
     "load_mask",
@@ -230,6 +231,47 @@ def _decode(img: Image.Image, mode: str, notes: list[str], label: str) -> np.nda
     return np.ascontiguousarray(np.clip(data, 0.0, 1.0), dtype=np.float32)
 
 
+#: Largest image decoded (8192², 67 Mpx): above it decoding and the float32 copies would take
+#: gigabytes (about :data:`BYTES_PER_PIXEL` each), so such a file is refused from its header.
+MAX_PIXELS = 8192 * 8192
+#: Peak bytes per pixel of a load: the decoded 8-bit image, its float32 RGB copy and one more.
+BYTES_PER_PIXEL = 28
+
+
+def _open_lazily(p: Path) -> Image.Image:
+    """``Image.open`` (reads the header only) without Pillow's own decompression-bomb check,
+    which would refuse a huge file with a message that names no size: ours follows."""
+    old = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None
+    try:
+        return Image.open(p)
+    finally:
+        Image.MAX_IMAGE_PIXELS = old
+
+
+def _check_decodable(img: Image.Image, label: str) -> None:
+    """Refuse an image whose header says decoding it would take more than MAX_PIXELS."""
+    n = img.width * img.height
+    if n > MAX_PIXELS:
+        raise InputError(
+            f"{label} is {img.width}x{img.height} ({n / 1e6:.0f} Mpx): decoding it would need "
+            f"about {n * BYTES_PER_PIXEL / 2**30:.0f} GiB of memory; the limit is "
+            f"{MAX_PIXELS / 1e6:.0f} Mpx ({int(MAX_PIXELS ** 0.5)}x{int(MAX_PIXELS ** 0.5)}); "
+            "downscale it first (textures and styles are resampled anyway)"
+        )
+
+
+def check_image_size(path: PathLike, what: str = "image") -> None:
+    """Refuse (InputError) an image file whose header says it is over :data:`MAX_PIXELS`;
+    reads the header only. Unreadable files pass: their loader reports them."""
+    try:
+        img = _open_lazily(Path(path))
+    except (UnidentifiedImageError, *_DECODE_ERRORS):
+        return
+    with img:
+        _check_decodable(img, f"{what} '{path}'")
+
+
 def load_image(
     path: PathLike,
     *,
@@ -268,7 +310,8 @@ def load_image(
         # Only Pillow's reading is guarded, so a bug in the conversion below is not reported
         # as a corrupt file.
         try:
-            img = stack.enter_context(Image.open(p))
+            img = stack.enter_context(_open_lazily(p))
+            _check_decodable(img, label)  # from the header, before any pixel is decoded
             n_frames = getattr(img, "n_frames", 1)
             img.load()
             if n_frames > 1:
@@ -277,6 +320,8 @@ def load_image(
             if orientation not in (1, None):
                 img = ImageOps.exif_transpose(img)
                 notes.append(f"applied EXIF orientation {orientation}")
+        except InputError:  # too large (a ValueError: not to be taken for a decoder's error)
+            raise
         except PermissionError as e:
             raise InputError(
                 f"{label} cannot be read ({e.strerror or 'permission denied'}); "

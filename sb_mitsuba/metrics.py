@@ -43,7 +43,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .cache import atomic_write_text
+from .cache import atomic_write_text, default_cache_dir
 from .color import to_gray
 from .config import Config
 from .dictionary import build_or_load
@@ -300,7 +300,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         textures["color_matched"] = cmt if cmt.shape[:2] == shape else resize_image(cmt, shape)
 
     extractor = get_extractor(dev, cfg.feature_downsample)
-    cache = Path(inv.get("cache") or ".cache/sb_mitsuba")
+    cache = Path(inv.get("cache") or default_cache_dir())
     style_paths = inv.get("style") or info.get("styles") or []
     masks_paths = inv.get("style_image_mask") or []
     styles = []

@@ -16,7 +16,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .cache import CorruptCacheError, load_arrays, save_arrays
+from .cache import (
+    CorruptCacheError,
+    default_cache_dir,
+    load_arrays,
+    load_or_build,
+    save_arrays,
+)
 from .color import match_colors, match_colors_regions
 from .config import Config, scale_factors
 from .dictionary import build_or_load, estimate_dictionary_bytes
@@ -175,20 +181,24 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
         h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
                  f"v{_CONTOURS_FORMAT}".encode())
         path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
-        if path.exists():
-            sets_np = _load_contour_cache(path, (v, r, r), cfg.n_sets)
-            if sets_np is not None:
-                if progress:
-                    progress(v, v)
-                return torch.from_numpy(sets_np)
-    guides, masks = rendered_guides(scene.guide, frags)
-    _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
-                             iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
-                             progress=progress)
-    sets = torch.as_tensor(sets).to(torch.int8)
-    if path is not None:
-        save_arrays(path, sets=np.ascontiguousarray(sets.numpy()))
-    return sets
+
+    def load(p: Path) -> torch.Tensor:
+        sets_np = _load_contour_cache(p, (v, r, r), cfg.n_sets)
+        if sets_np is None:
+            raise CorruptCacheError(f"contour cache {p}: truncated, corrupt or stale")
+        if progress:
+            progress(v, v)
+        return torch.from_numpy(sets_np)
+
+    def build() -> torch.Tensor:
+        guides, masks = rendered_guides(scene.guide, frags)
+        _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
+                                 iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
+                                 progress=progress)
+        return torch.as_tensor(sets).to(torch.int8)
+
+    return load_or_build(path, load, build,
+                         lambda p, sets: save_arrays(p, sets=np.ascontiguousarray(sets.numpy())))
 
 
 #: Version of the contour-set cache files (``contours-*.npz``).
@@ -270,7 +280,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             style_masks.append(mask_s)
             if cfg.method in GRAM_METHODS:  # Gram baselines need no dictionary
                 continue
-            d = build_or_load(img_s, mask_s, cache_dir=cache or Path(".cache/sb_mitsuba"),
+            d = build_or_load(img_s, mask_s, cache_dir=cache or default_cache_dir(),
                               tau=tau, etf_radius=cfg.style_etf_radius,
                               etf_iterations=cfg.style_etf_iterations, extractor=extractor,
                               progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),

@@ -14,6 +14,7 @@ Owns reading the user's scene and its textures; it must not render or precompute
 
 from __future__ import annotations
 
+import contextlib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .imageio import file_sha256, load_image, resize_image
+from .imageio import check_image_size, file_sha256, load_image, resize_image
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 
@@ -97,6 +98,15 @@ def _check_mesh(mesh: MeshData, src: Path) -> MeshData:
         raise InputError(f"mesh {src} has non-finite vertex positions")
     if area.sum() <= 1e-12 * max(np.ptp(mesh.vertices, 0).max() ** 2, 1e-30):
         raise InputError(f"mesh {src} is degenerate: its triangles have zero total area")
+    if not np.isfinite(mesh.uvs).all():
+        raise InputError(f"mesh {src} has non-finite texture coordinates (NaN or infinite UVs); "
+                         "re-export it, or unwrap it again (--unwrap)")
+    t = mesh.uvs[mesh.faces].astype(np.float64)
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    if 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum() <= 1e-12:
+        raise InputError(f"mesh {src} has degenerate texture coordinates: its triangles have "
+                         "zero area in texture space, so no texel can be stylized; unwrap it "
+                         "again (e.g. --unwrap)")
     return mesh
 
 
@@ -244,6 +254,11 @@ _MESH_TYPES = ("obj", "ply", "serialized", "rectangle", "cube")
 def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str, Path]]:
     import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
+    with contextlib.suppress(ET.ParseError):  # huge bitmaps: refused before Mitsuba decodes them
+        reflectance, named, _ = _xml_bitmaps(path)
+        for what, p in [("texture", reflectance), *named.items()]:
+            if p is not None and Path(p).is_file():
+                check_image_size(p, f"{what} of scene {path.name}")
     try:
         scene = mi.load_file(str(path))
     except Exception as e:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
+
+# Tests never write into the user's cache folder: runs without --cache (and the subprocesses
+# tests start) use the checkout's own .cache/sb_mitsuba unless SB_MITSUBA_CACHE says otherwise.
+os.environ.setdefault("SB_MITSUBA_CACHE", str(ROOT / ".cache" / "sb_mitsuba"))
 
 
 @pytest.fixture(scope="session")

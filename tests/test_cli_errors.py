@@ -7,7 +7,11 @@ The few runs that must succeed use a small UV sphere and a micro configuration.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -426,3 +430,173 @@ def test_existing_output_folder_is_refused_and_untouched(run, tmp_path):
     assert rc == 2 and "already exists and is not empty" in err and "--force" in err
     assert "Traceback" not in err
     assert {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.iterdir()} == before
+
+
+# ------------------------------------------------------------------------------------------
+# Faults a long job meets (issue #15): full disks, unwritable folders, huge images, bad
+# geometry, unusual paths. Each: a message, a non-zero exit, no traceback, nothing lost.
+# ------------------------------------------------------------------------------------------
+
+
+def _png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG whose header says ``width`` x ``height`` RGB, with (almost) no pixel data: what a
+    decoder would allocate is known from the header alone."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+                     + chunk(b"IDAT", zlib.compress(b"\x00" * 64)) + chunk(b"IEND", b""))
+    return path
+
+
+@pytest.mark.parametrize("flag", ["--texture", "--style", "--guide"])
+def test_image_too_large_to_decode_is_refused_from_its_header(run, tmp_path, flag):
+    from sb_mitsuba.imageio import MAX_PIXELS
+
+    big = _png_header_only(tmp_path / "huge.png", 40000, 30000)  # 1.2 Gpx: 13 GiB as float32
+    t0 = time.perf_counter()
+    rc, err, out = run(flag, str(big))
+    refused(rc, err, out, "huge.png", "40000x30000", f"{MAX_PIXELS / 1e6:.0f} Mpx")
+    assert time.perf_counter() - t0 < 30  # refused from the header, not after decoding
+
+
+def test_scene_bitmap_too_large_is_refused_before_mitsuba_decodes_it(run, assets, tmp_path):
+    (tmp_path / "sphere.obj").write_bytes((assets / "sphere.obj").read_bytes())
+    _png_header_only(tmp_path / "huge.png", 40000, 30000)
+    xml_scene(tmp_path / "big.xml", obj_shape("sphere.obj", "huge.png"))
+    rc, err, out = run(scene=str(tmp_path / "big.xml"))
+    refused(rc, err, out, "huge.png", "40000x30000", "limit")
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf"])
+def test_non_finite_vertices(run, assets, tmp_path, bad):
+    text = (assets / "sphere.obj").read_text().replace("v 0.000000 1.000000 0.000000",
+                                                       f"v {bad} 1.000000 0.000000", 1)
+    assert bad in text
+    p = tmp_path / f"{bad}.obj"
+    p.write_text(text)
+    rc, err, out = run("--texture", str(assets / "tex.png"), scene=str(p))
+    refused(rc, err, out, f"{bad}.obj", "vertex position")  # Mitsuba's OBJ reader or ours
+
+
+def test_degenerate_uvs(run, assets, tmp_path):
+    lines = [ln if not ln.startswith("vt ") else "vt 0.5 0.5"
+             for ln in (assets / "sphere.obj").read_text().splitlines()]
+    p = tmp_path / "one_uv.obj"
+    p.write_text("\n".join(lines) + "\n")
+    rc, err, out = run("--texture", str(assets / "tex.png"), scene=str(p))
+    refused(rc, err, out, "one_uv.obj", "texture coordinates", "zero area")
+
+
+def test_non_finite_uvs(run, assets, tmp_path):
+    text = (assets / "sphere.obj").read_text()
+    i = text.index("vt ")
+    p = tmp_path / "nan_uv.obj"
+    p.write_text(text[:i] + "vt nan 0.5\n" + text[text.index("\n", i) + 1:])
+    rc, err, out = run("--texture", str(assets / "tex.png"), scene=str(p))
+    refused(rc, err, out, "nan_uv.obj", "non-finite texture coordinates")
+
+
+def test_paths_with_spaces_and_non_ascii(assets, tmp_path, capsys):
+    d = tmp_path / "my assets ä" / "ünïcødé folder"
+    d.mkdir(parents=True)
+    for src, dst in (("sphere.obj", "sphère mesh.obj"), ("tex.png", "tèx ture.png"),
+                     ("style.png", "stÿle 画.png"), ("guide.png", "guíde.png")):
+        (d / dst).write_bytes((assets / src).read_bytes())
+    xml_scene(d / "scène.xml", obj_shape("sphère mesh.obj", "tèx ture.png"))
+    out = tmp_path / "out put ø"
+    rc = main(["run", str(d / "scène.xml"), "--style", str(d / "stÿle 画.png"), "--guide",
+               str(d / "guíde.png"), "--out", str(out), "--cache", str(tmp_path / "cäche"),
+               *MICRO])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert (out / "texture.png").is_file() and (out / "stylized.glb").is_file()
+    import json
+
+    info = json.loads((out / "run.json").read_text(encoding="utf-8"))
+    assert info["status"] == "done" and "stÿle 画.png" in info["styles"][0]
+
+
+def test_output_folder_below_a_file(run, tmp_path):
+    f = tmp_path / "a_file"
+    f.write_text("precious")
+    rc, err, out = run(out=f / "out")
+    refused(rc, err, out, "a_file", "cannot be created")
+    assert f.read_text() == "precious"
+
+
+def _mount_tmpfs(path: Path, *options: str) -> bool:
+    path.mkdir(parents=True, exist_ok=True)
+    if os.geteuid() != 0:
+        return False
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", ",".join(options), "tmpfs", str(path)],
+                       capture_output=True)
+    return r.returncode == 0
+
+
+@pytest.fixture()
+def tmpfs(tmp_path):
+    """``tmpfs(name, *options)``: a fresh tmpfs mounted under tmp_path (root only; unmounted
+    after the test)."""
+    mounted = []
+
+    def make(name: str, *options: str) -> Path:
+        p = tmp_path / name
+        if not _mount_tmpfs(p, *options):
+            pytest.skip("needs root and tmpfs mounts (a small filesystem to fill)")
+        mounted.append(p)
+        return p
+
+    yield make
+    for p in reversed(mounted):
+        subprocess.run(["umount", "-l", str(p)], capture_output=True)
+
+
+def test_output_folder_on_a_read_only_filesystem(run, tmpfs):
+    ro = tmpfs("ro", "ro", "size=1m")
+    rc, err, out = run(out=ro / "out")
+    refused(rc, err, out, "out", "cannot be created", "Read-only")
+
+
+def test_disk_full_keeps_the_last_checkpoint_then_resumes(assets, tmp_path, tmpfs):
+    """The output folder's filesystem fills up mid-run: a clear error, exit 1, the last
+    checkpoint intact (and loadable); with space freed, --resume finishes the run."""
+    from sb_mitsuba.checkpoint import load_checkpoint
+
+    disk = tmpfs("disk", "size=4m")
+    out = disk / "run"
+    cmd = [sys.executable, "-m", "sb_mitsuba.cli", "--variant", "llvm_ad_rgb", "run",
+           str(assets / "scene.xml"), "--style", str(assets / "style.png"), "--guide",
+           str(assets / "guide.png"), "--out", str(out), "--cache", str(tmp_path / "cache"),
+           *MICRO, "--iterations", "60", "--checkpoint-every", "3"]
+    log = tmp_path / "run.log"  # a file, not a pipe: the progress bars would fill a pipe
+    with open(log, "wb") as f:
+        proc = subprocess.Popen(cmd, stdout=f, stderr=f, stdin=subprocess.DEVNULL,
+                                env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    t0 = time.monotonic()
+    while not (out / "checkpoint.pt").exists():
+        assert proc.poll() is None, log.read_text()[-2000:]
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.05)
+    with contextlib.suppress(OSError), open(disk / "filler", "wb", buffering=0) as f:
+        while True:  # fill the disk
+            f.write(b"\0" * 65536)
+    rc = proc.wait(timeout=180)
+    err = log.read_text()
+    assert rc == 1, err[-2000:]
+    assert "No space left on device" in err and "--resume" in err, err[-2000:]
+    assert "Traceback" not in err
+    state = load_checkpoint(out / "checkpoint.pt")  # the last good one, intact
+    assert 0 < state["iteration"] <= 60
+    assert not [p for p in out.iterdir() if ".tmp" in p.name]  # no half-written files left
+    (disk / "filler").unlink()
+    r = subprocess.run([sys.executable, "-m", "sb_mitsuba.cli", "run", "--resume", str(out)],
+                       capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (out / "texture.png").is_file()
