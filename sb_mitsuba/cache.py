@@ -227,11 +227,11 @@ def default_cache_dir() -> Path:
 @contextlib.contextmanager
 def entry_lock(path: PathLike) -> Iterator[None]:
     """Hold an exclusive lock on the cache entry ``path`` across processes (``fcntl.flock`` on
-    ``PATH.lock`` beside it; the kernel releases it if the holder dies). Where the filesystem
+    ``.NAME.lock`` beside it; the kernel releases it if the holder dies). Where the filesystem
     offers no locks, nothing is locked: the atomic rename alone still leaves one valid entry."""
     import fcntl
 
-    lock = Path(str(path) + ".lock")
+    lock = Path(path).with_name(f".{Path(path).name}.lock")  # hidden: globs skip it
     try:
         _prepare_destination(lock)
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
