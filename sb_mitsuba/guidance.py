@@ -159,27 +159,20 @@ def contour_fields(
     return angle_out, sets_out
 
 
-def contour_field(
-    guide,
-    mask,
-    radius: int = 5,
-    iterations: int = 5,
-    tau_deg: float = 5.0,
-    *,
-    threshold: float = LINE_THRESHOLD,
-) -> tuple[torch.Tensor, torch.Tensor]:
+def contour_field(guide, mask, **options) -> tuple[torch.Tensor, torch.Tensor]:
     """Contour field of one view (H, W) or a stack (B, H, W); see :func:`contour_fields`.
 
     guide: float grey in [0, 1], dark painted lines on light. mask: same shape bool foreground.
-    Returns (angle float32 in [0, π), sets int64 with −1 on the background), shaped like guide.
-    A view with no contour pixel has sets = −1 everywhere.
+    options: the keyword parameters of :func:`contour_fields` (radius, iterations, tau_deg,
+    threshold). Returns (angle float32 in [0, π), sets int64 with −1 on the background), shaped
+    like guide. A view with no contour pixel has sets = −1 everywhere.
     """
     g = torch.as_tensor(guide)
     single = g.ndim == 2
     m = torch.as_tensor(mask)
     if single:
         g, m = g[None], m[None]
-    angle, sets = contour_fields(g, m, radius, iterations, tau_deg, threshold=threshold)
+    angle, sets = contour_fields(g, m, **options)
     return (angle[0], sets[0]) if single else (angle, sets)
 
 
