@@ -1,0 +1,173 @@
+"""Stroke direction and texel noise on a flat UV plane with an analytic guide.
+
+The plane is a square with UVs = xy (``sb_mitsuba.synthetic.plane_scene``), the guide straight
+parallel lines at angle a (image frame: from +u towards +v, v down the texture; or concentric
+circles), the style a bundled painting or a synthetic one with strokes at a known angle. Each run
+prints, for the texture as written (``outputs.final_texture``):
+
+* texel noise and structure (``sb_mitsuba.texture_metrics``) over the chart texels, beside the
+  same figures of the style image magnified as much as its strokes are on the texture, and their
+  ratios;
+* the UV structure-tensor stroke orientation against the guide's analytic line direction
+  (per-texel mean error, dominant offset in the guide's frame and its coherence);
+
+and writes ``<out>/<tag>/texture.png`` and ``crop.png``: a 100 % crop of the texture beside the
+painting's crop at the same magnification (and a 3× nearest-neighbour zoom, ``crop_x3.png``).
+
+Usage (each run is a full stylization; keep them small on a CPU):
+
+    python benchmarks/plane.py --style scenes/styles/starry_night.jpg --angles 30 \\
+        --methods stylebrush nnfm --preset preview [--set key=value ...] --out out/plane
+    python benchmarks/plane.py --style synthetic:0 ...   # synthetic strokes at 0°
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sb_mitsuba import synthetic, texture_metrics as tm  # noqa: E402
+from sb_mitsuba.config import make_config  # noqa: E402
+from sb_mitsuba.imageio import load_image, save_image  # noqa: E402
+
+CROP = 128
+
+
+def load_style(spec: str) -> tuple[np.ndarray, str]:
+    """``synthetic:<deg>`` → stroke_style at that angle; else an image file."""
+    if spec.startswith("synthetic"):
+        deg = float(spec.split(":")[1]) if ":" in spec else 0.0
+        return synthetic.stroke_style((256, 256), deg), f"synthetic{deg:g}"
+    return load_image(spec), Path(spec).stem
+
+
+def style_as_seen(style: np.ndarray, cfg) -> np.ndarray:
+    """The style image as the finest scale's loss sees it (long side ≤ style_size)."""
+    from sb_mitsuba.imageio import resize_image
+    from sb_mitsuba.optimize import scaled_size
+
+    h, w = style.shape[:2]
+    return resize_image(style, scaled_size((h, w), min(max(h, w), cfg.style_size)))
+
+
+def _crop(img: np.ndarray, size: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    s = min(size, h, w)
+    y, x = (h - s) // 2, (w - s) // 2
+    return img[y:y + s, x:x + s]
+
+
+def side_by_side(texture: np.ndarray, reference: np.ndarray, size: int = CROP) -> np.ndarray:
+    """A 100 % crop of each, side by side with a 4-px white gap (H, 2s + 4, 3)."""
+    a, b = _crop(texture, size), _crop(reference, size)
+    h = max(a.shape[0], b.shape[0])
+    out = np.ones((h, a.shape[1] + b.shape[1] + 4, 3), np.float32)
+    out[:a.shape[0], :a.shape[1]] = a
+    out[:b.shape[0], a.shape[1] + 4:] = b
+    return out
+
+
+def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_angle,
+            used: np.ndarray | None = None) -> dict:
+    """Noise and alignment figures of a result texture on a scene (see the module docstring)."""
+    mask = tm.chart_mask(scene.mesh, texture.shape[:2])
+    if used is not None:
+        from sb_mitsuba.imageio import resize_image
+
+        mask &= resize_image(used, texture.shape[:2], nearest=True)
+    m = tm.texels_per_pixel(frags, texture.shape[:2])
+    ref = tm.magnified_style(style_as_seen(style, cfg), m)
+    out = {"texels_per_pixel": m, **tm.noise_report(texture, mask, ref)}
+    if guide_angle is not None:
+        out.update(tm.alignment_report(texture, mask, guide_angle, sigma=max(2.0, 2.0 * m)))
+    return out, ref
+
+
+def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
+            cache: Path, guide_size: int) -> dict:
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.optimize import Style, stylize
+    from sb_mitsuba.outputs import final_texture
+
+    if angle is None:
+        guide, gangle = synthetic.circle_guide(guide_size), synthetic.circle_angles(guide_size)
+    else:
+        guide, gangle = synthetic.line_guide(guide_size, angle), math.radians(angle)
+    scene = synthetic.plane_scene(guide)
+    c = cfg.replace(method=method)
+    t0 = time.perf_counter()
+    res = stylize(scene, [Style(style)], c, cache_dir=cache)
+    seconds = time.perf_counter() - t0
+    tex = final_texture(res.texture, res.used, scene.texture.shape[:2])
+    frags = render_fragments(scene.mesh, res.views, cache_dir=cache)
+    fig, ref = measure(scene, tex, style, c, frags, gangle)
+    fig["seconds"] = seconds
+    out.mkdir(parents=True, exist_ok=True)
+    save_image(out / "texture.png", tex)
+    pair = side_by_side(tex, ref)
+    save_image(out / "crop.png", pair)
+    save_image(out / "crop_x3.png", pair.repeat(3, 0).repeat(3, 1))
+    (out / "figures.json").write_text(json.dumps(fig, indent=1))
+    return fig
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--style", default="scenes/styles/starry_night.jpg")
+    p.add_argument("--angles", nargs="+", default=["30"],
+                   help="line angles in degrees, or 'circles'")
+    p.add_argument("--methods", nargs="+", default=["stylebrush", "nnfm"])
+    p.add_argument("--preset", default="preview")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="config overrides (int/float/str parsed)")
+    p.add_argument("--guide-size", type=int, default=0, help="guide/texture size; 0 = "
+                   "texture_size")
+    p.add_argument("--out", default="out/plane")
+    p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
+    a = p.parse_args(argv)
+    over = {}
+    for kv in a.set:
+        k, v = kv.split("=", 1)
+        for conv in (int, float):
+            try:
+                v = conv(v)
+                break
+            except ValueError:
+                pass
+        if v in ("true", "false"):
+            v = v == "true"
+        over[k] = v
+    cfg = make_config(a.preset, **over)
+    style, sname = load_style(a.style)
+    size = a.guide_size or cfg.texture_size or 512
+    rows = []
+    for ang in a.angles:
+        angle = None if ang == "circles" else float(ang)
+        for meth in a.methods:
+            tag = f"{sname}_{ang}_{meth}"
+            fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size)
+            rows.append((tag, fig))
+            print(f"{tag:40s} noise {fig['noise']:.4f} (painting {fig['ref_noise']:.4f}, ratio "
+                  f"{fig['noise_ratio']:.2f})  structure {fig['structure']:.2f} (painting "
+                  f"{fig['ref_structure']:.2f}, ratio {fig['structure_ratio']:.2f})  "
+                  f"err {fig['error_deg']:.1f}°  offset {fig['offset_deg']:+.1f}° coh "
+                  f"{fig['coherence']:.3f}  m {fig['texels_per_pixel']:.2f}  "
+                  f"{fig['seconds']:.0f} s", flush=True)
+    Path(a.out).mkdir(parents=True, exist_ok=True)
+    (Path(a.out) / "summary.json").write_text(json.dumps(
+        {"argv": sys.argv[1:] if argv is None else argv, "config": cfg.to_dict(),
+         "rows": dict(rows)}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
