@@ -120,6 +120,60 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
     return fig
 
 
+VARIANTS = ("grazing", "pyramid", "ss2", "density")
+
+
+def apply_variants(names: list[str], mesh_holder: dict) -> None:
+    """Experimental variants, patched into the optimizer for diagnosis (see docs/DESIGN.md):
+
+    grazing: per-pixel gradient weight from the footprint cosine (view_weights);
+    pyramid: PyramidAdam instead of Adam; ss2: the fragment render 2×2-supersampled (fragments at
+    2R, box-averaged); density: texture_size = the texel density the views resolve.
+    """
+    import torch
+
+    from sb_mitsuba import optimize as O
+
+    base_render = O._render
+    wcache: dict = {}
+    sscache: dict = {}
+
+    def render(cfg, data, tex, view, step, renderer):
+        if "ss2" in names:
+            from sb_mitsuba.fragments import render_fragments
+            from sb_mitsuba.render import render_from_fragments
+
+            key = id(data)
+            if key not in sscache:
+                sscache[key] = render_fragments(mesh_holder["mesh"], data.views.with_resolution(
+                    2 * data.views.resolution), cache_dir=mesh_holder["cache"])
+            fr = sscache[key]
+            hi = render_from_fragments(tex, fr.uv(view), fr.mask(view), 0.0)
+            cov = fr.mask(view).float()
+            r = data.views.resolution
+            hi = hi.reshape(r, 2, r, 2, 3).mean((1, 3))
+            cov = cov.reshape(r, 2, r, 2).mean((1, 3))
+            img = hi + (1 - cov)[..., None] * O.BACKGROUND
+        else:
+            img = base_render(cfg, data, tex, view, step, renderer)
+        if "grazing" in names:
+            from sb_mitsuba.view_weights import obliqueness_weights, scale_gradient
+
+            k = (id(data), view)
+            if k not in wcache:
+                fr = data.fragments
+                wcache[k] = torch.from_numpy(obliqueness_weights(
+                    fr.uv(view).numpy(), fr.mask(view).numpy(), data.tex_shape))
+            img = scale_gradient(img, wcache[k])
+        return img
+
+    O._render = render
+    if "pyramid" in names:
+        from sb_mitsuba.pyramid import PyramidAdam
+
+        torch.optim.Adam = PyramidAdam
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--style", default="scenes/styles/starry_night.jpg")
@@ -131,6 +185,7 @@ def main(argv=None) -> int:
                    help="config overrides (int/float/str parsed)")
     p.add_argument("--guide-size", type=int, default=0, help="guide/texture size; 0 = "
                    "texture_size")
+    p.add_argument("--variant", nargs="*", default=[], choices=VARIANTS)
     p.add_argument("--out", default="out/plane")
     p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
     a = p.parse_args(argv)
@@ -149,11 +204,23 @@ def main(argv=None) -> int:
     cfg = make_config(a.preset, **over)
     style, sname = load_style(a.style)
     size = a.guide_size or cfg.texture_size or 512
+    holder = {"mesh": synthetic.plane_mesh(), "cache": Path(a.cache)}
+    apply_variants(a.variant, holder)
+    if "density" in a.variant:
+        from sb_mitsuba.fragments import render_fragments
+        from sb_mitsuba.views import make_views
+
+        v = make_views(holder["mesh"].vertices, cfg.n_views, cfg.render_size)
+        m = tm.texels_per_pixel(render_fragments(holder["mesh"], v, cache_dir=a.cache),
+                                (size, size))
+        cfg = cfg.replace(texture_size=max(16, int(round(size / m))))
+        print(f"density: {m:.2f} texels per pixel at {size}: texture_size = "
+              f"{cfg.texture_size}", flush=True)
     rows = []
     for ang in a.angles:
         angle = None if ang == "circles" else float(ang)
         for meth in a.methods:
-            tag = f"{sname}_{ang}_{meth}"
+            tag = f"{sname}_{ang}_{meth}" + "".join(f"+{v}" for v in a.variant)
             fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size)
             rows.append((tag, fig))
             print(f"{tag:40s} noise {fig['noise']:.4f} (painting {fig['ref_noise']:.4f}, ratio "

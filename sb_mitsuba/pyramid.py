@@ -1,0 +1,122 @@
+"""Multi-resolution texture updates: Adam on a Laplacian pyramid whose levels sum to the texture.
+
+Why: one render touches a sparse, random subset of a large texture's texels (a pixel covers
+m × m texels, m ≈ 2–5 at the presets), and Adam divides each texel's step by the running RMS of
+*its own* gradient, so rarely and weakly touched texels take full-size steps in random
+directions: salt-and-pepper speckle. Optimizing ``T = Σ_l up_l(L_l)`` instead (levels at
+1, 1/2, 1/4 … of the resolution, bilinear upsampling, the parameterisation of differentiable
+texture work such as nvdiffrec's and Large Steps' spirit) gives the coarse levels dense, averaged
+gradients, so most of the change lands on them.
+
+:class:`PyramidAdam` is a drop-in ``torch.optim.Optimizer`` over the texture tensor itself: on
+``step()`` it pulls ``tex.grad`` back to the levels (the adjoint of the reconstruction, by
+autograd), takes an Adam step per level (level l's learning rate ``lr · level_lr[l]``), and
+writes the reconstruction back into ``tex``. Changes made to ``tex`` outside the optimizer
+(clamping, a restored state) are absorbed into the finest level before each step, so ``tex`` is
+always the truth.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+_ADAM = torch.optim.Adam  # bound at import: PyramidAdam's inner optimizer is always plain Adam
+
+
+def _down(x: torch.Tensor) -> torch.Tensor:
+    """(1, C, H, W) → 2×2 average (odd edges: area resize)."""
+    h, w = x.shape[-2:]
+    return F.interpolate(x, size=(max(1, (h + 1) // 2), max(1, (w + 1) // 2)), mode="area")
+
+
+def _up(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+
+
+def decompose(tex: torch.Tensor, levels: int) -> list[torch.Tensor]:
+    """(H, W, C) texture → ``levels`` tensors (1, C, h_l, w_l), finest first, that
+    :func:`reconstruct` sums back to ``tex`` exactly (up to float rounding)."""
+    g = tex.permute(2, 0, 1)[None].float()
+    gauss = [g]
+    for _ in range(levels - 1):
+        gauss.append(_down(gauss[-1]))
+    out = []
+    for i in range(levels - 1):
+        out.append(gauss[i] - _up(gauss[i + 1], tuple(gauss[i].shape[-2:])))
+    out.append(gauss[-1])
+    return out
+
+
+def reconstruct(levels: list[torch.Tensor]) -> torch.Tensor:
+    """Levels (finest first) → (H, W, C) texture: coarse to fine, upsample and add."""
+    t = levels[-1]
+    for lev in reversed(levels[:-1]):
+        t = _up(t, tuple(lev.shape[-2:])) + lev
+    return t[0].permute(1, 2, 0)
+
+
+def default_levels(shape: tuple[int, int], coarsest: int = 16) -> int:
+    """Levels so that the coarsest is about ``coarsest`` texels on its long side (≥ 1)."""
+    n, s = 1, max(shape)
+    while s > coarsest:
+        s = (s + 1) // 2
+        n += 1
+    return n
+
+
+class PyramidAdam(torch.optim.Optimizer):
+    """Adam on the Laplacian pyramid of one texture tensor ``(H, W, C)``; see the module
+    docstring. ``level_lr``: per-level multipliers of ``lr``, finest first (default 1 for all:
+    a change of the coarsest level moves its whole block)."""
+
+    def __init__(self, params, lr: float = 0.01, levels: int | None = None,
+                 level_lr: list[float] | None = None, betas=(0.9, 0.999), eps: float = 1e-8):
+        params = list(params)
+        if len(params) != 1:
+            raise ValueError("PyramidAdam optimizes exactly one texture tensor")
+        tex = params[0]
+        n = levels or default_levels(tuple(tex.shape[:2]))
+        super().__init__(params, {"lr": lr})
+        self.levels = [x.detach().clone().requires_grad_(True)
+                       for x in decompose(tex.detach(), n)]
+        mult = level_lr or [1.0] * n
+        if len(mult) != n:
+            raise ValueError(f"level_lr has {len(mult)} entries, expected {n}")
+        self.inner = _ADAM(
+            [{"params": [lev], "lr": lr * m} for lev, m in zip(self.levels, mult, strict=True)],
+            lr=lr, betas=betas, eps=eps)
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        tex = self.param_groups[0]["params"][0]
+        if tex.grad is None:
+            return None
+        # absorb outside changes (clamping, restores) into the finest level
+        self.levels[0].add_(tex.detach().permute(2, 0, 1)[None] - self._recon().detach()
+                            .permute(2, 0, 1)[None])
+        with torch.enable_grad():
+            for lev in self.levels:
+                lev.grad = None
+            rec = self._recon()
+            rec.backward(tex.grad.to(rec.dtype))
+        self.inner.step()
+        tex.copy_(self._recon().to(tex.dtype))
+        return None
+
+    def _recon(self) -> torch.Tensor:
+        return reconstruct(self.levels)
+
+    def zero_grad(self, set_to_none: bool = True):
+        super().zero_grad(set_to_none)
+        self.inner.zero_grad(set_to_none)
+
+    def state_dict(self):
+        return {"inner": self.inner.state_dict(),
+                "levels": [lev.detach().clone() for lev in self.levels]}
+
+    def load_state_dict(self, state):
+        with torch.no_grad():
+            for lev, saved in zip(self.levels, state["levels"], strict=True):
+                lev.copy_(saved)
+        self.inner.load_state_dict(state["inner"])

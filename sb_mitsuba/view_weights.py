@@ -1,0 +1,107 @@
+"""Angle-aware view weighting (StyleMesh, Höllein et al. 2022): how squarely a pixel sees the
+surface, from its fragments alone.
+
+A view that sees a surface at a grazing angle θ from the normal stretches whatever the loss asks
+for along the foreshortened axis of the texture by 1/cos θ. We measure that stretch directly: the
+Jacobian ``J = ∂(texel col, row)/∂(pixel x, y)`` of the fragments' UVs (finite differences
+between covered neighbours) has singular values σ_max ≥ σ_min with σ_min/σ_max = cos θ times the
+UV map's own anisotropy (1 for a conformal unwrap, e.g. the UV plane). So
+
+    cos̃ = σ_min/σ_max,   weight = cos̃ if cos̃ ≥ cos_min, else 0.
+
+Departure from StyleMesh (which uses the angle between the view ray and the mesh normal): the
+fragments hold no normals, and the footprint anisotropy is the quantity that stretches strokes
+(it also down-weights pixels where the unwrap itself is strongly anisotropic). Pixels whose
+Jacobian cannot be measured (a neighbour off the mesh or across a UV seam) get the weight of
+the nearest measured pixel.
+
+The weight enters the optimization as a per-pixel scale of the gradient that flows from the
+render to the texture (:func:`scale_gradient`): the loss and the nearest-neighbour matching are
+unchanged, grazing pixels simply do not move the texture.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.ndimage import distance_transform_edt
+
+#: Pixels seen more obliquely than this (cos̃ below it, ≈ 73° from the normal) get no gradient.
+COS_MIN = 0.3
+#: A UV step over this many times the view's median texel density is a seam, not a derivative.
+SEAM_FACTOR = 8.0
+
+
+def _diffs(uv: np.ndarray, m: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Forward difference along ``axis`` where both pixels are covered, else the backward one."""
+    fwd = np.zeros_like(uv)
+    ok_f = np.zeros(m.shape, bool)
+    sl_a = [slice(None)] * 2
+    sl_b = [slice(None)] * 2
+    sl_a[axis], sl_b[axis] = slice(0, -1), slice(1, None)
+    d = uv[tuple(sl_b)] - uv[tuple(sl_a)]
+    both = m[tuple(sl_b)] & m[tuple(sl_a)]
+    fwd[tuple(sl_a)] = d
+    ok_f[tuple(sl_a)] = both
+    bwd = np.zeros_like(uv)
+    ok_b = np.zeros(m.shape, bool)
+    bwd[tuple(sl_b)] = d
+    ok_b[tuple(sl_b)] = both
+    out = np.where(ok_f[..., None], fwd, bwd)
+    return out, ok_f | ok_b
+
+
+def footprint_cosine(uv, mask, tex_shape: tuple[int, int] = (1, 1)) -> np.ndarray:
+    """(R, R) float32 σ_min/σ_max of the UV Jacobian of each covered pixel, in [0, 1]; 0 off the
+    mesh. uv (R, R, 2) float UVs, mask (R, R) bool, tex_shape (H, W) (texel aspect)."""
+    uv = np.asarray(uv, np.float64) * np.array([tex_shape[1], tex_shape[0]], np.float64)
+    m = np.asarray(mask, bool)
+    out = np.zeros(m.shape, np.float32)
+    if not m.any():
+        return out
+    dx, okx = _diffs(uv, m, 1)
+    dy, oky = _diffs(uv, m, 0)
+    ok = okx & oky & m
+    # J columns: d(col,row)/dx and d(col,row)/dy; singular values via the 2x2 closed form
+    a, c = dx[..., 0], dx[..., 1]
+    b, d = dy[..., 0], dy[..., 1]
+    s1 = a * a + b * b + c * c + d * d
+    det = np.abs(a * d - b * c)
+    disc = np.sqrt(np.maximum(s1 * s1 - 4 * det * det, 0))
+    smax = np.sqrt(np.maximum((s1 + disc) / 2, 0))
+    smin = det / np.maximum(smax, 1e-12)
+    if ok.any():
+        med = float(np.median(smax[ok]))
+        ok &= smax < SEAM_FACTOR * max(med, 1e-12)
+    cos = np.where(ok, smin / np.maximum(smax, 1e-12), 0.0)
+    if ok.any() and (m & ~ok).any():
+        _, (ri, ci) = distance_transform_edt(~ok, return_indices=True)
+        hole = m & ~ok
+        cos[hole] = cos[ri[hole], ci[hole]]
+    out[m] = cos[m]
+    return out
+
+
+def obliqueness_weights(uv, mask, tex_shape: tuple[int, int] = (1, 1),
+                        cos_min: float = COS_MIN) -> np.ndarray:
+    """(R, R) float32 per-pixel gradient weight: cos̃ where cos̃ ≥ ``cos_min``, else 0 (and 0 off
+    the mesh). See the module docstring."""
+    cos = footprint_cosine(uv, mask, tex_shape)
+    return np.where(cos >= cos_min, cos, 0.0).astype(np.float32)
+
+
+class _ScaleGrad(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, w):
+        ctx.save_for_backward(w)
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, g):
+        (w,) = ctx.saved_tensors
+        return g * w, None
+
+
+def scale_gradient(img: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Identity on ``img`` (R, R, C) whose backward multiplies the gradient by ``weight`` (R, R)."""
+    return _ScaleGrad.apply(img, weight.to(img.device, img.dtype)[..., None])

@@ -1,0 +1,49 @@
+"""Footprint cosine of the plane's views against the analytic cosine of the view angle."""
+
+import numpy as np
+import torch
+
+from sb_mitsuba import synthetic
+from sb_mitsuba.view_weights import footprint_cosine, obliqueness_weights, scale_gradient
+
+
+def test_footprint_cosine_of_an_affine_map():
+    # a pixel grid mapped by uv = A (x, y) with A = R · diag(1, 0.5): cos = 0.5 everywhere
+    y, x = np.mgrid[0:16, 0:16].astype(np.float64)
+    c, s = np.cos(0.4), np.sin(0.4)
+    a = np.array([[c, -s], [s, c]]) @ np.diag([1.0, 0.5]) * 0.01
+    uv = np.einsum("ij,jhw->hwi", a, np.stack([x, y]))
+    m = np.ones((16, 16), bool)
+    m[:, :3] = False
+    cos = footprint_cosine(uv, m)
+    np.testing.assert_allclose(cos[m], 0.5, atol=1e-6)
+    assert (cos[~m] == 0).all()
+    w = obliqueness_weights(uv, m, cos_min=0.6)
+    assert (w == 0).all()
+
+
+def test_footprint_cosine_on_plane_views(variant, tmp_path):
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.views import make_views
+
+    mesh = synthetic.plane_mesh(2)
+    views = make_views(mesh.vertices, 12, 64)
+    frags = render_fragments(mesh, views, cache_dir=tmp_path)
+    for i in range(len(views)):
+        m = frags.mask(i).numpy()
+        if m.sum() < 50:
+            continue
+        d = views.origins[i] - views.center
+        analytic = abs(d[2]) / np.linalg.norm(d)  # at the plane's centre
+        cos = footprint_cosine(frags.uv(i).numpy(), m, (256, 256))
+        # perspective varies the angle across the plane (fov ≈ 48°): compare the median
+        assert abs(float(np.median(cos[m])) - analytic) < 0.08, (i, analytic)
+
+
+def test_scale_gradient_scales_only_the_backward_pass():
+    x = torch.ones(2, 2, 3, requires_grad=True)
+    w = torch.tensor([[0.0, 1.0], [0.5, 2.0]])
+    y = scale_gradient(x * 3, w)
+    assert torch.equal(y, torch.full((2, 2, 3), 3.0))
+    y.sum().backward()
+    assert torch.equal(x.grad[..., 0], 3 * w)
