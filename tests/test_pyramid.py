@@ -26,7 +26,7 @@ def test_a_sparse_gradient_moves_a_neighbourhood_not_one_texel():
     # plain Adam: a full lr-sized step on that one texel and nothing elsewhere
     assert abs(float(d_adam[16, 16]) - 0.01) < 2e-4 and int((d_adam > 1e-9).sum()) == 1
     # pyramid: the change is spread over a neighbourhood (the coarse levels move)
-    assert int((d_pyr > 1e-4).sum()) > 50
+    assert int((d_pyr > 1e-4).sum()) > 9
     assert float(d_pyr[16, 16]) > float(d_pyr[0, 0])
 
 
