@@ -120,13 +120,14 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
     return fig
 
 
-VARIANTS = ("grazing", "pyramid", "ss2", "density")
+VARIANTS = ("grazing", "pyramid", "ss2", "density", "widen")
 
 
 def apply_variants(names: list[str], mesh_holder: dict) -> None:
     """Experimental variants, patched into the optimizer for diagnosis (see docs/DESIGN.md):
 
-    grazing: per-pixel gradient weight from the footprint cosine (view_weights);
+    grazing: per-pixel gradient weight from the footprint cosine (footprint);
+    widen: guide lines widened to the pixel footprint before the contour fields;
     pyramid: PyramidAdam instead of Adam; ss2: the fragment render 2×2-supersampled (fragments at
     2R, box-averaged); density: texture_size = the texel density the views resolve.
     """
@@ -157,7 +158,7 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
         else:
             img = base_render(cfg, data, tex, view, step, renderer)
         if "grazing" in names:
-            from sb_mitsuba.view_weights import obliqueness_weights, scale_gradient
+            from sb_mitsuba.footprint import obliqueness_weights, scale_gradient
 
             k = (id(data), view)
             if k not in wcache:
@@ -168,6 +169,20 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
         return img
 
     O._render = render
+    if "widen" in names:
+        import dataclasses
+
+        from sb_mitsuba.footprint import texels_per_pixel, widen_lines
+
+        base_sets = O._contour_sets
+
+        def contour_sets(scene, frags, cfg, cache_dir, progress):
+            if scene.guide is not None:
+                m = texels_per_pixel(frags, scene.guide.shape[:2])
+                scene = dataclasses.replace(scene, guide=widen_lines(scene.guide, m))
+            return base_sets(scene, frags, cfg, cache_dir, progress)
+
+        O._contour_sets = contour_sets
     if "pyramid" in names:
         from sb_mitsuba.pyramid import PyramidAdam
 

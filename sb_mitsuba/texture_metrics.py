@@ -10,7 +10,7 @@ All pure numpy/torch, no rendering. Definitions (issue 11, item 6):
   concentrates) its detail under averaging (a painting magnified 2× scores ≈ 2–3).
 * Both are compared with the **painting at the magnification its strokes have on the texture**:
   one style pixel is matched to one rendered pixel (the loss compares features at the same scale),
-  and one rendered pixel covers ``m`` texels per side, ``m`` = :func:`texels_per_pixel` (the median
+  and one rendered pixel covers ``m`` texels per side, ``m`` = ``footprint.texels_per_pixel`` (the median
   over the covered pixels of all views of √|det ∂(texel)/∂(pixel)|). The reference is the style
   image, as the loss sees it (at ``style_size``), resized by ``m`` (:func:`magnified_style`).
 * **chart texels**: the texels inside the mesh's UV triangles, eroded by 2 texels
@@ -30,6 +30,8 @@ import math
 import numpy as np
 import torch
 from scipy.ndimage import binary_erosion, median_filter
+
+from .footprint import pixel_texel_density, texels_per_pixel  # noqa: F401  (re-exported)
 
 #: Chart texels within this many texels of a chart border are left out of the statistics.
 CHART_EROSION = 2
@@ -98,34 +100,6 @@ def chart_mask(mesh, shape: tuple[int, int], erode: int = CHART_EROSION) -> np.n
     if erode > 0:
         m = binary_erosion(m, np.ones((3, 3), bool), iterations=erode, border_value=0)
     return m
-
-
-def pixel_texel_density(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarray,
-                        tex_shape: tuple[int, int]) -> np.ndarray:
-    """Texels per pixel side, √|det ∂(col, row)/∂(x, y)|, of each pixel whose right and lower
-    neighbours are also covered: 1-D float64 array (pixels in row-major order).
-
-    uv (R, R, 2) float UVs of the pixel centres; mask (R, R) bool; tex_shape (H, W).
-    """
-    uv = np.asarray(uv, np.float64)
-    m = np.asarray(mask, bool)
-    h, w = tex_shape
-    ok = m[:-1, :-1] & m[:-1, 1:] & m[1:, :-1]
-    dx = uv[:-1, 1:] - uv[:-1, :-1]
-    dy = uv[1:, :-1] - uv[:-1, :-1]
-    det = np.abs(dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0]) * (w * h)
-    return np.sqrt(det[ok])
-
-
-def texels_per_pixel(frags, tex_shape: tuple[int, int], max_views: int = 32) -> float:
-    """Median texels per rendered pixel side over the covered pixels of (up to ``max_views``
-    evenly spread) views of ``frags`` (:class:`sb_mitsuba.fragments.Fragments`)."""
-    n = len(frags)
-    idx = np.unique(np.linspace(0, n - 1, min(n, max_views)).round().astype(int))
-    vals = [pixel_texel_density(frags.uv(i), frags.mask(i), tex_shape) for i in idx]
-    vals = np.concatenate(vals) if vals else np.zeros(0)
-    # UV seams give huge finite differences: the median ignores them.
-    return float(np.median(vals)) if len(vals) else float("nan")
 
 
 def magnified_style(style: np.ndarray, magnification: float) -> np.ndarray:

@@ -6,6 +6,7 @@ import numpy as np
 
 from sb_mitsuba import synthetic
 from sb_mitsuba import texture_metrics as tm
+from sb_mitsuba.footprint import pixel_texel_density
 
 
 def test_texel_noise_hand_computed():
@@ -39,7 +40,7 @@ def test_pixel_texel_density_of_an_affine_uv_map():
     # uv = (0.01 x + 0.02 y, 0.03 y) on a 100x200 (HxW) texture: det = 0.01*0.03*W*H
     y, x = np.mgrid[0:8, 0:8].astype(np.float64)
     uv = np.stack([0.01 * x + 0.02 * y, 0.03 * y], -1)
-    d = tm.pixel_texel_density(uv, np.ones((8, 8), bool), (100, 200))
+    d = pixel_texel_density(uv, np.ones((8, 8), bool), (100, 200))
     np.testing.assert_allclose(d, math.sqrt(0.01 * 0.03 * 100 * 200))
     assert len(d) == 49
 

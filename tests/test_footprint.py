@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from sb_mitsuba import synthetic
-from sb_mitsuba.view_weights import footprint_cosine, obliqueness_weights, scale_gradient
+from sb_mitsuba.footprint import footprint_cosine, obliqueness_weights, scale_gradient
 
 
 def test_footprint_cosine_of_an_affine_map():
@@ -47,3 +47,13 @@ def test_scale_gradient_scales_only_the_backward_pass():
     assert torch.equal(y, torch.full((2, 2, 3), 3.0))
     y.sum().backward()
     assert torch.equal(x.grad[..., 0], 3 * w)
+
+
+def test_widen_lines_makes_every_line_at_least_the_footprint_wide():
+    from sb_mitsuba.footprint import widen_lines
+
+    g = synthetic.line_guide(64, 0.0, period=16, width=2.0)  # 4 horizontal 2-texel lines
+    dark = (g < 0.4).sum(0)  # dark texels per column
+    w = widen_lines(g, 3.2)  # ceil → 4 → odd → a 5-texel erosion: each line 2 + 4 wide
+    assert (dark == 4 * 2).all() and ((w < 0.4).sum(0) == 4 * 6).all()
+    assert widen_lines(g, 1.2) is not None and (widen_lines(g, 1.2) == g).all()
