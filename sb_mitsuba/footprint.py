@@ -80,10 +80,12 @@ def widen_lines(guide: np.ndarray, texels: float) -> np.ndarray:
     """Guide (H, W) grey, dark lines on light → the same with every line widened by a grey
     erosion (minimum filter) ``⌈texels⌉`` wide (odd), so no line is narrower than a pixel's
     footprint of ``texels`` texels. ``texels`` ≤ 1.5 returns the guide unchanged."""
+    g = np.asarray(guide, np.float32)
+    if not texels > 1.5:
+        return g
     k = int(math.ceil(texels))
     k += 1 - k % 2
-    g = np.asarray(guide, np.float32)
-    return g if k < 3 else grey_erosion(g, size=(k, k), mode="wrap")
+    return grey_erosion(g, size=(k, k), mode="wrap")
 
 
 def _diffs(uv: np.ndarray, m: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
