@@ -120,73 +120,52 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
     return fig
 
 
-VARIANTS = ("grazing", "pyramid", "ss2", "density", "widen")
+VARIANTS = ("ss2", "frontal")
+#: Config overrides that restore the optimizer as it was before the clean-texture work.
+LEGACY = {"texel_density": False, "view_weight_cos": 0.0, "widen_guide": False,
+          "optimizer": "adam"}
 
 
 def apply_variants(names: list[str], mesh_holder: dict) -> None:
-    """Experimental variants, patched into the optimizer for diagnosis (see docs/DESIGN.md):
+    """Diagnostic variants patched into the optimizer (the fixes themselves are config fields:
+    texel_density, view_weight_cos, widen_guide, optimizer; ``--legacy`` turns them all off):
 
-    grazing: per-pixel gradient weight from the footprint cosine (footprint);
-    widen: guide lines widened to the pixel footprint before the contour fields;
-    pyramid: PyramidAdam instead of Adam; ss2: the fragment render 2×2-supersampled (fragments at
-    2R, box-averaged); density: texture_size = the texel density the views resolve.
+    ss2: the fragment render 2×2-supersampled (fragments at 2R, box-averaged);
+    frontal: only the views that see the plane within 53° of its normal.
     """
-    import torch
-
     from sb_mitsuba import optimize as O
 
     base_render = O._render
-    wcache: dict = {}
     sscache: dict = {}
 
     def render(cfg, data, tex, view, step, renderer):
-        if "ss2" in names:
-            from sb_mitsuba.fragments import render_fragments
-            from sb_mitsuba.render import render_from_fragments
+        if "ss2" not in names:
+            return base_render(cfg, data, tex, view, step, renderer)
+        from sb_mitsuba.fragments import render_fragments
+        from sb_mitsuba.render import render_from_fragments
 
-            key = id(data)
-            if key not in sscache:
-                sscache[key] = render_fragments(mesh_holder["mesh"], data.views.with_resolution(
-                    2 * data.views.resolution), cache_dir=mesh_holder["cache"])
-            fr = sscache[key]
-            hi = render_from_fragments(tex, fr.uv(view), fr.mask(view), 0.0)
-            cov = fr.mask(view).float()
-            r = data.views.resolution
-            hi = hi.reshape(r, 2, r, 2, 3).mean((1, 3))
-            cov = cov.reshape(r, 2, r, 2).mean((1, 3))
-            img = hi + (1 - cov)[..., None] * O.BACKGROUND
-        else:
-            img = base_render(cfg, data, tex, view, step, renderer)
-        if "grazing" in names:
-            from sb_mitsuba.footprint import obliqueness_weights, scale_gradient
-
-            k = (id(data), view)
-            if k not in wcache:
-                fr = data.fragments
-                wcache[k] = torch.from_numpy(obliqueness_weights(
-                    fr.uv(view).numpy(), fr.mask(view).numpy(), data.tex_shape))
-            img = scale_gradient(img, wcache[k])
-        return img
+        key = id(data)
+        if key not in sscache:
+            sscache[key] = render_fragments(mesh_holder["mesh"], data.views.with_resolution(
+                2 * data.views.resolution), cache_dir=mesh_holder["cache"])
+        fr = sscache[key]
+        hi = render_from_fragments(tex, fr.uv(view), fr.mask(view), 0.0)
+        cov = fr.mask(view).float()
+        r = data.views.resolution
+        hi = hi.reshape(r, 2, r, 2, 3).mean((1, 3))
+        cov = cov.reshape(r, 2, r, 2).mean((1, 3))
+        return hi + (1 - cov)[..., None] * O.BACKGROUND
 
     O._render = render
-    if "widen" in names:
-        import dataclasses
+    if "frontal" in names:
+        base_views = O.make_views
 
-        from sb_mitsuba.footprint import texels_per_pixel, widen_lines
+        def make_views(vertices, n=250, resolution=0, **kw):
+            v = base_views(vertices, n, resolution, **kw)
+            d = v.origins - v.center
+            return v.subset(np.flatnonzero(np.abs(d[:, 2]) / np.linalg.norm(d, axis=1) > 0.6))
 
-        base_sets = O._contour_sets
-
-        def contour_sets(scene, frags, cfg, cache_dir, progress):
-            if scene.guide is not None:
-                m = texels_per_pixel(frags, scene.guide.shape[:2])
-                scene = dataclasses.replace(scene, guide=widen_lines(scene.guide, m))
-            return base_sets(scene, frags, cfg, cache_dir, progress)
-
-        O._contour_sets = contour_sets
-    if "pyramid" in names:
-        from sb_mitsuba.pyramid import PyramidAdam
-
-        torch.optim.Adam = PyramidAdam
+        O.make_views = make_views
 
 
 def main(argv=None) -> int:
@@ -201,6 +180,8 @@ def main(argv=None) -> int:
     p.add_argument("--guide-size", type=int, default=0, help="guide/texture size; 0 = "
                    "texture_size")
     p.add_argument("--variant", nargs="*", default=[], choices=VARIANTS)
+    p.add_argument("--legacy", action="store_true", help="turn the clean-texture fixes off "
+                   f"({', '.join(f'{k}={v}' for k, v in LEGACY.items())}), before --set")
     p.add_argument("--out", default="out/plane")
     p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
     a = p.parse_args(argv)
@@ -216,26 +197,17 @@ def main(argv=None) -> int:
         if v in ("true", "false"):
             v = v == "true"
         over[k] = v
-    cfg = make_config(a.preset, **over)
+    cfg = make_config(a.preset, **({**LEGACY, **over} if a.legacy else over))
     style, sname = load_style(a.style)
     size = a.guide_size or cfg.texture_size or 512
     holder = {"mesh": synthetic.plane_mesh(), "cache": Path(a.cache)}
     apply_variants(a.variant, holder)
-    if "density" in a.variant:
-        from sb_mitsuba.fragments import render_fragments
-        from sb_mitsuba.views import make_views
-
-        v = make_views(holder["mesh"].vertices, cfg.n_views, cfg.render_size)
-        m = tm.texels_per_pixel(render_fragments(holder["mesh"], v, cache_dir=a.cache),
-                                (size, size))
-        cfg = cfg.replace(texture_size=max(16, int(round(size / m))))
-        print(f"density: {m:.2f} texels per pixel at {size}: texture_size = "
-              f"{cfg.texture_size}", flush=True)
     rows = []
     for ang in a.angles:
         angle = None if ang == "circles" else float(ang)
         for meth in a.methods:
-            tag = f"{sname}_{ang}_{meth}" + "".join(f"+{v}" for v in a.variant)
+            tag = (f"{sname}_{ang}_{meth}" + "".join(f"+{v}" for v in a.variant)
+                   + ("+legacy" if a.legacy else ""))
             fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size)
             rows.append((tag, fig))
             print(f"{tag:40s} noise {fig['noise']:.4f} (painting {fig['ref_noise']:.4f}, ratio "

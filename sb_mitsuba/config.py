@@ -42,6 +42,14 @@ class Config:
     spp: int = _f(4, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba)")
     views_per_iter: int = _f(1, "views rendered per optimization step")
     texture_size: int = _f(2048, "texture resolution optimized at the finest scale; 0 = input's")
+    texel_density: bool = _f(True, "optimize at the texel density the views resolve (at most "
+                             "texture_size; about one texel per rendered pixel), then upsample "
+                             "to the output: no texel speckle (docs/DESIGN.md)")
+    view_weight_cos: float = _f(0.3, "angle-aware views: each pixel's gradient is weighted by "
+                                "how squarely it sees the surface (footprint cosine); pixels "
+                                "below this cosine get none; 0 = off")
+    widen_guide: bool = _f(True, "widen the guidance lines to a pixel's footprint before the "
+                           "contour fields, so thin lines do not alias (docs/DESIGN.md)")
     # --- style dictionary ----------------------------------------------------------------
     tau: float = _f(5.0, "angle-set tolerance in degrees (must divide 180)")
     style_etf_radius: int = _f(10, "ETF kernel radius for style images")
@@ -56,6 +64,8 @@ class Config:
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
     lr: float = _f(0.01, "Adam learning rate")
+    optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
+                        "texture (pyramid)", ("adam", "pyramid"))
     iterations: int = _f(1000, "Adam iterations per scale")
     scales: int = _f(2, "multiscale steps (each halves the resolution of the one after it)")
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
@@ -112,6 +122,8 @@ class Config:
             bad("lr", "a learning rate > 0")
         if not 0 <= self.beta <= 1:
             bad("beta", "a blend weight in [0, 1]")
+        if not 0 <= self.view_weight_cos < 1:
+            bad("view_weight_cos", "a cosine in [0, 1) (0 = off)")
         for name in ("tv_weight", "content_weight", "direction_weight"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")

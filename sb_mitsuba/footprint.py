@@ -76,6 +76,17 @@ def texels_per_pixel(frags, tex_shape: tuple[int, int], max_views: int = 32) -> 
     return float(np.median(vals)) if len(vals) else float("nan")
 
 
+def density_matched_shape(tex_shape: tuple[int, int], frags) -> tuple[int, int]:
+    """The texture shape at which one texel covers about one rendered pixel side: ``tex_shape``
+    divided by :func:`texels_per_pixel` (never larger than ``tex_shape``, at least 16 texels)."""
+    m = texels_per_pixel(frags, tex_shape)
+    if not m > 1.0:
+        return tuple(tex_shape)
+    h, w = tex_shape
+    f = 1.0 / m
+    return max(16, min(h, round(h * f))), max(16, min(w, round(w * f)))
+
+
 def widen_lines(guide: np.ndarray, texels: float) -> np.ndarray:
     """Guide (H, W) grey, dark lines on light → the same with every line widened by a grey
     erosion (minimum filter) ``⌈texels⌉`` wide (odd), so no line is narrower than a pixel's
@@ -144,6 +155,12 @@ def obliqueness_weights(uv, mask, tex_shape: tuple[int, int] = (1, 1),
     the mesh). See the module docstring."""
     cos = footprint_cosine(uv, mask, tex_shape)
     return np.where(cos >= cos_min, cos, 0.0).astype(np.float32)
+
+
+def view_weights(frags, view: int, tex_shape: tuple[int, int], cos_min: float) -> torch.Tensor:
+    """(R, R) float32 :func:`obliqueness_weights` of view ``view`` of ``frags``."""
+    return torch.from_numpy(obliqueness_weights(frags.uv(view).numpy(), frags.mask(view).numpy(),
+                                                tex_shape, cos_min))
 
 
 class _ScaleGrad(torch.autograd.Function):

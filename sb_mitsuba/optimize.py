@@ -238,6 +238,13 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
     v, r = len(frags), frags.resolution
     if scene.guide is None or cfg.method == "nnfm":
         return torch.where(frags.masks(), 0, -1).to(torch.int8)
+    if cfg.widen_guide:  # thin lines alias at one tap per pixel (footprint.py)
+        import dataclasses
+
+        from .footprint import texels_per_pixel, widen_lines
+
+        scene = dataclasses.replace(scene, guide=widen_lines(
+            scene.guide, texels_per_pixel(frags, scene.guide.shape[:2])))
     path = None
     if cache_dir is not None:
         h = hashlib.sha256()
@@ -333,6 +340,10 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         frags = render_fragments(scene.mesh, views, cache_dir=cache,
                                  progress=report("fragments" + tag))
         timings[f"fragments{tag}"] = time.perf_counter() - t0
+        if cfg.texel_density:  # optimize at the density the views resolve (footprint.py)
+            from .footprint import density_matched_shape
+
+            tex_shape = density_matched_shape(tex_shape, frags)
 
         t0 = time.perf_counter()
         sets = _contour_sets(scene, frags, cfg, cache, report("contours" + tag))
@@ -781,7 +792,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 init = np.where(data.used[..., None], init, data.original)
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
-        opt = torch.optim.Adam([tex], lr=cfg.lr)
+        from .pyramid import make_optimizer
+
+        opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
+        weights: dict[int, torch.Tensor] = {}  # per-view pixel weights (footprint.py)
         if resume is not None and s == start_scale:
             opt.load_state_dict(resume["optimizer"])
         renderer = None
@@ -810,6 +824,13 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             finite = True
             for v in views:
                 img = _render(cfg, data, tex, int(v), it + 1000 * s, renderer)
+                if cfg.view_weight_cos > 0:
+                    from .footprint import scale_gradient, view_weights
+
+                    if int(v) not in weights:
+                        weights[int(v)] = view_weights(data.fragments, int(v), data.tex_shape,
+                                                       cfg.view_weight_cos).to(device)
+                    img = scale_gradient(img, weights[int(v)])
                 loss, terms = objective(img, int(v))
                 if not torch.isfinite(loss):
                     finite = False

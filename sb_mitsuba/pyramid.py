@@ -120,3 +120,12 @@ class PyramidAdam(torch.optim.Optimizer):
             for lev, saved in zip(self.levels, state["levels"], strict=True):
                 lev.copy_(saved)
         self.inner.load_state_dict(state["inner"])
+
+
+def make_optimizer(name: str, tex: torch.Tensor, lr: float) -> torch.optim.Optimizer:
+    """``adam`` (on the texels) or ``pyramid`` (:class:`PyramidAdam`) over ``tex``."""
+    if name == "pyramid":
+        return PyramidAdam([tex], lr=lr)
+    if name == "adam":
+        return _ADAM([tex], lr=lr)
+    raise ValueError(f"unknown optimizer {name!r}")
