@@ -50,15 +50,6 @@ def load_style(spec: str) -> tuple[np.ndarray, str]:
     return load_image(spec), Path(spec).stem
 
 
-def style_as_seen(style: np.ndarray, cfg) -> np.ndarray:
-    """The style image as the finest scale's loss sees it (long side ≤ style_size)."""
-    from sb_mitsuba.imageio import resize_image
-    from sb_mitsuba.optimize import scaled_size
-
-    h, w = style.shape[:2]
-    return resize_image(style, scaled_size((h, w), min(max(h, w), cfg.style_size)))
-
-
 def _crop(img: np.ndarray, size: int) -> np.ndarray:
     h, w = img.shape[:2]
     s = min(size, h, w)
@@ -85,7 +76,7 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
 
         mask &= resize_image(used, texture.shape[:2], nearest=True)
     m = tm.texels_per_pixel(frags, texture.shape[:2])
-    ref = tm.magnified_style(style_as_seen(style, cfg), m)
+    ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size), m)
     out = {"texels_per_pixel": m, **tm.noise_report(texture, mask, ref)}
     if guide_angle is not None:
         out.update(tm.alignment_report(texture, mask, guide_angle, sigma=max(2.0, 2.0 * m)))

@@ -414,7 +414,8 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                                    etf_radius=cfg.style_etf_radius,
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
         grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
-        styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams})
+        styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams,
+                       "image": img})
     if not styles:
         raise InputError(f"{rj} names no style image")
 
@@ -431,6 +432,12 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                          .round().astype(int))
         frags_t = render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
         out["train"] = _view_metrics(scene, frags_t, textures, styles, cfg, extractor, dev)
+    from .texture_metrics import texture_quality
+
+    # texel noise of the texture as written, against the painting at its magnification
+    out["texture"] = texture_quality(
+        scene.mesh, load_image(run_dir / "texture.png", what="stylized texture"),
+        [st["image"] for st in styles], frags_t if train_views > 0 else frags, cfg.style_size)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
     info["metrics"] = out

@@ -140,6 +140,17 @@ def sample_nearest(labels: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
     return torch.where(mask, out, torch.full_like(out, fill))
 
 
+def style_long(long_side: int, style_size: int, factor: float) -> int:
+    """Long side of a style image at a scale: ``min(long_side, style_size) · factor`` (≥ 16).
+
+    The cap applies to the finest scale only, so a style smaller than ``style_size`` keeps the
+    shared downsampling ratio across scales (paper §3.5) instead of being capped at its own
+    size at the finer scales only. Styles are never upscaled: ``style_size`` is a cap (512 px at
+    the paper's settings, as the dictionary's memory grows with the style's area).
+    """
+    return max(16, int(round(min(long_side, style_size) * factor)))
+
+
 def random_texture(shape: tuple[int, int], seed: int) -> np.ndarray:
     """Uniform noise in [0, 1] (the paper's "random initial texture" ablation)."""
     g = np.random.default_rng(seed)
@@ -185,8 +196,7 @@ def preflight(scene: SceneInput, styles: list[Style], cfg: Config) -> None:
     limit = MAX_DICTIONARY_BYTES  # read at call time (tests lower it)
     for st in styles:
         h, w = st.image.shape[:2]
-        sizes = [scaled_size((h, w), min(max(h, w), max(16, int(round(cfg.style_size * f)))))
-                 for f in factors]
+        sizes = [scaled_size((h, w), style_long(max(h, w), cfg.style_size, f)) for f in factors]
         ch, cw = sizes[0]
         if min(ch, cw) < 4 * d:
             raise InputError(f"style image {st.name!r} ({w}x{h}) is resized to {cw}x{ch} at the "
@@ -364,8 +374,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         dicts, style_images, style_masks = [], [], []
         for k, st in enumerate(styles):
             img = st.image
-            shape = scaled_size(img.shape[:2], min(max(img.shape[:2]),
-                                                   max(16, int(round(cfg.style_size * f)))))
+            shape = scaled_size(img.shape[:2], style_long(max(img.shape[:2]), cfg.style_size, f))
             img_s = resize_image(img, shape)
             mask_s = (resize_image(st.mask.astype(np.float32), shape) > 0.5
                       if st.mask is not None else None)
@@ -389,7 +398,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         used = frags.used_texels(*tex_shape)
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":
-            content = random_texture(tex_shape, cfg.seed)
+            # drawn once at the input's size and resized, so every scale sees the same noise
+            content = resize_image(random_texture(scene.texture.shape[:2], cfg.seed), tex_shape)
         if cfg.color_match:
             pix = [(st.image[st.mask] if st.mask is not None else st.image.reshape(-1, 3))
                    for st in styles]

@@ -188,3 +188,34 @@ def alignment_report(texture: np.ndarray, mask: np.ndarray, guide_angle: np.ndar
     if np.ndim(guide_angle) == 0:
         out["dominant_deg"] = (math.degrees(float(guide_angle)) + offset) % 180.0
     return out
+
+
+# --- one call for eval and the benchmarks ------------------------------------------------------
+
+
+def style_as_seen(style: np.ndarray, style_size: int) -> np.ndarray:
+    """The style image (H, W, 3) as the finest scale's loss sees it: long side ≤ style_size."""
+    from .imageio import resize_image
+
+    h, w = style.shape[:2]
+    f = min(1.0, style_size / max(h, w))
+    return resize_image(np.asarray(style, np.float32),
+                        (max(1, round(h * f)), max(1, round(w * f))))
+
+
+def texture_quality(mesh, texture: np.ndarray, styles: list[np.ndarray], frags,
+                    style_size: int) -> dict:
+    """Texel-noise figures of a result ``texture`` (H, W, 3) as written, over its chart texels,
+    against each style magnified as much as its strokes are on the texture (the magnification
+    from ``frags``, the run's training views). Keys: ``texels_per_pixel`` and, averaged over the
+    styles, those of :func:`noise_report` (``noise``, ``structure``, ``ref_noise``,
+    ``ref_structure``, ``noise_ratio``, ``structure_ratio``)."""
+    shape = texture.shape[:2]
+    mask = chart_mask(mesh, shape)
+    m = texels_per_pixel(frags, shape)
+    reps = [noise_report(texture, mask, magnified_style(style_as_seen(s, style_size), m))
+            for s in styles]
+    out = {"texels_per_pixel": m}
+    for k in reps[0]:
+        out[k] = float(np.mean([r[k] for r in reps]))
+    return out

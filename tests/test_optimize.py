@@ -138,3 +138,12 @@ def test_mitsuba_renderer_in_the_loop(spot):
     assert (changed & ~near).sum() <= 0.01 * changed.sum()
     assert changed[a.used].mean() > 0.3
     assert np.abs(a.texture - b.texture).max() < 1e-3
+
+
+def test_style_long_keeps_the_scale_ratio_for_small_styles():
+    from sb_mitsuba.optimize import style_long
+
+    # a 300-px style with style_size 384: 150 then 300 (ratio 0.5), not 192 then 300
+    assert [style_long(300, 384, f) for f in scale_factors(2)] == [150, 300]
+    assert [style_long(512, 384, f) for f in scale_factors(2)] == [192, 384]
+    assert style_long(20, 384, 0.25) == 16

@@ -1,0 +1,125 @@
+"""Strokes follow the guide: the direction pipeline end to end on the UV plane (issue 12, item 1).
+
+Conventions checked: the style dictionary's rotation sign and set labels (a feature whose strokes
+run at angle a is labelled set(a)), the screen-space contour field against the analytic
+projection of the guide's lines, and a short stylization whose UV-space stroke orientation turns
+with the guide (a and a + 90°) and beats undirected NNFM.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sb_mitsuba import synthetic
+from sb_mitsuba import texture_metrics as tm
+
+
+def test_dictionary_labels_follow_the_strokes_they_hold():
+    """Unrestricted nearest neighbours of features of strokes at angle a carry the label set(a):
+    the rotation sign and the (s − k) mod n bookkeeping of dictionary.py agree with VGG."""
+    from sb_mitsuba.dictionary import rotated_features, to_gray
+    from sb_mitsuba.etf import angle_sets, edge_tangent_flow
+    from sb_mitsuba.features import get_extractor
+
+    tau, n = 30.0, 6
+    st = torch.from_numpy(synthetic.stroke_style((96, 96), 0.0))
+    img = st.permute(2, 0, 1).contiguous()
+    ang, _ = edge_tangent_flow(to_gray(st), radius=3, iterations=2)
+    sets = angle_sets(torch.as_tensor(ang), tau).long()
+    ex = get_extractor("cpu", 4)
+    valid = torch.ones(96, 96, dtype=torch.bool)
+    feats, labels = zip(*(rotated_features(img, sets, valid, k, tau, ex) for k in range(n)),
+                        strict=True)
+    feats, labels = torch.cat(feats), torch.cat(labels)
+    mean = feats.mean(0)
+    keys = torch.nn.functional.normalize(feats - mean, dim=1)
+    for a in (30.0, 60.0, 120.0):
+        q = synthetic.stroke_style((64, 64), a, seed=5)
+        qf = ex(torch.from_numpy(q).permute(2, 0, 1)[None])[0].flatten(1).T
+        nn = (torch.nn.functional.normalize(qf - mean, dim=1) @ keys.T).argmax(1)
+        hist = torch.bincount(labels[nn], minlength=n)
+        assert int(hist.argmax()) == round(a / tau) % n, (a, hist.tolist())
+        assert float(hist.max()) > 0.5 * len(nn), (a, hist.tolist())
+
+
+def _projected_line_angle(uv, mask, tex_size, angle):
+    """(R-1, R-1) screen angle of texture direction ``angle`` through the UV Jacobian, + valid."""
+    uv = np.asarray(uv, np.float64) * tex_size
+    ok = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1]
+    jac = np.stack([uv[:-1, 1:] - uv[:-1, :-1], uv[1:, :-1] - uv[:-1, :-1]], -1)
+    t = np.array([math.cos(angle), math.sin(angle)])
+    p = np.linalg.inv(jac[ok] + 1e-12 * np.eye(2)) @ t
+    return np.mod(np.arctan2(p[:, 1], p[:, 0]), math.pi), ok
+
+
+def test_contour_field_follows_the_projected_guide_lines(variant, tmp_path):
+    from sb_mitsuba.footprint import footprint_cosine, texels_per_pixel, widen_lines
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.guidance import contour_fields, rendered_guides
+    from sb_mitsuba.views import make_views
+
+    size, angle = 256, math.radians(30.0)
+    mesh = synthetic.plane_mesh(2)
+    frags = render_fragments(mesh, make_views(mesh.vertices, 12, 96), cache_dir=tmp_path)
+    guide = synthetic.line_guide(size, 30.0)
+    errs = {}
+    for name, g in (("raw", guide), ("widened", widen_lines(guide, texels_per_pixel(
+            frags, (size, size))))):
+        guides, masks = rendered_guides(g, frags)
+        ang, _ = contour_fields(guides, masks, radius=2, iterations=2, tau_deg=10)
+        e = []
+        for i in range(len(frags)):
+            m = frags.mask(i).numpy()
+            if m.sum() < 100:
+                continue
+            pa, ok = _projected_line_angle(frags.uv(i).numpy(), m, size, angle)
+            cos = footprint_cosine(frags.uv(i).numpy(), m, (size, size))[:-1, :-1][ok]
+            d = tm.axial_difference_deg(pa, ang[i].numpy()[:-1, :-1][ok])
+            e.append(d[cos >= 0.3])
+        errs[name] = float(np.concatenate(e).mean())
+    assert errs["widened"] < 10.0 and errs["widened"] < 0.5 * errs["raw"], errs
+
+
+# --- the short run -------------------------------------------------------------------------------
+
+RUN = dict(n_views=16, render_size=96, texture_size=256, iterations=40, scales=1,
+           style_size=96, tau=15.0, style_etf_radius=3, style_etf_iterations=2,
+           contour_etf_radius=2, contour_etf_iterations=2, checkpoint_every=1000)
+
+
+def plane_run(method: str, angle: float, cache, **over) -> dict:
+    """A short stylization of the plane with synthetic 0° strokes and lines at ``angle``;
+    returns the UV alignment report of the result (in the guide's frame)."""
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.optimize import Style, stylize
+    from sb_mitsuba.outputs import final_texture
+
+    cfg = make_config("tiny", method=method, **{**RUN, **over})
+    scene = synthetic.plane_scene(synthetic.line_guide(256, angle))
+    style = synthetic.stroke_style((96, 96), 0.0)
+    res = stylize(scene, [Style(style)], cfg, cache_dir=cache)
+    tex = final_texture(res.texture, res.used, (256, 256))
+    m = tm.texels_per_pixel(render_fragments(scene.mesh, res.views, cache_dir=cache), (256, 256))
+    mask = tm.chart_mask(scene.mesh, (256, 256))
+    return tm.alignment_report(tex, mask, math.radians(angle), sigma=max(2.0, 2.0 * m))
+
+
+@pytest.fixture(scope="module")
+def direction_runs(variant, tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    return {(m, a): plane_run(m, a, cache) for m, a in
+            (("stylebrush", 45.0), ("stylebrush", 135.0), ("nnfm", 45.0))}
+
+
+def test_strokes_turn_with_the_guide_and_beat_nnfm(direction_runs):
+    r = direction_runs
+    a, b, n = r["stylebrush", 45.0], r["stylebrush", 135.0], r["nnfm", 45.0]
+    # in the guide's frame both runs are aligned, so their dominant orientations differ by 90°
+    diff = abs(((b["dominant_deg"] - a["dominant_deg"]) % 180.0) - 90.0)
+    assert abs(a["offset_deg"]) < 20 and abs(b["offset_deg"]) < 20, (a, b)
+    assert diff < 20, (a["dominant_deg"], b["dominant_deg"])
+    # the undirected baseline keeps the style's own 0° strokes: 45° off the guide
+    assert a["error_deg"] < n["error_deg"] - 5, (a, n)

@@ -1,0 +1,48 @@
+"""A short run on the bundled spot keeps its texture as clean as the painting (issue 11).
+
+The texel-noise ratio (texture_metrics: mean |T − median3×3 T| over the chart texels, against
+the style magnified as much as its strokes are on the texture) of a short tiny-preset run with
+a texture four times denser than the renders resolve. Before the clean-texture work (one bilinear
+tap per pixel, Adam on every texel, ``texel_density=false``) this run gave the ratio quoted in
+docs/DESIGN.md, far over the bound.
+"""
+
+import numpy as np
+import pytest
+
+from sb_mitsuba import texture_metrics as tm
+
+STYLE = "scenes/styles/starry_night.jpg"
+RUN = dict(texture_size=384, iterations=30, scales=1, n_views=8, render_size=96)
+#: Bound on the texel-noise ratio (issue 11: ≤ 1.5 is done, 1.0 the goal).
+BOUND = 1.5
+
+
+def noise_run(spot, cache, **over) -> dict:
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.imageio import load_image, resize_image
+    from sb_mitsuba.optimize import Style, stylize
+    from sb_mitsuba.outputs import final_texture
+
+    cfg = make_config("tiny", **{**RUN, **over})
+    style = load_image(STYLE)
+    res = stylize(spot, [Style(style)], cfg, cache_dir=cache)
+    shape = (RUN["texture_size"],) * 2
+    tex = final_texture(res.texture, res.used, shape)
+    used = resize_image(res.used, shape, nearest=True)
+    mask = tm.chart_mask(spot.mesh, shape) & used
+    m = tm.texels_per_pixel(render_fragments(spot.mesh, res.views, cache_dir=cache), shape)
+    seen = tm.style_as_seen(style, cfg.style_size)
+    return {"m": m, **tm.noise_report(tex, mask, tm.magnified_style(seen, m))}
+
+
+@pytest.fixture(scope="module")
+def report(spot, tmp_path_factory):
+    return noise_run(spot, tmp_path_factory.mktemp("cache"))
+
+
+def test_texel_noise_ratio_stays_under_the_bound(report):
+    assert report["m"] > 2  # the set-up this test is about: a texture denser than the views
+    assert report["noise_ratio"] < BOUND, report
+    assert report["structure_ratio"] > 0.8, report
