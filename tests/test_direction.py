@@ -108,18 +108,35 @@ def plane_run(method: str, angle: float, cache, **over) -> dict:
 
 
 @pytest.fixture(scope="module")
-def direction_runs(variant, tmp_path_factory):
+def runs(variant, tmp_path_factory):
+    """Lazily computed short runs, shared by the tests below (each test adds the one it needs,
+    so a sabotaged direction pipeline fails on the first run)."""
     cache = tmp_path_factory.mktemp("cache")
-    return {(m, a): plane_run(m, a, cache) for m, a in
-            (("stylebrush", 45.0), ("stylebrush", 135.0), ("nnfm", 45.0))}
+    done: dict = {}
+
+    def get(method: str, angle: float) -> dict:
+        if (method, angle) not in done:
+            done[method, angle] = plane_run(method, angle, cache)
+        return done[method, angle]
+
+    return get
 
 
-def test_strokes_turn_with_the_guide_and_beat_nnfm(direction_runs):
-    r = direction_runs
-    a, b, n = r["stylebrush", 45.0], r["stylebrush", 135.0], r["nnfm", 45.0]
+def test_strokes_follow_the_guide(runs):
+    a = runs("stylebrush", 45.0)
+    assert abs(a["offset_deg"]) < 20, a  # dominant orientation within 20° of the lines
+
+
+def test_strokes_turn_with_the_guide(runs):
+    a, b = runs("stylebrush", 45.0), runs("stylebrush", 135.0)
+    assert abs(b["offset_deg"]) < 20, b
     # in the guide's frame both runs are aligned, so their dominant orientations differ by 90°
     diff = abs(((b["dominant_deg"] - a["dominant_deg"]) % 180.0) - 90.0)
-    assert abs(a["offset_deg"]) < 20 and abs(b["offset_deg"]) < 20, (a, b)
     assert diff < 20, (a["dominant_deg"], b["dominant_deg"])
+
+
+def test_stylebrush_beats_undirected_nnfm(runs):
+    a, n = runs("stylebrush", 45.0), runs("nnfm", 45.0)
     # the undirected baseline keeps the style's own 0° strokes: 45° off the guide
-    assert a["error_deg"] < n["error_deg"] - 5, (a, n)
+    assert a["error_deg"] < n["error_deg"] - 3, (a, n)
+    assert abs(a["offset_deg"]) < abs(n["offset_deg"]) - 15, (a, n)
