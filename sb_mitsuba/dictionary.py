@@ -47,9 +47,9 @@ import torch
 import torch.nn.functional as F
 
 from .errors import InputError
-from .features import FeatureExtractor, feature_grid_labels, feature_grid_mask
+from .features import FeatureExtractor
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: feature-cell labels follow the hypercolumn grid (cell_labels)
 
 
 class CorruptDictionaryError(RuntimeError):
@@ -268,10 +268,36 @@ def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor,
     val_r = rotate_image(valid[None].float(), theta, "nearest", size)[0] > 0.5
     with torch.no_grad():
         feats = extractor(img_r[None].clamp(0, 1))[0]  # (C, H'/d, W'/d)
-    keep = feature_grid_mask(val_r, d)
+    cells = tuple(feats.shape[-2:])
+    keep = cell_mask(val_r, cells)
     fs = feats[:, keep].T.contiguous()
-    s = (feature_grid_labels(set_r, d)[keep] - k) % n  # a CCW turn by θ maps angle a to a − θ
+    s = (cell_labels(set_r, cells)[keep] - k) % n  # a CCW turn by θ maps angle a to a − θ
     return fs, s
+
+
+def cell_labels(labels: torch.Tensor, cells: tuple[int, int]) -> torch.Tensor:
+    """Integer labels (H, W) → (h, w): the label of the pixel under each feature cell's centre.
+
+    The hypercolumns resize every layer to (h, w) = (H//d, W//d) with half-pixel centres, so
+    cell i samples the image at (i + ½)·H/h − ½; when H is not a multiple of d that drifts
+    from the block centre d·i + d/2 by up to (H mod d)/2 pixels at the far edge, and a label
+    taken at the block centre would belong to another feature. Equal to
+    ``features.feature_grid_labels`` when H = d·h.
+    """
+    hh, ww = labels.shape[-2:]
+    h, w = cells
+    dev = labels.device
+    rows = ((torch.arange(h, device=dev) + 0.5) * (hh / h)).floor().long().clamp_max(hh - 1)
+    cols = ((torch.arange(w, device=dev) + 0.5) * (ww / w)).floor().long().clamp_max(ww - 1)
+    return labels[rows][:, cols]
+
+
+def cell_mask(mask: torch.Tensor, cells: tuple[int, int]) -> torch.Tensor:
+    """Bool mask (H, W) → (h, w): True where every pixel of the cell's bin
+    [⌊i·H/h⌋, ⌈(i+1)·H/h⌉) is True (adaptive pooling bins; the d×d blocks of
+    ``features.feature_grid_mask`` when H = d·h)."""
+    bad = F.adaptive_max_pool2d((~mask.bool()).float()[None, None], cells)[0, 0]
+    return bad < 0.5
 
 
 def build_dictionary(

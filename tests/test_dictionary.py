@@ -136,3 +136,36 @@ def test_cache_key_and_build_or_load(tmp_path, ex):
     files[0].write_bytes(b"garbage")  # corrupt cache is rebuilt
     d3 = build_or_load(style, cache_dir=tmp_path, extractor=ex, **kw)
     assert torch.equal(d1.features, d3.features)
+
+
+def test_feature_cell_labels_are_those_of_their_own_pixels():
+    """A feature's angle-set label is the label of the pixels its hypercolumn samples, also on
+    rotated canvases whose size is not a multiple of d (issue 11, item 5)."""
+    import torch
+
+    from sb_mitsuba.dictionary import cell_labels, cell_mask, rotated_features
+    from sb_mitsuba.features import FeatureExtractor, feature_grid_labels, feature_grid_mask
+
+    class Coordinates:  # a "backbone" whose only layer is the image itself
+        layer_channels = (3,)
+
+        def forward_layers(self, img):
+            return [img]
+
+    d, h, w = 4, 45, 131
+    ex = FeatureExtractor(Coordinates(), d)
+    x = torch.arange(w, dtype=torch.float32).expand(h, w)
+    img = torch.stack([x / w, torch.zeros(h, w), torch.zeros(h, w)])  # channel 0 = column / W
+    cols = torch.arange(w).expand(h, w)  # labels = column index (tau 0.5 -> 360 sets)
+    fs, labels = rotated_features(img, cols, torch.ones(h, w, dtype=torch.bool), 0, 0.5, ex)
+    feature_col = fs[:, 0] * w  # the column each feature's hypercolumn was sampled at
+    assert (feature_col - labels.float()).abs().max() <= 1.0
+    # the block-centre labels drift by over 2 columns at the far edge of a 131-px canvas
+    fh, fw = h // d, w // d
+    drift = (feature_grid_labels(cols, d)[0].float() - cell_labels(cols, (fh, fw))[0].float())
+    assert drift.abs().max() >= 2
+    # for multiples of d both agree
+    c2 = torch.arange(128).expand(44, 128)
+    assert torch.equal(cell_labels(c2, (11, 32)), feature_grid_labels(c2, 4))
+    m = torch.rand(44, 128) > 0.1
+    assert torch.equal(cell_mask(m, (11, 32)), feature_grid_mask(m, 4))
