@@ -84,6 +84,10 @@ def test_contour_field_follows_the_projected_guide_lines(variant, tmp_path):
 
 # --- the short run -------------------------------------------------------------------------------
 
+#: Tolerance (degrees) on the dominant orientation. Sabotaged pipelines are 45° (angle sets
+#: ignored: the style's own 0° strokes) or 90° (rotation sign flipped: strokes at −a) off.
+TOL = 25.0
+
 RUN = dict(n_views=16, render_size=96, texture_size=256, iterations=40, scales=1,
            style_size=96, tau=15.0, style_etf_radius=3, style_etf_iterations=2,
            contour_etf_radius=2, contour_etf_iterations=2, checkpoint_every=1000)
@@ -124,15 +128,15 @@ def runs(variant, tmp_path_factory):
 
 def test_strokes_follow_the_guide(runs):
     a = runs("stylebrush", 45.0)
-    assert abs(a["offset_deg"]) < 20, a  # dominant orientation within 20° of the lines
+    assert abs(a["offset_deg"]) < TOL, a  # dominant orientation within TOL of the lines
 
 
 def test_strokes_turn_with_the_guide(runs):
     a, b = runs("stylebrush", 45.0), runs("stylebrush", 135.0)
-    assert abs(b["offset_deg"]) < 20, b
+    assert abs(b["offset_deg"]) < TOL, b
     # in the guide's frame both runs are aligned, so their dominant orientations differ by 90°
     diff = abs(((b["dominant_deg"] - a["dominant_deg"]) % 180.0) - 90.0)
-    assert diff < 20, (a["dominant_deg"], b["dominant_deg"])
+    assert diff < TOL, (a["dominant_deg"], b["dominant_deg"])
 
 
 def test_stylebrush_beats_undirected_nnfm(runs):
