@@ -35,7 +35,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sb_mitsuba import synthetic, texture_metrics as tm  # noqa: E402
+from sb_mitsuba import synthetic  # noqa: E402
+from sb_mitsuba import texture_metrics as tm  # noqa: E402
 from sb_mitsuba.config import make_config  # noqa: E402
 from sb_mitsuba.imageio import load_image, save_image  # noqa: E402
 

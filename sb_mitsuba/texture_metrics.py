@@ -9,10 +9,11 @@ All pure numpy/torch, no rendering. Definitions (issue 11, item 6):
   uncorrelated noise averages away (≈ 0.5); an image whose detail spans several texels keeps (or
   concentrates) its detail under averaging (a painting magnified 2× scores ≈ 2–3).
 * Both are compared with the **painting at the magnification its strokes have on the texture**:
-  one style pixel is matched to one rendered pixel (the loss compares features at the same scale),
-  and one rendered pixel covers ``m`` texels per side, ``m`` = ``footprint.texels_per_pixel`` (the median
-  over the covered pixels of all views of √|det ∂(texel)/∂(pixel)|). The reference is the style
-  image, as the loss sees it (at ``style_size``), resized by ``m`` (:func:`magnified_style`).
+  one style pixel is matched to one rendered pixel (the loss compares features at the same
+  scale), and one rendered pixel covers ``m`` texels per side, ``m`` =
+  ``footprint.texels_per_pixel`` (the median over the covered pixels of all views of
+  √|det ∂(texel)/∂(pixel)|). The reference is the style image, as the loss sees it (at
+  ``style_size``), resized by ``m`` (:func:`magnified_style`).
 * **chart texels**: the texels inside the mesh's UV triangles, eroded by 2 texels
   (:func:`chart_mask`), so gutters and chart borders do not count.
 * **UV orientation**: the structure-tensor orientation of the texture's luma

@@ -7,7 +7,6 @@ tap per pixel, Adam on every texel, ``texel_density=false``) this run gave the r
 docs/DESIGN.md, far over the bound.
 """
 
-import numpy as np
 import pytest
 
 from sb_mitsuba import texture_metrics as tm
