@@ -45,7 +45,7 @@ class Config:
     texel_density: bool = _f(True, "optimize at the texel density the views resolve (at most "
                              "texture_size; about one texel per rendered pixel), then upsample "
                              "to the output: no texel speckle (docs/DESIGN.md)")
-    view_weight_cos: float = _f(0.0, "angle-aware views: each pixel's gradient is weighted by "
+    view_weight_cos: float = _f(0.3, "angle-aware views: each pixel's gradient is weighted by "
                                 "how squarely it sees the surface (footprint cosine); pixels "
                                 "below this cosine get none; 0 = off")
     widen_guide: bool = _f(True, "widen the guidance lines to a pixel's footprint before the "
