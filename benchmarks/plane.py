@@ -150,14 +150,16 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
 
     O._render = render
     if "frontal" in names:
-        base_views = O.make_views
+        from sb_mitsuba import precompute as P
+
+        base_views = P.make_views
 
         def make_views(vertices, n=250, resolution=0, **kw):
             v = base_views(vertices, n, resolution, **kw)
             d = v.origins - v.center
             return v.subset(np.flatnonzero(np.abs(d[:, 2]) / np.linalg.norm(d, axis=1) > 0.6))
 
-        O.make_views = make_views
+        P.make_views = make_views
 
 
 def main(argv=None) -> int:

@@ -138,7 +138,7 @@ def uv_orientation(texture: np.ndarray, mask: np.ndarray, sigma: float) -> tuple
                                                                                  np.ndarray]:
     """Per-texel stroke orientation θ (H, W) float32 in [0, π) and its doubled-angle vector
     (H, W, 2) (length = soft coherence), structure tensor of the luma integrated over σ texels."""
-    from .metrics import orientation_field
+    from .orientation import orientation_field
 
     with torch.no_grad():
         vec, _, _ = orientation_field(_gray(texture), torch.from_numpy(np.asarray(mask, bool)),

@@ -19,7 +19,8 @@ from sb_mitsuba import texture_metrics as tm
 def test_dictionary_labels_follow_the_strokes_they_hold():
     """Unrestricted nearest neighbours of features of strokes at angle a carry the label set(a):
     the rotation sign and the (s − k) mod n bookkeeping of dictionary.py agree with VGG."""
-    from sb_mitsuba.dictionary import rotated_features, to_gray
+    from sb_mitsuba.color import to_gray
+    from sb_mitsuba.dictionary import rotated_features
     from sb_mitsuba.etf import angle_sets, edge_tangent_flow
     from sb_mitsuba.features import get_extractor
 

@@ -5,9 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from sb_mitsuba.config import make_config
-from sb_mitsuba.imageio import load_image
-from sb_mitsuba.optimize import Style, prepare, scale_factors, scaled_size, style_regions, stylize
+from sb_mitsuba.config import make_config, scale_factors
+from sb_mitsuba.imageio import load_image, scaled_size
+from sb_mitsuba.optimize import stylize
+from sb_mitsuba.precompute import prepare, style_regions
+from sb_mitsuba.style import Style
 
 STYLE = "scenes/styles/starry_night.jpg"
 
@@ -41,7 +43,8 @@ def test_loss_falls_on_every_view(spot):
     than for the colour-matched start (views are random per step, so compare on all)."""
     import torch
 
-    from sb_mitsuba.optimize import make_objective, optimize
+    from sb_mitsuba.objectives import make_objective
+    from sb_mitsuba.optimize import optimize
     from sb_mitsuba.render import render_from_fragments
 
     cfg = make_config("tiny", iterations=25, scales=1)
@@ -140,10 +143,12 @@ def test_mitsuba_renderer_in_the_loop(spot):
     assert np.abs(a.texture - b.texture).max() < 1e-3
 
 
-def test_style_long_keeps_the_scale_ratio_for_small_styles():
-    from sb_mitsuba.optimize import style_long
+def test_style_shape_keeps_the_scale_ratio_for_small_styles():
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.style import style_shape
 
+    cfg = make_config("paper", style_size=384)
     # a 300-px style with style_size 384: 150 then 300 (ratio 0.5), not 192 then 300
-    assert [style_long(300, 384, f) for f in scale_factors(2)] == [150, 300]
-    assert [style_long(512, 384, f) for f in scale_factors(2)] == [192, 384]
-    assert style_long(20, 384, 0.25) == 16
+    assert [style_shape((300, 200), cfg, f)[0] for f in (0.5, 1.0)] == [150, 300]
+    assert [style_shape((512, 256), cfg, f)[0] for f in (0.5, 1.0)] == [192, 384]
+    assert style_shape((20, 20), cfg, 0.25) == (16, 16)
