@@ -26,14 +26,16 @@ from sb_mitsuba.style import Style
 STYLE = "scenes/styles/starry_night.jpg"
 
 #: method → (sha256 of result.texture, sha256 of result.original), float32 C-order bytes.
+#: Regenerated deliberately for the clean-texture defaults (issue 11: view_weight_cos = 0.3,
+#: widen_guide, texel_density; the dictionary's cell labels), which change every method's result.
 GOLDEN = {
-    "stylebrush": ("38ef8f5699c4e8da6892f00a6e34c178d04797f9eccb64689966617960109adb",
+    "stylebrush": ("eea379cf97507d0765a185bc0307e72a8434e23625bed6bd0e2b324943c6986e",
                    "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "wu2019": ("d2b3ca6010c7eade9070588b5d77bb22ec1d2dff289741a61c7ee73d751acefe",
+    "wu2019": ("95c3d90d3a333ced3410db052f70db7588a61492f1980138fa39a7ce7f06509f",
                "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "nnfm": ("f2ef2e7a0905acd26fef9040593660a39fc4661ea07a7a4937dfade1cff4601f",
+    "nnfm": ("d1f37b0391d5c9c4da92aadcf25fa267ce796083fb62e85d7494018c6d230cf7",
              "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "gram": ("c56292ced32353671f5804af269c42f2446247544d1c3136afa22f4379b7d441",
+    "gram": ("7f9a9b66cda102aae264602f931a4d3040a766048da6252190f9d5518cfbdf77",
              "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
 }
 
