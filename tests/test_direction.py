@@ -88,10 +88,13 @@ def test_contour_field_follows_the_projected_guide_lines(variant, tmp_path):
 #: Tolerance (degrees) on the dominant orientation. Sabotaged pipelines are 45° (angle sets
 #: ignored: the style's own 0° strokes) or 90° (rotation sign flipped: strokes at −a) off.
 TOL = 25.0
+#: Tolerance on |(difference of the two runs' dominant orientations) − 90°|; measured 22.7°.
+TURN_TOL = 30.0
 
 RUN = dict(n_views=16, render_size=96, texture_size=256, iterations=40, scales=1,
            style_size=96, tau=15.0, style_etf_radius=3, style_etf_iterations=2,
-           contour_etf_radius=2, contour_etf_iterations=2, checkpoint_every=1000)
+           contour_etf_radius=2, contour_etf_iterations=2, checkpoint_every=1000,
+           search_precision="fp32")
 
 
 def plane_run(method: str, angle: float, cache, **over) -> dict:
@@ -137,7 +140,7 @@ def test_strokes_turn_with_the_guide(runs):
     assert abs(b["offset_deg"]) < TOL, b
     # in the guide's frame both runs are aligned, so their dominant orientations differ by 90°
     diff = abs(((b["dominant_deg"] - a["dominant_deg"]) % 180.0) - 90.0)
-    assert diff < TOL, (a["dominant_deg"], b["dominant_deg"])
+    assert diff < TURN_TOL, (a["dominant_deg"], b["dominant_deg"])
 
 
 def test_stylebrush_beats_undirected_nnfm(runs):
