@@ -75,6 +75,7 @@ from .orientation import orientation_field
 from .render import BACKGROUND, render_from_fragments
 from .scene import load_scene
 from .style import load_style, prepare_style
+from .texture_metrics import texture_quality
 from .variant import choose_variant, torch_device
 from .views import heldout_view_groups, make_views
 
@@ -442,7 +443,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
         grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
         styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams,
-                       "deep": _style_deep_features(img_s, mask_s, dev)})
+                       "deep": _style_deep_features(img_s, mask_s, dev), "image": st.image})
     if not styles:
         raise InputError(f"{rj} names no style image")
 
@@ -470,6 +471,10 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         frags_t = render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
         out["train"] = _summarize(
             _view_metrics(scene, frags_t, textures, styles, cfg, extractor, dev), styles)
+    # texel noise of the texture as written, against the painting at its magnification
+    out["texture"] = texture_quality(
+        scene.mesh, load_image(run_dir / "texture.png", what="stylized texture"),
+        [st["image"] for st in styles], frags_t if train_views > 0 else frags, cfg.style_size)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
     info["metrics"] = out

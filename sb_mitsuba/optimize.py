@@ -111,7 +111,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 init = np.where(data.used[..., None], init, data.original)
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
-        opt = torch.optim.Adam([tex], lr=cfg.lr)
+        from .pyramid import make_optimizer
+
+        opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
+        weights: dict[int, torch.Tensor] = {}  # per-view pixel weights (footprint.py)
         if resume is not None and s == start_scale:
             opt.load_state_dict(resume["optimizer"])
         renderer = None
@@ -138,6 +141,13 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             finite = True
             for v in views:
                 img = _render(cfg, data, tex, int(v), it + 1000 * s, renderer)
+                if cfg.view_weight_cos > 0:
+                    from .footprint import scale_gradient, view_weights
+
+                    if int(v) not in weights:
+                        weights[int(v)] = view_weights(data.fragments, int(v), data.tex_shape,
+                                                       cfg.view_weight_cos).to(device)
+                    img = scale_gradient(img, weights[int(v)])
                 loss, terms = objective(img, int(v))
                 if not torch.isfinite(loss):
                     finite = False

@@ -170,6 +170,13 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
     v, r = len(frags), frags.resolution
     if scene.guide is None or cfg.method == "nnfm":
         return torch.where(frags.masks(), 0, -1).to(torch.int8)
+    if cfg.widen_guide:  # thin lines alias at one tap per pixel (footprint.py)
+        import dataclasses
+
+        from .footprint import texels_per_pixel, widen_lines
+
+        scene = dataclasses.replace(scene, guide=widen_lines(
+            scene.guide, texels_per_pixel(frags, scene.guide.shape[:2])))
     path = None
     if cache_dir is not None:
         h = hashlib.sha256()
@@ -256,6 +263,10 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         frags = render_fragments(scene.mesh, views, cache_dir=cache,
                                  progress=report("fragments" + tag))
         timings[f"fragments{tag}"] = time.perf_counter() - t0
+        if cfg.texel_density:  # optimize at the density the views resolve (footprint.py)
+            from .footprint import density_matched_shape
+
+            tex_shape = density_matched_shape(tex_shape, frags)
 
         t0 = time.perf_counter()
         sets = _contour_sets(scene, frags, cfg, cache, report("contours" + tag))
@@ -296,7 +307,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         used = frags.used_texels(*tex_shape)
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":
-            content = random_texture(tex_shape, cfg.seed)
+            # drawn once at the input's size and resized, so every scale sees the same noise
+            content = resize_image(random_texture(scene.texture.shape[:2], cfg.seed), tex_shape)
         if cfg.color_match:
             pix = [(st.image[st.mask] if st.mask is not None else st.image.reshape(-1, 3))
                    for st in styles]

@@ -41,8 +41,15 @@ def load_style(path: str | Path, mask_path: str | Path | None = None, *,
 
 def style_shape(shape: tuple[int, int], cfg: Config, factor: float) -> tuple[int, int]:
     """(h, w) of a style image of ``shape`` at scale ``factor``: long side
-    ``min(long side, max(16, style_size · factor))``, aspect ratio kept."""
-    return scaled_size(shape, min(max(shape), max(16, int(round(cfg.style_size * factor)))))
+    ``max(16, min(long side, style_size) · factor)``, aspect ratio kept.
+
+    The ``style_size`` cap applies to the finest scale only, so a style smaller than
+    ``style_size`` keeps the shared downsampling ratio across scales (paper §3.5) instead of
+    being capped at its own size at the finer scales only. Styles are never upscaled:
+    ``style_size`` is a cap (512 px at the paper's settings; the dictionary's memory grows with
+    the style's area).
+    """
+    return scaled_size(shape, max(16, int(round(min(max(shape), cfg.style_size) * factor))))
 
 
 def prepare_style(style: Style, cfg: Config, *, notices: list[str] | None = None

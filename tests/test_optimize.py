@@ -141,3 +141,14 @@ def test_mitsuba_renderer_in_the_loop(spot):
     assert (changed & ~near).sum() <= 0.01 * changed.sum()
     assert changed[a.used].mean() > 0.3
     assert np.abs(a.texture - b.texture).max() < 1e-3
+
+
+def test_style_shape_keeps_the_scale_ratio_for_small_styles():
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.style import style_shape
+
+    cfg = make_config("paper", style_size=384)
+    # a 300-px style with style_size 384: 150 then 300 (ratio 0.5), not 192 then 300
+    assert [style_shape((300, 200), cfg, f)[0] for f in (0.5, 1.0)] == [150, 300]
+    assert [style_shape((512, 256), cfg, f)[0] for f in (0.5, 1.0)] == [192, 384]
+    assert style_shape((20, 20), cfg, 0.25) == (16, 16)
