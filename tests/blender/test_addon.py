@@ -355,8 +355,13 @@ def test_stylize_cancel_resume(addon, spot, original):
             assert bpy.ops.stylebrush.cancel() == {"FINISHED"}
         time.sleep(0.1)
     assert job.cancelled and res is not None and res[0] == "WARNING", (res, job.error_text())
-    assert phases[0].startswith("fragments") and phases[-1] == "scale 1/2", phases
-    assert fractions == sorted(fractions) and 0.05 < fractions[-1] < 0.5, fractions[-5:]
+    # Set-up phases first (a fast one, e.g. a cache hit, may fall between two ticks), in
+    # pipeline order: scale 1/2's before scale 2/2's; then the optimization.
+    setup = phases[:-1]
+    assert setup and phases[-1] == "scale 1/2", phases
+    assert all(p.split()[0] in ("fragments", "contours", "dictionary") for p in setup), phases
+    assert [p.endswith("2/2") for p in setup] == sorted(p.endswith("2/2") for p in setup), phases
+    assert fractions == sorted(fractions) and 0.05 < fractions[-1] <= 0.5, fractions[-5:]  # stopped within scale 1
     assert ops.RUN["job"] is None and s.status.startswith("interrupted")
     assert "stylebrush.resume" in panel_draw(addon)[1]
     run = Path(s.last_run)
