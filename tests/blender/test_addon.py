@@ -361,7 +361,8 @@ def test_stylize_cancel_resume(addon, spot, original):
     assert setup and phases[-1] == "scale 1/2", phases
     assert all(p.split()[0] in ("fragments", "contours", "dictionary") for p in setup), phases
     assert [p.endswith("2/2") for p in setup] == sorted(p.endswith("2/2") for p in setup), phases
-    assert fractions == sorted(fractions) and 0.05 < fractions[-1] <= 0.5, fractions[-5:]  # stopped within scale 1
+    # stopped within scale 1 (at most half of the optimization's 90 %)
+    assert fractions == sorted(fractions) and 0.05 < fractions[-1] <= 0.5, fractions[-5:]
     assert ops.RUN["job"] is None and s.status.startswith("interrupted")
     assert "stylebrush.resume" in panel_draw(addon)[1]
     run = Path(s.last_run)
