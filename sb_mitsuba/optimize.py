@@ -27,10 +27,12 @@ import torch
 from .checkpoint import checkpoint_state, save_checkpoint
 from .config import Config
 from .errors import InputError
+from .footprint import scale_gradient, view_weights
 from .imageio import resize_image
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
+from .pyramid import make_optimizer
 from .render import BACKGROUND, TextureRenderer, render_from_fragments
 from .scene import SceneInput
 from .style import Style
@@ -111,8 +113,6 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 init = np.where(data.used[..., None], init, data.original)
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
-        from .pyramid import make_optimizer
-
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
         weights: dict[int, torch.Tensor] = {}  # per-view pixel weights (footprint.py)
         if resume is not None and s == start_scale:
@@ -142,8 +142,6 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             for v in views:
                 img = _render(cfg, data, tex, int(v), it + 1000 * s, renderer)
                 if cfg.view_weight_cos > 0:
-                    from .footprint import scale_gradient, view_weights
-
                     if int(v) not in weights:
                         weights[int(v)] = view_weights(data.fragments, int(v), data.tex_shape,
                                                        cfg.view_weight_cos).to(device)

@@ -7,6 +7,7 @@ for the loss or write outputs (objectives.py, optimize.py, outputs.py do).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ from .config import Config, scale_factors
 from .dictionary import build_or_load, estimate_dictionary_bytes
 from .errors import InputError
 from .features import get_extractor
+from .footprint import density_matched_shape, texels_per_pixel, widen_lines
 from .fragments import Fragments, render_fragments
 from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
@@ -171,10 +173,6 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
     if scene.guide is None or cfg.method == "nnfm":
         return torch.where(frags.masks(), 0, -1).to(torch.int8)
     if cfg.widen_guide:  # thin lines alias at one tap per pixel (footprint.py)
-        import dataclasses
-
-        from .footprint import texels_per_pixel, widen_lines
-
         scene = dataclasses.replace(scene, guide=widen_lines(
             scene.guide, texels_per_pixel(frags, scene.guide.shape[:2])))
     path = None
@@ -264,8 +262,6 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                                  progress=report("fragments" + tag))
         timings[f"fragments{tag}"] = time.perf_counter() - t0
         if cfg.texel_density:  # optimize at the density the views resolve (footprint.py)
-            from .footprint import density_matched_shape
-
             tex_shape = density_matched_shape(tex_shape, frags)
 
         t0 = time.perf_counter()

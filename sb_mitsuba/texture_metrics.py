@@ -32,7 +32,11 @@ import numpy as np
 import torch
 from scipy.ndimage import binary_erosion, median_filter
 
+from .color import to_gray
 from .footprint import pixel_texel_density, texels_per_pixel  # noqa: F401  (re-exported)
+from .guidance import texel_surface_points
+from .imageio import resize_image
+from .orientation import orientation_field
 
 #: Chart texels within this many texels of a chart border are left out of the statistics.
 CHART_EROSION = 2
@@ -90,9 +94,6 @@ def chart_mask(mesh, shape: tuple[int, int], erode: int = CHART_EROSION) -> np.n
     mesh: :class:`sb_mitsuba.scene.MeshData`. Square textures are rasterised directly; others at
     their long side and resampled (nearest).
     """
-    from .guidance import texel_surface_points
-    from .imageio import resize_image
-
     h, w = shape
     s = max(h, w)
     _, m = texel_surface_points(mesh.to_trimesh(), s)
@@ -105,7 +106,6 @@ def chart_mask(mesh, shape: tuple[int, int], erode: int = CHART_EROSION) -> np.n
 
 def magnified_style(style: np.ndarray, magnification: float) -> np.ndarray:
     """The style image (H, W, 3) resized by ``magnification`` (antialiased down, bilinear up)."""
-    from .imageio import resize_image
 
     h, w = style.shape[:2]
     size = (max(1, round(h * magnification)), max(1, round(w * magnification)))
@@ -127,21 +127,15 @@ def noise_report(texture: np.ndarray, mask: np.ndarray, reference: np.ndarray) -
 # --- orientation in UV space --------------------------------------------------------------------
 
 
-def _gray(img: np.ndarray) -> torch.Tensor:
-    x = np.asarray(img, np.float32)
-    if x.ndim == 3:
-        x = x @ np.array([0.299, 0.587, 0.114], np.float32)
-    return torch.from_numpy(np.ascontiguousarray(x))
-
-
 def uv_orientation(texture: np.ndarray, mask: np.ndarray, sigma: float) -> tuple[np.ndarray,
                                                                                  np.ndarray]:
     """Per-texel stroke orientation θ (H, W) float32 in [0, π) and its doubled-angle vector
-    (H, W, 2) (length = soft coherence), structure tensor of the luma integrated over σ texels."""
-    from .orientation import orientation_field
-
+    (H, W, 2) (length = soft coherence), structure tensor of the luma integrated over σ texels.
+    texture: (H, W, 3) RGB or (H, W) grey."""
+    x = np.asarray(texture, np.float32)
+    gray = torch.from_numpy(np.ascontiguousarray(to_gray(x) if x.ndim == 3 else x))
     with torch.no_grad():
-        vec, _, _ = orientation_field(_gray(texture), torch.from_numpy(np.asarray(mask, bool)),
+        vec, _, _ = orientation_field(gray, torch.from_numpy(np.asarray(mask, bool)),
                                       float(sigma))
     v = vec.numpy()
     theta = np.mod(0.5 * np.arctan2(v[..., 1], v[..., 0]), math.pi).astype(np.float32)
@@ -196,7 +190,6 @@ def alignment_report(texture: np.ndarray, mask: np.ndarray, guide_angle: np.ndar
 
 def style_as_seen(style: np.ndarray, style_size: int) -> np.ndarray:
     """The style image (H, W, 3) as the finest scale's loss sees it: long side ≤ style_size."""
-    from .imageio import resize_image
 
     h, w = style.shape[:2]
     f = min(1.0, style_size / max(h, w))
