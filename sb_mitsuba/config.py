@@ -75,6 +75,10 @@ class Config:
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
                                ("auto", "fp32", "bf16", "fp16"))
+    vgg_precision: str = _f("auto", "precision of the VGG features of renders and style "
+                            "dictionaries: auto = bf16 on CPUs with native bf16 (AMX / "
+                            "AVX512-BF16) and on CUDA GPUs that have it, fp32 elsewhere "
+                            "(docs/PERFORMANCE.md)", ("auto", "fp32", "bf16"))
     style_size: int = _f(512, "style images are downscaled so the long side is at most this")
     # --- guidance ------------------------------------------------------------------------
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")

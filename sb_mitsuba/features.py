@@ -18,6 +18,7 @@ Owns the VGG feature extractor; it must not know about styles, views or losses.
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 from typing import Protocol, runtime_checkable
@@ -98,7 +99,10 @@ class VGGBackbone(nn.Module):
         x = vgg_preprocess(img.to(self.compute_dtype))
         if self.compute_dtype == torch.bfloat16:
             # channels_last is what makes oneDNN bf16 convolutions fast (measured ~5× on AMX).
-            x = x.contiguous(memory_format=torch.channels_last)
+            # The plain copy first: a render permuted from (H, W, 3) has strides that already
+            # pass as channels-last for a batch of one, yet the convolutions then pick NCHW
+            # outputs, and every layer after runs 2–6× slower (benchmarks/speed.py).
+            x = x.contiguous().contiguous(memory_format=torch.channels_last)
         out = []
         for i, conv in enumerate(self.convs):
             if i in (2, 4):  # pool before conv2_1 and conv3_1
@@ -126,21 +130,59 @@ def get_backbone(device: str | torch.device = "cpu",
         return _BACKBONES[key]
 
 
-def hypercolumns(layers: list[torch.Tensor], size: tuple[int, int]) -> torch.Tensor:
-    """Resize each (B, C_l, H_l, W_l) map to ``size`` = (h, w) and concatenate → (B, ΣC_l, h, w).
+@functools.lru_cache(maxsize=64)
+def _resize_matrix_cpu(n_in: int, n_out: int) -> torch.Tensor:
+    # PyTorch's own weights, read off by resizing a stack of one-hot images; the images are
+    # 2 px wide because torch 2.13's antialiased resize of 1-px-wide images is wrong (every
+    # output row gets the first row's weights).
+    eye = torch.eye(n_in, dtype=torch.float64)[None, :, :, None].expand(1, n_in, n_in, 2)
+    m = F.interpolate(eye.contiguous(), size=(n_out, 2), mode="bilinear",
+                      align_corners=False, antialias=n_in > n_out)
+    return m[0, :, :, 0].T.float().contiguous()
 
-    Bilinear (align_corners=False), antialiased where a map is downsampled; maps already at
-    ``size`` are used as they are. Output dtype float32.
+
+def resize_matrix(n_in: int, n_out: int, device: torch.device | str = "cpu",
+                  dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(n_out, n_in) matrix of a 1-D bilinear resize (align_corners=False), antialiased when
+    shrinking: exactly ``F.interpolate(mode="bilinear", antialias=n_in > n_out)`` along one
+    axis, which is separable (tests/test_features.py)."""
+    return _resize_matrix_cpu(int(n_in), int(n_out)).to(device, dtype)
+
+
+def _resize_nhwc(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(B, H, W, C) → (B, h, w, C) by the two resize matrices, in x's dtype (two matmuls)."""
+    b, hh, ww, c = x.shape
+    h, w = size
+    if (hh, ww) == (h, w):
+        return x
+    x = torch.matmul(resize_matrix(ww, w, x.device, x.dtype), x)  # (B, H, w, C)
+    x = torch.matmul(resize_matrix(hh, h, x.device, x.dtype), x.reshape(b, hh, w * c))
+    return x.reshape(b, h, w, c)
+
+
+def hypercolumns(layers: list[torch.Tensor], size: tuple[int, int],
+                 cells: torch.Tensor | None = None) -> torch.Tensor:
+    """Resize each (B, C_l, H_l, W_l) map to ``size`` = (h, w) and concatenate the channels.
+
+    Bilinear (align_corners=False), antialiased where a map is shrunk, as ``F.interpolate``;
+    computed as two matmuls per layer in the maps' own dtype and memory layout (channels-last
+    for the bf16 backbone: no conversions to float32 of the full-resolution maps, which cost
+    more than the bf16 convolutions themselves).
+
+    Returns (B, ΣC_l, h, w) float32; or, with ``cells`` (h, w) bool and B = 1, only those
+    cells as (N, ΣC_l) float32 rows in row-major cell order — what the losses read, without
+    forming the other cells' columns.
     """
     out = []
     for x in layers:
-        # contiguous: the antialiased resize is much slower on channels_last (bf16 path) maps
-        x = x.float().contiguous()
-        if tuple(x.shape[-2:]) != tuple(size):
-            down = x.shape[-2] > size[0] or x.shape[-1] > size[1]
-            x = F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=down)
-        out.append(x)
-    return torch.cat(out, dim=1)
+        y = _resize_nhwc(x.permute(0, 2, 3, 1), size)  # a view for channels-last maps
+        if cells is not None:
+            if y.shape[0] != 1:
+                raise ValueError(f"cells needs a batch of 1, got {y.shape[0]}")
+            y = y[0][cells.to(y.device)]
+        out.append(y)
+    feats = torch.cat(out, dim=-1).float()
+    return feats if cells is not None else feats.permute(0, 3, 1, 2)
 
 
 def feature_grid_labels(labels: torch.Tensor, downsample: int) -> torch.Tensor:
@@ -193,14 +235,16 @@ class FeatureExtractor(nn.Module):
         """The backbone's raw per-layer maps (for Gram/content baselines)."""
         return self._backbone_for(img.device).forward_layers(img)
 
-    def forward(self, img: torch.Tensor) -> torch.Tensor:
+    def forward(self, img: torch.Tensor, cells: torch.Tensor | None = None) -> torch.Tensor:
+        """img (B, 3, H, W) → (B, ΣC_l, H//d, W//d) float32; with ``cells`` ((H//d, W//d)
+        bool, B = 1) only those cells' hypercolumns, (N, ΣC_l) float32 (see hypercolumns)."""
         if img.ndim != 4 or img.shape[1] != 3:
             raise ValueError(f"expected img (B, 3, H, W), got {tuple(img.shape)}")
         h, w = img.shape[-2] // self.downsample, img.shape[-1] // self.downsample
         if h < 1 or w < 1:
             raise ValueError(f"image {tuple(img.shape[-2:])} is smaller than downsample "
                              f"{self.downsample}")
-        return hypercolumns(self.forward_layers(img), (h, w))
+        return hypercolumns(self.forward_layers(img), (h, w), cells)
 
 
 _EXTRACTORS: dict[tuple[str, int, torch.dtype], FeatureExtractor] = {}

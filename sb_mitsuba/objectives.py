@@ -1,14 +1,15 @@
-"""The losses of one rendered view, one interface for every method: ``objective(img, view)
-→ (loss, terms)`` from :func:`make_objective` (stylebrush / nnfm: directional or undirected
-NNFM + λ·TV, paper eq. 4; gram: Gatys et al.; wu2019: Wu et al. 2019 as the paper adapted it).
+"""The losses of one rendered view, one interface for every method: ``objective(img, view,
+window) → (loss, terms)`` from :func:`make_objective` (stylebrush / nnfm: directional or
+undirected NNFM + λ·TV, paper eq. 4; gram: Gatys et al.; wu2019: Wu et al. 2019 as the paper
+adapted it). ``img`` is the view's render cropped to ``window`` (window.py; default the whole
+view): every per-view input (coverage, angle sets, style regions, content target) is cropped
+the same way here.
 
 Owns the per-view objectives and the search precision; it must not choose views, step the
 optimizer or precompute (optimize.py, precompute.py do).
 """
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import torch
@@ -30,46 +31,10 @@ from .loss import (
     tv_loss,
 )
 from .orientation import orientation_field
+from .precision import search_dtype, vgg_dtype
 from .precompute import ScaleData
 from .render import BACKGROUND, render_from_fragments
-
-_BF16_FAST: bool | None = None
-
-
-def _bf16_is_fast() -> bool:
-    """Whether this CPU multiplies bfloat16 matrices faster than float32 (timed once).
-
-    CPUs without native bf16 (no AVX512-BF16/AMX) emulate it and are slower.
-    """
-    global _BF16_FAST
-    if _BF16_FAST is None:
-        a = torch.randn(256, 1152)
-        b = torch.randn(1152, 4096)
-        best = {}
-        for dt in (torch.float32, torch.bfloat16):
-            x, y = a.to(dt), b.to(dt)
-            x @ y
-            t0 = time.perf_counter()
-            for _ in range(3):
-                x @ y
-            best[dt] = time.perf_counter() - t0
-        _BF16_FAST = best[torch.bfloat16] < 0.8 * best[torch.float32]
-    return _BF16_FAST
-
-
-def search_dtype(precision: str, device: torch.device | str) -> torch.dtype | None:
-    """Dtype of the nearest-neighbour search: ``auto`` = bfloat16 on CPU, float16 on CUDA.
-
-    Low-precision search keeps 8 candidates per feature and re-scores them in float32
-    (loss.nnfm_loss ``rerank``): on real VGG features it picks the same neighbours as a float32
-    search (tests/test_loss.py, benchmarks/bench_loss.py) at about half the cost on CPU.
-    """
-    if precision == "auto":
-        if torch.device(device).type == "cuda":
-            return torch.float16
-        return torch.bfloat16 if _bf16_is_fast() else None
-    return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
-
+from .window import Window, full_window
 
 class Objective:
     """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
@@ -77,26 +42,29 @@ class Objective:
     def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
         self.cfg = cfg
         self.data = data
-        self.extractor = get_extractor(device, cfg.feature_downsample)
+        self.extractor = get_extractor(device, cfg.feature_downsample,
+                                       vgg_dtype(cfg.vgg_precision, device))
 
-    def __call__(self, img: torch.Tensor, view: int) -> tuple[torch.Tensor, dict[str, float]]:
-        """img ``(R, R, 3)`` render in [0, 1] of view ``view`` → (loss, terms)."""
+    def __call__(self, img: torch.Tensor, view: int,
+                 window: Window | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """img ``(h, w, 3)`` render in [0, 1] of view ``view`` cropped to ``window`` (default:
+        the whole ``(R, R)`` view) → (loss, terms)."""
         cfg, data = self.cfg, self.data
-        mask = data.fragments.mask(view).to(img.device)
+        win = window or full_window(data.sets[view].shape)
+        mask = data.fragments.mask(view)[win].to(img.device)
         x = img.permute(2, 0, 1)[None]
-        feats = self.extractor(x)[0]  # (C, h, w)
         d = cfg.feature_downsample
         fg = feature_grid_mask(mask, d)
-        sets = feature_grid_labels(data.sets[view].long().to(img.device), d)
+        sets = feature_grid_labels(data.sets[view][win].long().to(img.device), d)
         keep = fg & (sets >= 0)
         if data.regions is not None:
-            reg = feature_grid_labels(data.regions[view].long().to(img.device), d)
+            reg = feature_grid_labels(data.regions[view][win].long().to(img.device), d)
             keep = keep & (reg >= 0)
         terms: dict[str, float] = {}
         if int(keep.sum()) == 0:
             style = img.sum() * 0
         else:
-            fr = feats[:, keep].T
+            fr = self.extractor(x, keep)  # (N, C): only the cells the loss reads
             sr = sets[keep] if cfg.method == "stylebrush" else torch.zeros_like(sets[keep])
             kw = {"search_dtype": search_dtype(cfg.search_precision, img.device)}
             if data.regions is not None:
@@ -135,38 +103,44 @@ class GramObjective:
         self.cfg = cfg
         self.data = data
         self.device = device
-        self.extractor = get_extractor(device, cfg.feature_downsample)
+        self.extractor = get_extractor(device, cfg.feature_downsample,
+                                       vgg_dtype(cfg.vgg_precision, device))
         self.style_grams = [style_layer_grams(self.extractor, img, m, GRAM_LAYERS)
                             for img, m in zip(data.style_images, data.style_masks, strict=True)]
         self._original = torch.from_numpy(np.ascontiguousarray(data.original, np.float32))
         self._content: dict[int, torch.Tensor] = {}
         self._content_bytes = 0
 
-    def content_target(self, view: int, device: torch.device) -> torch.Tensor:
-        """(C, h, w) float32 relu3_2 features of the colour-matched original from ``view``."""
-        hit = self._content.get(view)
+    def content_target(self, view: int, device: torch.device,
+                       window: Window | None = None) -> torch.Tensor:
+        """(C, h, w) float32 relu3_2 features of the colour-matched original from ``view``,
+        rendered in ``window`` (default: the whole view)."""
+        frags = self.data.fragments
+        win = window or full_window(self.data.sets[view].shape)
+        key = (view, win[0].start, win[0].stop, win[1].start, win[1].stop)
+        hit = self._content.get(key)
         if hit is not None:
             return hit.to(device)
-        frags = self.data.fragments
         with torch.no_grad():
-            img = render_from_fragments(self._original.to(device), frags.uv(view).to(device),
-                                        frags.mask(view).to(device), BACKGROUND)
+            img = render_from_fragments(self._original.to(device),
+                                        frags.uv(view)[win].to(device),
+                                        frags.mask(view)[win].to(device), BACKGROUND)
             f = self.extractor.forward_layers(img.permute(2, 0, 1)[None])[CONTENT_LAYER][0]
             f = f.float()
         if self._content_bytes + f.numel() * 4 <= CONTENT_CACHE_BYTES:
-            self._content[view] = f
+            self._content[key] = f
             self._content_bytes += f.numel() * 4
         return f
 
     def _style_term(self, layers: list[torch.Tensor], masks: list[torch.Tensor],
-                    view: int) -> torch.Tensor:
+                    view: int, win: Window) -> torch.Tensor:
         data = self.data
         if data.regions is None:
             feats = masked_layer_features(layers, masks, GRAM_LAYERS)
             if any(f.shape[1] == 0 for f in feats):
                 return layers[0].sum() * 0
             return relative_gram_loss(feats, self.style_grams[0])
-        reg = data.regions[view].long().to(layers[0].device)
+        reg = data.regions[view][win].long().to(layers[0].device)
         h = reg.shape[-2]
         total, weight = layers[0].sum() * 0, 0
         for k in torch.unique(reg[reg >= 0]).tolist():
@@ -179,18 +153,20 @@ class GramObjective:
             weight += n
         return total / max(1, weight)
 
-    def terms(self, img: torch.Tensor, view: int) -> dict[str, torch.Tensor]:
-        """img (R, R, 3) render in [0, 1] → differentiable terms style, content, tv."""
-        mask = self.data.fragments.mask(view).to(img.device)
+    def terms(self, img: torch.Tensor, view: int,
+              win: Window) -> dict[str, torch.Tensor]:
+        """img (h, w, 3) render in [0, 1] in ``win`` → differentiable terms style, content,
+        tv."""
+        mask = self.data.fragments.mask(view)[win].to(img.device)
         x = img.permute(2, 0, 1)[None]
         layers = self.extractor.forward_layers(x)
         masks = layer_masks(mask, layers)
-        style = self._style_term(layers, masks, view)
+        style = self._style_term(layers, masks, view, win)
         cm = masks[CONTENT_LAYER]
         if int(cm.sum()) == 0:
             content = img.sum() * 0
         else:
-            target = self.content_target(view, img.device)[:, cm]
+            target = self.content_target(view, img.device, win)[:, cm]
             content = (content_loss(layers[CONTENT_LAYER][0][:, cm].float(), target)
                        / target.square().mean().clamp_min(1e-12))
         return {"style": style, "content": content, "tv": tv_loss(x[0], mask)}
@@ -199,9 +175,11 @@ class GramObjective:
         cfg = self.cfg
         return t["style"] + cfg.content_weight * t["content"] + cfg.tv_weight * t["tv"]
 
-    def __call__(self, img: torch.Tensor, view: int) -> tuple[torch.Tensor, dict[str, float]]:
-        """img ``(R, R, 3)`` render in [0, 1] of view ``view`` → (loss, terms)."""
-        t = self.terms(img, view)
+    def __call__(self, img: torch.Tensor, view: int,
+                 window: Window | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """img ``(h, w, 3)`` render in [0, 1] of view ``view`` in ``window`` (default: the
+        whole view) → (loss, terms)."""
+        t = self.terms(img, view, window or full_window(self.data.sets[view].shape))
         loss = self.combine(t)
         out = {k: float(v.detach()) for k, v in t.items()}
         out["total"] = float(loss.detach())
@@ -228,10 +206,13 @@ class Wu2019Objective(GramObjective):
         self.centres = set_angles(cfg.tau)
         self.sigma = float(cfg.feature_downsample)
 
-    def direction_term(self, img: torch.Tensor, view: int) -> torch.Tensor:
-        """½ mean ‖u_R − u_G‖² over the pixels of ``view`` that have a guidance direction."""
-        mask = self.data.fragments.mask(view).to(img.device)
-        sets = self.data.sets[view].long().to(img.device)
+    def direction_term(self, img: torch.Tensor, view: int,
+                       win: Window | None = None) -> torch.Tensor:
+        """½ mean ‖u_R − u_G‖² over the pixels of ``view`` in ``win`` (default: the whole
+        view) that have a guidance direction."""
+        win = win or full_window(self.data.sets[view].shape)
+        mask = self.data.fragments.mask(view)[win].to(img.device)
+        sets = self.data.sets[view][win].long().to(img.device)
         keep = mask & (sets >= 0)
         if int(keep.sum()) == 0:
             return img.sum() * 0
@@ -240,9 +221,9 @@ class Wu2019Objective(GramObjective):
         guide = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)], dim=-1)
         return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
 
-    def terms(self, img: torch.Tensor, view: int) -> dict[str, torch.Tensor]:
-        t = super().terms(img, view)
-        t["direction"] = self.direction_term(img, view)
+    def terms(self, img: torch.Tensor, view: int, win: Window) -> dict[str, torch.Tensor]:
+        t = super().terms(img, view, win)
+        t["direction"] = self.direction_term(img, view, win)
         return t
 
     def combine(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -250,7 +231,8 @@ class Wu2019Objective(GramObjective):
 
 
 def make_objective(cfg: Config, data: ScaleData, device: str = "cpu"):
-    """The loss of ``cfg.method``: callables ``(img (R, R, 3), view) → (loss, terms)``."""
+    """The loss of ``cfg.method``: callables ``(img (h, w, 3), view, window=None) → (loss,
+    terms)``."""
     if cfg.method in ("stylebrush", "nnfm"):
         return Objective(cfg, data, device)
     if cfg.method == "gram":

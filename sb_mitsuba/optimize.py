@@ -38,6 +38,7 @@ from .scene import SceneInput
 from .style import Style
 from .variant import choose_variant, torch_device
 from .views import Views
+from .window import Window, foreground_window, full_window
 
 __all__ = ["Callback", "Event", "Result", "Style", "optimize", "stylize"]
 
@@ -66,13 +67,34 @@ class Result:
 
 
 def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int,
-            renderer) -> torch.Tensor:
+            renderer, win: Window | None = None) -> torch.Tensor:
+    """The render of ``view`` cropped to ``win`` (default: the whole view): ``(h, w, 3)``."""
+    win = win or full_window(data.fragments.mask(view).shape)
     if cfg.renderer == "mitsuba":
         rgb, cov = renderer.render_mitsuba(tex, view, spp=cfg.spp, seed=step)
-        return rgb + (1 - cov)[..., None] * BACKGROUND
-    frags = data.fragments  # stored on the CPU: move them to the texture's device
-    return render_from_fragments(tex, frags.uv(view).to(tex.device),
-                                 frags.mask(view).to(tex.device), BACKGROUND)
+        return (rgb + (1 - cov)[..., None] * BACKGROUND)[win]
+    frags = data.fragments  # on the CPU: render_from_fragments moves them to tex's device
+    return render_from_fragments(tex, frags.uv(view)[win], frags.mask(view)[win], BACKGROUND)
+
+
+def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
+              objective, windows: dict[int, Window], weights: dict[int, torch.Tensor]):
+    """The loss of one view (one term of a step): render the view's window, weight the
+    gradient per pixel, evaluate the objective → (loss, terms).
+
+    ``windows`` and ``weights`` are per-view caches (window.py, footprint.py), filled on a
+    view's first draw; a window put there beforehand is used as it is.
+    """
+    if view not in windows:
+        windows[view] = foreground_window(data.fragments.mask(view), cfg.feature_downsample)
+    win = windows[view]
+    img = _render(cfg, data, tex, view, step, renderer, win)
+    if cfg.view_weight_cos > 0:
+        if view not in weights:
+            weights[view] = view_weights(data.fragments, view, data.tex_shape,
+                                         cfg.view_weight_cos)[win].to(tex.device)
+        img = scale_gradient(img, weights[view])
+    return objective(img, view, win)
 
 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,
@@ -114,7 +136,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
-        weights: dict[int, torch.Tensor] = {}  # per-view pixel weights (footprint.py)
+        # Per view: the crop the loss needs (window.py) and the pixel weights in it
+        # (footprint.py), computed on a view's first draw.
+        windows: dict[int, Window] = {}
+        weights: dict[int, torch.Tensor] = {}
         if resume is not None and s == start_scale:
             opt.load_state_dict(resume["optimizer"])
         renderer = None
@@ -139,14 +164,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             opt.zero_grad(set_to_none=True)
             terms_sum: dict[str, float] = {}
             finite = True
-            for v in views:
-                img = _render(cfg, data, tex, int(v), it + 1000 * s, renderer)
-                if cfg.view_weight_cos > 0:
-                    if int(v) not in weights:
-                        weights[int(v)] = view_weights(data.fragments, int(v), data.tex_shape,
-                                                       cfg.view_weight_cos).to(device)
-                    img = scale_gradient(img, weights[int(v)])
-                loss, terms = objective(img, int(v))
+            for v in map(int, views):
+                loss, terms = view_loss(cfg, data, tex, v, it + 1000 * s, renderer, objective,
+                                        windows, weights)
                 if not torch.isfinite(loss):
                     finite = False
                     break

@@ -33,6 +33,7 @@ from .footprint import density_matched_shape, texels_per_pixel, widen_lines
 from .fragments import Fragments, render_fragments
 from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
+from .precision import vgg_dtype
 from .progress import Callback, Event
 from .scene import SceneInput
 from .style import Style, prepare_style
@@ -246,7 +247,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
 
     full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     tex_long = cfg.texture_size or max(scene.texture.shape[:2])
-    extractor = get_extractor(device, cfg.feature_downsample)
+    # The dictionary's features in the precision of the render's (precision.py).
+    extractor = get_extractor(device, cfg.feature_downsample, vgg_dtype(cfg.vgg_precision, device))
     tau = cfg.tau if cfg.method in ("stylebrush", "wu2019") else 180.0
     regions_tex = style_regions(scene.style_mask, len(styles)) if multi else None
 

@@ -240,10 +240,21 @@ def used_texel_mask(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarr
 
 def render_from_fragments(texture: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
                           background: float | torch.Tensor = 0.0) -> torch.Tensor:
-    """Render a view from its fragments: ``(R, R, 3)``, background where ``mask`` is False."""
-    rgb = sample_texture(texture, uv)
-    m = mask[..., None].to(rgb.dtype)
-    return rgb * m + (1 - m) * background
+    """Render a view from its fragments: ``(R, R, C)``, background where ``mask`` is False.
+
+    Only the covered pixels are looked up (and, backwards, scattered into the texture): the
+    bundled meshes cover ~25 % of a view, so this is ~4× less gather/scatter than sampling
+    every pixel, with the same values (a covered pixel is its lookup, bit for bit).
+    """
+    dev, c = texture.device, texture.shape[-1]
+    mask = torch.as_tensor(mask).bool()
+    # Covered pixel indices, found where the mask lives (the CPU for fragments), then moved:
+    # the gather and scatter below then have data-independent shapes on the texture's device.
+    idx = torch.nonzero(mask.reshape(-1).cpu()).flatten().to(dev)
+    vals = sample_texture(texture, uv.to(dev).reshape(-1, uv.shape[-1])[idx])
+    out = torch.empty(*mask.shape, c, dtype=texture.dtype, device=dev)
+    out[...] = torch.as_tensor(background, dtype=texture.dtype, device=dev)
+    return out.reshape(-1, c).index_put((idx,), vals).reshape(*mask.shape, c)
 
 
 # --------------------------------------------------------------------------------------

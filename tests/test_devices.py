@@ -37,6 +37,7 @@ def test_optimization_render_step_moves_fragments_to_the_textures_device(frags):
     data = SimpleNamespace(fragments=frags)
     tex = torch.zeros(64, 64, 3, device="meta")
     for view in range(len(frags)):
-        img = optimize._render(cfg, data, tex, view, 0, None)
-        assert img.device == tex.device and tuple(img.shape) == (32, 32, 3)
+        win = (slice(4, 28), slice(0, 32))
+        img = optimize._render(cfg, data, tex, view, 0, None, win)
+        assert img.device == tex.device and tuple(img.shape) == (24, 32, 3)
 

@@ -46,7 +46,8 @@ def sha(a: np.ndarray) -> str:
 
 
 def golden_run(spot, method: str, cache_dir):
-    cfg = make_config("tiny", method=method, renderer="fragments", search_precision="fp32")
+    cfg = make_config("tiny", method=method, renderer="fragments", search_precision="fp32",
+                      vgg_precision="fp32")
     return stylize(spot, [Style(load_image(STYLE))], cfg, cache_dir=cache_dir, device="cpu")
 
 

@@ -111,8 +111,8 @@ def test_non_finite_loss_is_skipped_and_rolled_back(spot, style, cache, tmp_path
     def nan_at_step_5(cfg, data, device="cpu"):
         obj = real(cfg, data, device)
 
-        def call(img, view):
-            loss, terms = obj(img, view)
+        def call(img, view, window=None):
+            loss, terms = obj(img, view, window)
             calls["n"] += 1
             if calls["n"] == 5:
                 return loss * float("nan"), {**terms, "total": float("nan")}

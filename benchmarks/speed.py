@@ -1,0 +1,125 @@
+"""Per-step speed of the default path against the fp32 exact-search reference, side by side.
+
+One command, one machine, one process: prepares a preset's scales for real (cached in the
+default cache dir, so a rerun skips it), then times optimization steps of every variant,
+interleaved (A, B, C, A, B, C, …) so a change of machine load hits all of them alike, and
+prints seconds per step, the ratio to the reference, and (``--profile``) a torch.profiler
+breakdown of one default step by kind of work.
+
+    .venv/bin/python benchmarks/speed.py [--preset paper] [--steps 8] [--profile]
+
+Variants (all on the fragment renderer, the same views, the same texture):
+  reference   fp32 VGG, fp32 exact search, the whole view rendered (no window)
+  window      the reference cropped to the object's window (window.py)
+  default     the preset's config as it is (vgg_precision / search_precision = auto, window)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--steps", type=int, default=8, help="timed steps per variant and scale")
+    ap.add_argument("--scene", default="scenes/spot/spot.xml")
+    ap.add_argument("--style", default="scenes/styles/starry_night.jpg")
+    ap.add_argument("--profile", action="store_true", help="profile one default step")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch threads (0 = torch's default); on a shared machine 1 thread "
+                         "and the CPU-time column are the stable figures")
+    a = ap.parse_args()
+
+    from sb_mitsuba.variant import choose_variant
+
+    variant = choose_variant()
+    import torch
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
+
+    from sb_mitsuba import Style
+    from sb_mitsuba.cache import default_cache_dir
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.imageio import load_image
+    from sb_mitsuba.objectives import make_objective
+    from sb_mitsuba.optimize import view_loss
+    from sb_mitsuba.precompute import prepare
+    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.window import full_window
+
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} "
+          f"({torch.get_num_threads()} threads), {variant}; load average "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    scene = load_scene(a.scene)
+    style = Style(load_image(a.style))
+    base = make_config(a.preset)
+    t0 = time.perf_counter()
+    scales, timings, _ = prepare(scene, [style], base, cache_dir=default_cache_dir())
+    print(f"prepare ({a.preset}, cached after the first run): {time.perf_counter() - t0:.1f} s")
+
+    variants = {
+        "reference": (base.replace(vgg_precision="fp32", search_precision="fp32"), False),
+        "window": (base.replace(vgg_precision="fp32", search_precision="fp32"), True),
+        "default": (base, True),
+    }
+    for s, data in enumerate(scales):
+        r = data.fragments.resolution
+        tex0 = torch.tensor(np.asarray(data.original, np.float32))
+        rng = np.random.default_rng(s)
+        order = rng.choice(len(data.views), size=a.steps + 1, replace=len(data.views) <= a.steps)
+        state = {}
+        for name, (cfg, crop) in variants.items():
+            tex = tex0.clone().requires_grad_(True)
+            # the reference's windows are the whole view, put in its cache beforehand
+            wins = {} if crop else {int(v): full_window((r, r)) for v in order}
+            # the dictionaries of this variant's precision (prepare builds or loads them)
+            d = scales[s] if cfg.vgg_precision == base.vgg_precision else \
+                prepare(scene, [style], cfg, cache_dir=default_cache_dir())[0][s]
+            state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
+                           make_objective(cfg, d), wins, {})
+        times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
+
+        def step(name: str, v: int) -> tuple[float, float]:
+            cfg, d, tex, opt, obj, wins, weights = state[name]
+            t, c = time.perf_counter(), time.process_time()
+            opt.zero_grad(set_to_none=True)
+            loss, _ = view_loss(cfg, d, tex, v, 0, None, obj, wins, weights)
+            loss.backward()
+            opt.step()
+            return time.perf_counter() - t, time.process_time() - c
+
+        for i, v in enumerate(map(int, order)):
+            for name in variants:
+                dt = step(name, v)
+                if i:  # the first step of each variant warms caches (weights, windows)
+                    times[name].append(dt)
+        ref = np.median(np.array(times["reference"]), 0)
+        print(f"\nscale {s + 1}/{len(scales)}: render {r}², texture {data.tex_shape}, "
+              f"{a.steps} steps per variant (median wall and CPU seconds per step)")
+        for name, ts in times.items():
+            wall, cpu = np.median(np.array(ts), 0)
+            print(f"  {name:>10}: {wall:6.3f} s/step wall ({ref[0] / wall:4.2f}× the reference)"
+                  f", {cpu:6.3f} s CPU ({ref[1] / cpu:4.2f}×)")
+        if a.profile and s == len(scales) - 1:
+            from torch.profiler import ProfilerActivity, profile
+
+            with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+                for v in map(int, order[:3]):
+                    step("default", v)
+            print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
+            print(prof.key_averages(group_by_input_shape=True).table(
+                sort_by="self_cpu_time_total", row_limit=30, max_name_column_width=28,
+                max_shapes_column_width=70))
+    print(f"\npeak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GiB")
+
+
+if __name__ == "__main__":
+    main()

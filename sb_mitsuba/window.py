@@ -1,0 +1,69 @@
+"""The window of a view that the loss needs: the object's bounding box plus VGG's reach.
+
+On the bundled meshes the object covers only ~25 % of a Fibonacci view, and the VGG forward
+and backward passes cost per pixel, background or not. The loss only reads feature cells that
+lie wholly on the object (features.feature_grid_mask), and such a cell depends on the pixels
+within :data:`RECEPTIVE_RADIUS` of it. So the render is cropped to the foreground's bounding
+box grown by that radius, with the window's corner on the feature grid and on VGG's 2×2 pooling
+grid (multiples of :func:`alignment`): every foreground cell then sees exactly the pixels, the
+pooling cells and the resize taps it saw in the full render, and the loss, its value and its
+gradient are those of the full render up to float rounding (tests/test_window.py).
+
+Owns the crop arithmetic; it must not render or compute features.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+#: Pixels around a feature cell that its hypercolumn reads: relu3_3's receptive field is
+#: 40 px (±20 around the cell), relu2_2's 14 px plus the ×2 antialiased resize (±4) — ±20 in
+#: all, rounded up to 24 for the margin.
+RECEPTIVE_RADIUS = 24
+#: VGG's two 2×2 max pools: a window must start on a multiple of 4 to keep their grid.
+POOL_GRID = 4
+
+Window = tuple[slice, slice]
+
+
+def alignment(downsample: int) -> int:
+    """The grid a window's corner and size snap to: the feature grid and the pooling grid."""
+    return math.lcm(POOL_GRID, int(downsample))
+
+
+def full_window(shape: tuple[int, int]) -> Window:
+    """The whole ``(H, W)`` image."""
+    return slice(0, shape[0]), slice(0, shape[1])
+
+
+def foreground_window(mask: torch.Tensor, downsample: int,
+                      margin: int = RECEPTIVE_RADIUS) -> Window:
+    """Rows and columns ``(ys, xs)`` of the crop of a view that the loss needs.
+
+    mask: ``(H, W)`` bool coverage. The bounding box of the True pixels, grown by ``margin``
+    and snapped outward to :func:`alignment` (``downsample`` d), clipped to the image. When H
+    or W is not a multiple of the alignment the feature grid and the pooling floors of a crop
+    would differ from the full image's, so the full image is returned; likewise for an empty
+    mask.
+    """
+    h, w = mask.shape[-2:]
+    a = alignment(downsample)
+    if h % a or w % a or not bool(mask.any()):
+        return full_window((h, w))
+    rows = torch.nonzero(mask.any(1)).flatten()
+    cols = torch.nonzero(mask.any(0)).flatten()
+
+    def span(lo: int, hi: int, n: int) -> slice:
+        lo = max(0, (lo - margin) // a * a)
+        hi = min(n, -(-(hi + 1 + margin) // a) * a)
+        return slice(lo, hi)
+
+    return span(int(rows[0]), int(rows[-1]), h), span(int(cols[0]), int(cols[-1]), w)
+
+
+def window_fraction(win: Window, shape: tuple[int, int]) -> float:
+    """Share of the image's pixels inside ``win`` (0–1)."""
+    ys, xs = win
+    return (ys.stop - ys.start) * (xs.stop - xs.start) / float(shape[0] * shape[1])
