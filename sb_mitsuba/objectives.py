@@ -36,6 +36,7 @@ from .precompute import ScaleData
 from .render import BACKGROUND, render_from_fragments
 from .window import Window, full_window
 
+
 class Objective:
     """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch
 
+
 def bf16_is_fast() -> bool:
     """Whether this CPU has native bfloat16 matrix units (AMX tiles or AVX512-BF16), as torch
     reports them; CPUs without emulate bf16 and are slower than float32 with it. A flag, not a
