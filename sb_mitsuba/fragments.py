@@ -83,22 +83,28 @@ class Fragments:
         return torch.from_numpy(bits.reshape(-1, r, r).astype(bool))
 
     def render(self, texture, background: float = BACKGROUND,
-               views: list[int] | np.ndarray | None = None) -> torch.Tensor:
+               views: list[int] | np.ndarray | None = None, *, filter_type: str = "bilinear",
+               wrap_mode: str = "repeat") -> torch.Tensor:
         """Unlit renders of ``texture`` (H, W, C) float in [0, 1] (numpy or torch) through the
         fragments of ``views`` (default: all) → ``(N, R, R, C)`` float32 on the texture's
-        device, ``background`` off the mesh (the batched lookup behind every preview)."""
+        device, ``background`` off the mesh (the batched lookup behind every preview);
+        ``filter_type``/``wrap_mode``: the scene's bitmap lookup (``SceneInput.sampling``)."""
         t = (texture if torch.is_tensor(texture)
              else torch.from_numpy(np.ascontiguousarray(texture, np.float32)))
         idx = range(len(self)) if views is None else [int(i) for i in views]
         return torch.stack([render_from_fragments(t, self.uv(i).to(t.device),
-                                                  self.mask(i).to(t.device), background)
+                                                  self.mask(i).to(t.device), background,
+                                                  filter_type=filter_type, wrap_mode=wrap_mode)
                             for i in idx])
 
-    def used_texels(self, h: int, w: int) -> np.ndarray:
-        """``(h, w)`` bool: texels that any view's bilinear lookups touch."""
+    def used_texels(self, h: int, w: int, *, filter_type: str = "bilinear",
+                    wrap_mode: str = "repeat") -> np.ndarray:
+        """``(h, w)`` bool: texels that any view's lookups (with the scene's ``filter_type``
+        and ``wrap_mode``) touch."""
         used = np.zeros((h, w), bool)
         for i in range(len(self)):
-            used |= used_texel_mask(self.uv(i), self.mask(i), h, w)
+            used |= used_texel_mask(self.uv(i), self.mask(i), h, w, filter_type=filter_type,
+                                    wrap_mode=wrap_mode)
         return used
 
     def save(self, path: str | Path) -> None:

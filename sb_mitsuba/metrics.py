@@ -264,7 +264,8 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
             uv, m = frags.uv(i).to(device), frags.mask(i).to(device)
             if not bool(m.any()):
                 continue
-            renders = {k: render_from_fragments(t, uv, m, BACKGROUND) for k, t in tex_t.items()}
+            renders = {k: render_from_fragments(t, uv, m, BACKGROUND, **scene.sampling)
+                       for k, t in tex_t.items()}
             x = {k: r.permute(2, 0, 1)[None] for k, r in renders.items()}
             if angle is not None:
                 guided = m.cpu() & (sets[i] >= 0)

@@ -150,7 +150,8 @@ class GramObjective:
         frags = self.data.fragments
         with torch.no_grad():
             img = render_from_fragments(self._original.to(device), frags.uv(view).to(device),
-                                        frags.mask(view).to(device), BACKGROUND)
+                                        frags.mask(view).to(device), BACKGROUND,
+                                        **self.data.sampling)
             f = self.extractor.forward_layers(img.permute(2, 0, 1)[None])[CONTENT_LAYER][0]
             f = f.float()
         if self._content_bytes + f.numel() * 4 <= CONTENT_CACHE_BYTES:

@@ -72,7 +72,7 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
         return rgb + (1 - cov)[..., None] * BACKGROUND
     frags = data.fragments  # stored on the CPU: move them to the texture's device
     return render_from_fragments(tex, frags.uv(view).to(tex.device),
-                                 frags.mask(view).to(tex.device), BACKGROUND)
+                                 frags.mask(view).to(tex.device), BACKGROUND, **data.sampling)
 
 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,
@@ -121,7 +121,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         if cfg.renderer == "mitsuba":
             if mesh is None:
                 raise ValueError("renderer='mitsuba' needs the mesh")
-            renderer = TextureRenderer(mesh, data.views, data.original)
+            renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
         objective = make_objective(cfg, data, device)
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
         # references to the live Adam moments, so the snapshot must be a deep copy.

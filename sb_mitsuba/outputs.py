@@ -99,7 +99,7 @@ def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path
     views = make_views(scene.mesh.vertices, max(n * 5, 20), size)
     pick = np.linspace(0, len(views) - 1, n).round().astype(int)
     frags = render_fragments(scene.mesh, views.subset(pick))
-    rows = [np.concatenate(list(frags.render(tex, 1.0).numpy()), axis=1)
+    rows = [np.concatenate(list(frags.render(tex, 1.0, **scene.sampling).numpy()), axis=1)
             for tex in (before, after)]
     save_image(path, np.concatenate(rows, axis=0))
 
@@ -110,8 +110,8 @@ def scene_views(scene: SceneInput, out: Path, n_views: int = 8, size: int = 256,
     (red = u, green = v, black off the mesh) and a lit turntable, as PNGs in ``out``."""
     views = make_views(scene.mesh.vertices, n_views, size)
     frags = render_fragments(scene.mesh, views)
-    save_image(out / "views.png", np.concatenate(list(frags.render(scene.texture, 1.0).numpy()),
-                                                 axis=1))
+    save_image(out / "views.png", np.concatenate(
+        list(frags.render(scene.texture, 1.0, **scene.sampling).numpy()), axis=1))
     uvs = [np.concatenate([frags.uv(i).numpy(), np.zeros((size, size, 1))], -1)
            * frags.mask(i).numpy()[..., None] for i in range(len(views))]
     save_image(out / "fragments_uv.png", np.clip(np.concatenate(uvs, axis=1), 0, 1))
@@ -126,7 +126,7 @@ def lit_previews(scene: SceneInput, textures: dict[str, np.ndarray], out: Path, 
     views = turntable_views(scene.mesh.vertices, n=n, size=cfg.preview_size)
     paths = []
     for name, tex in textures.items():
-        imgs = render_lit(scene.mesh, tex, views, spp=cfg.preview_spp)
+        imgs = render_lit(scene.mesh, tex, views, spp=cfg.preview_spp, **scene.sampling)
         p = out / f"preview_{name}.png"
         save_image(p, np.concatenate(imgs, axis=1))
         paths.append(p)

@@ -34,6 +34,7 @@ from .fragments import Fragments, render_fragments
 from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
 from .progress import Callback, Event
+from .render import wrap_index
 from .scene import SceneInput
 from .style import Style, prepare_style
 from .views import Views, make_views
@@ -74,11 +75,12 @@ def style_regions(style_mask: np.ndarray, n_styles: int) -> np.ndarray:
 
 
 def sample_nearest(labels: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
-                   fill: int = -1) -> torch.Tensor:
-    """Integer texture ``(H, W)`` sampled at the texel under each fragment → ``(R, R)``."""
+                   fill: int = -1, wrap_mode: str = "repeat") -> torch.Tensor:
+    """Integer texture ``(H, W)`` sampled at the texel under each fragment → ``(R, R)``
+    (UVs outside [0, 1] wrapped with the scene's ``wrap_mode``, :func:`render.wrap_index`)."""
     h, w = labels.shape
-    col = torch.remainder(torch.floor(uv[..., 0] * w).long(), w)
-    row = torch.remainder(torch.floor(uv[..., 1] * h).long(), h)
+    col = wrap_index(torch.floor(uv[..., 0] * w).long(), w, wrap_mode)
+    row = wrap_index(torch.floor(uv[..., 1] * h).long(), h, wrap_mode)
     out = labels[row, col]
     return torch.where(mask, out, torch.full_like(out, fill))
 
@@ -164,6 +166,10 @@ class ScaleData:
     # (H, W) bool or None, one per style: what the Gram baselines (gram, wu2019) read.
     style_images: list = field(default_factory=list)
     style_masks: list = field(default_factory=list)
+    # The scene's bitmap lookup {"filter_type", "wrap_mode"} (SceneInput.sampling): keyword
+    # arguments of every render of the texture at this scale (render.py).
+    sampling: dict = field(default_factory=lambda: {"filter_type": "bilinear",
+                                                    "wrap_mode": "repeat"})
 
 
 def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
@@ -276,7 +282,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         regions = None
         if regions_tex is not None:
             lab = torch.from_numpy(regions_tex)
-            regions = torch.stack([sample_nearest(lab, frags.uv(i), frags.mask(i))
+            regions = torch.stack([sample_nearest(lab, frags.uv(i), frags.mask(i),
+                                                  wrap_mode=scene.wrap_mode)
                                    for i in range(len(frags))]).to(torch.int8)
 
         t0 = time.perf_counter()
@@ -300,7 +307,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
 
         # Colour matching on the used texels (paper §3.4), per style region if several.
         t0 = time.perf_counter()
-        used = frags.used_texels(*tex_shape)
+        used = frags.used_texels(*tex_shape, **scene.sampling)
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":
             # drawn once at the input's size and resized, so every scale sees the same noise
@@ -317,5 +324,6 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         timings[f"color{tag}"] = time.perf_counter() - t0
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
-                             style_images=style_images, style_masks=style_masks))
+                             style_images=style_images, style_masks=style_masks,
+                             sampling=scene.sampling))
     return out, timings, notices

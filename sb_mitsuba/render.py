@@ -8,9 +8,9 @@ with respect to the texture:
     ``sb_fragments`` integrator (several jittered samples per pixel, box filter, so
     antialiased), the texture tensor enters the scene's bitmap through ``dr.wrap`` and the
     gradients flow back through Mitsuba's AD;
-(b) :func:`sample_texture` / :func:`render_from_fragments`: bilinear lookup of the texture at
-    the precomputed fragments (pixel-centre UVs) in torch. Identical to Mitsuba's bitmap
-    lookup (same texel centres, ``repeat`` wrapping), without antialiasing.
+(b) :func:`sample_texture` / :func:`render_from_fragments`: lookup of the texture at the
+    precomputed fragments (pixel-centre UVs) in torch. Identical to Mitsuba's bitmap lookup
+    (same texel centres, the scene's ``filter_type`` and ``wrap_mode``), without antialiasing.
 
 Owns turning a texture into pixels (fragment lookup, Mitsuba AD render, lit previews);
 it must not choose views or compute losses.
@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .scene import MeshData
+from .scene import FILTER_TYPES, WRAP_MODES, MeshData
 from .views import Views
 
 TEXTURE_KEY = "mesh.bsdf.reflectance.data"
@@ -65,10 +65,11 @@ def mitsuba_mesh(mesh: MeshData, bsdf=None, name: str = "mesh"):
     return m
 
 
-def _bitmap(texture: np.ndarray, raw: bool = True):
+def _bitmap(texture: np.ndarray, raw: bool = True, filter_type: str = "bilinear",
+            wrap_mode: str = "repeat"):
     mi = _mi()
     return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(texture, np.float32)),
-            "raw": raw, "filter_type": "bilinear", "wrap_mode": "repeat"}
+            "raw": raw, "filter_type": filter_type, "wrap_mode": wrap_mode}
 
 
 class TextureRenderer:
@@ -77,16 +78,20 @@ class TextureRenderer:
     The scene's sensor renders fragments (1 sample at the pixel centre, box filter) and is
     re-posed per view; the differentiable render uses one sensor per view
     (:meth:`ad_sensor`: ``spp`` jittered samples, box filter, so antialiased).
+    ``filter_type``/``wrap_mode``: the scene's bitmap settings (:data:`FILTER_TYPES`,
+    :data:`WRAP_MODES`), given to the bitmap plugin.
     """
 
     def __init__(self, mesh: MeshData, views: Views, texture: np.ndarray | None = None,
-                 background: float = 0.0) -> None:
+                 background: float = 0.0, *, filter_type: str = "bilinear",
+                 wrap_mode: str = "repeat") -> None:
         mi = _mi()
         self.views = views
         self.mesh = mesh
         res = views.resolution
         tex = texture if texture is not None else np.full((4, 4, 3), 0.5, np.float32)
-        bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(tex)})
+        bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(
+            tex, filter_type=filter_type, wrap_mode=wrap_mode)})
 
         def sensor(sampler, view=0):
             return {"type": "perspective", "fov": views.fov, "fov_axis": "x",
@@ -185,8 +190,32 @@ class TextureRenderer:
         return out[..., :3], out[..., 5]
 
 
-def _bilinear_taps(uv: torch.Tensor, h: int, w: int):
-    """Texel indices and weights of Mitsuba's bilinear lookup with ``repeat`` wrapping."""
+def wrap_index(i: torch.Tensor, n: int, wrap_mode: str = "repeat") -> torch.Tensor:
+    """Integer texel indices ``i`` (any shape, int64) wrapped into ``[0, n)`` as Mitsuba's
+    bitmap (Dr.Jit's texture) does: ``repeat`` (modulo), ``mirror`` (period ``2n``, reflected:
+    ``-1 → 0``, ``n → n - 1``) or ``clamp`` (to the edge texel)."""
+    if wrap_mode == "repeat":
+        return torch.remainder(i, n)
+    if wrap_mode == "clamp":
+        return i.clamp(0, n - 1)
+    if wrap_mode == "mirror":
+        i = torch.remainder(i, 2 * n)
+        return torch.where(i >= n, 2 * n - 1 - i, i)
+    raise ValueError(f"wrap_mode must be one of {WRAP_MODES}, got {wrap_mode!r}")
+
+
+def _bilinear_taps(uv: torch.Tensor, h: int, w: int, *, filter_type: str = "bilinear",
+                   wrap_mode: str = "repeat"):
+    """Texel indices and weights of Mitsuba's bitmap lookup: ``(xs, ys, wx, wy)``, tuples of
+    2 taps per axis (``bilinear``: texel centres at ``(i + 0.5) / w``) or of 1 (``nearest``:
+    texel ``floor(u·w)``, weight 1), indices wrapped by :func:`wrap_index`."""
+    if filter_type == "nearest":
+        x0 = torch.floor(uv[..., 0] * w).long()
+        y0 = torch.floor(uv[..., 1] * h).long()
+        one = torch.ones(x0.shape, dtype=uv.dtype, device=uv.device)
+        return (wrap_index(x0, w, wrap_mode),), (wrap_index(y0, h, wrap_mode),), (one,), (one,)
+    if filter_type != "bilinear":
+        raise ValueError(f"filter_type must be one of {FILTER_TYPES}, got {filter_type!r}")
     x = uv[..., 0] * w - 0.5
     y = uv[..., 1] * h - 0.5
     x0 = torch.floor(x)
@@ -194,54 +223,63 @@ def _bilinear_taps(uv: torch.Tensor, h: int, w: int):
     fx, fy = x - x0, y - y0
     x0 = x0.long()
     y0 = y0.long()
-    xs = (torch.remainder(x0, w), torch.remainder(x0 + 1, w))
-    ys = (torch.remainder(y0, h), torch.remainder(y0 + 1, h))
+    xs = (wrap_index(x0, w, wrap_mode), wrap_index(x0 + 1, w, wrap_mode))
+    ys = (wrap_index(y0, h, wrap_mode), wrap_index(y0 + 1, h, wrap_mode))
     wx = (1 - fx, fx)
     wy = (1 - fy, fy)
     return xs, ys, wx, wy
 
 
-def sample_texture(texture: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Bilinear texture lookup at UVs, differentiable w.r.t. ``texture`` (path (b)).
+def sample_texture(texture: torch.Tensor, uv: torch.Tensor, *, filter_type: str = "bilinear",
+                   wrap_mode: str = "repeat") -> torch.Tensor:
+    """Texture lookup at UVs, differentiable w.r.t. ``texture`` (path (b)).
 
     Args:
         texture: ``(H, W, C)`` float tensor.
-        uv: ``(..., 2)`` float UVs in Mitsuba's convention (``v`` down the image); values
-            outside [0, 1] wrap (``repeat``), as Mitsuba's bitmap does.
+        uv: ``(..., 2)`` float UVs in Mitsuba's convention (``v`` down the image).
+        filter_type: ``bilinear`` or ``nearest``; wrap_mode: ``repeat``, ``mirror`` or
+            ``clamp`` for UVs outside [0, 1]: the scene's bitmap settings
+            (:attr:`sb_mitsuba.scene.SceneInput.filter_type`), Mitsuba's defaults by default.
 
     Returns:
-        ``(..., C)`` sampled values, identical to Mitsuba's bilinear bitmap lookup.
+        ``(..., C)`` sampled values, identical to Mitsuba's bitmap lookup with those settings.
     """
     h, w, c = texture.shape
-    xs, ys, wx, wy = _bilinear_taps(uv.to(texture.dtype), h, w)
+    xs, ys, wx, wy = _bilinear_taps(uv.to(texture.dtype), h, w, filter_type=filter_type,
+                                    wrap_mode=wrap_mode)
     flat = texture.reshape(h * w, c)
     out = 0
-    for j in range(2):
-        for i in range(2):
+    for j in range(len(ys)):
+        for i in range(len(xs)):
             idx = ys[j] * w + xs[i]
             out = out + flat[idx.reshape(-1)].reshape(*idx.shape, c) * (wx[i] * wy[j])[..., None]
     return out
 
 
 def used_texel_mask(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarray,
-                    h: int, w: int) -> np.ndarray:
-    """``(h, w)`` bool: texels that the bilinear lookups of the covered fragments touch."""
+                    h: int, w: int, *, filter_type: str = "bilinear",
+                    wrap_mode: str = "repeat") -> np.ndarray:
+    """``(h, w)`` bool: texels that the lookups (:func:`sample_texture` with the same
+    ``filter_type`` and ``wrap_mode``) of the covered fragments touch."""
     uv = torch.as_tensor(np.asarray(uv, np.float32) if isinstance(uv, np.ndarray) else uv)
     mask = torch.as_tensor(mask).bool()
     uv = uv[mask].float()
     used = torch.zeros(h * w, dtype=torch.bool)
     if len(uv):
-        xs, ys, wx, wy = _bilinear_taps(uv, h, w)
-        for j in range(2):
-            for i in range(2):
+        xs, ys, wx, wy = _bilinear_taps(uv, h, w, filter_type=filter_type, wrap_mode=wrap_mode)
+        for j in range(len(ys)):
+            for i in range(len(xs)):
                 used[ys[j] * w + xs[i]] = True
     return used.reshape(h, w).numpy()
 
 
 def render_from_fragments(texture: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
-                          background: float | torch.Tensor = 0.0) -> torch.Tensor:
-    """Render a view from its fragments: ``(R, R, 3)``, background where ``mask`` is False."""
-    rgb = sample_texture(texture, uv)
+                          background: float | torch.Tensor = 0.0, *,
+                          filter_type: str = "bilinear",
+                          wrap_mode: str = "repeat") -> torch.Tensor:
+    """Render a view from its fragments: ``(R, R, 3)``, background where ``mask`` is False;
+    ``filter_type``/``wrap_mode``: the scene's bitmap settings (:func:`sample_texture`)."""
+    rgb = sample_texture(texture, uv, filter_type=filter_type, wrap_mode=wrap_mode)
     m = mask[..., None].to(rgb.dtype)
     return rgb * m + (1 - m) * background
 
@@ -263,14 +301,17 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
 
 
 def render_lit(mesh: MeshData, texture: np.ndarray, views: Views, spp: int = 64,
-               seed: int = 0, progress=None) -> list[np.ndarray]:
+               seed: int = 0, progress=None, *, filter_type: str = "bilinear",
+               wrap_mode: str = "repeat") -> list[np.ndarray]:
     """Path-traced previews: sRGB ``(R, R, 3)`` float32 images in [0, 1], one per view.
 
-    Diffuse BSDF with the (sRGB → linear) texture, a dim constant environment and a key
-    light from above the camera's right shoulder; ``path`` integrator, ``spp`` samples.
+    Diffuse BSDF with the (sRGB → linear) texture (looked up with the scene's bitmap
+    ``filter_type``/``wrap_mode``), a dim constant environment and a key light from above the
+    camera's right shoulder; ``path`` integrator, ``spp`` samples.
     """
     mi = _mi()
-    bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(srgb_to_linear(texture))})
+    bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(
+        srgb_to_linear(texture), filter_type=filter_type, wrap_mode=wrap_mode)})
     res = views.resolution
     scene = mi.load_dict({
         "type": "scene",

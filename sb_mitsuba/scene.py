@@ -25,6 +25,10 @@ from .errors import InputError
 from .imageio import check_image_size, file_sha256, load_image, resize_image
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
+#: The bitmap plugin's ``filter_type`` and ``wrap_mode`` values (Mitsuba's spelling) that every
+#: render of the texture honours; the first of each is Mitsuba's default.
+FILTER_TYPES = ("bilinear", "nearest")
+WRAP_MODES = ("repeat", "mirror", "clamp")
 
 
 @dataclass
@@ -71,6 +75,11 @@ class SceneInput:
         style_mask: ``(H, W, 3)`` float32 in [0, 1] style-region colours or None.
         source: the scene or mesh file.
         notices: non-fatal conversions made while reading (resampling, RGBA → RGB ...).
+        filter_type, wrap_mode: the reflectance bitmap's lookup (Mitsuba's ``bitmap``
+            parameters, checked: one of :data:`FILTER_TYPES` /
+            :data:`WRAP_MODES`; Mitsuba's defaults ``bilinear`` and
+            ``repeat`` for a bare mesh or where the XML names none). Every render of the
+            texture (fragments, Mitsuba, lit previews) looks it up this way.
     """
 
     mesh: MeshData
@@ -81,6 +90,14 @@ class SceneInput:
     texture_path: Path | None = None
     notices: list[str] = field(default_factory=list)
     hashes: dict[str, str] = field(default_factory=dict)
+    filter_type: str = FILTER_TYPES[0]
+    wrap_mode: str = WRAP_MODES[0]
+
+    @property
+    def sampling(self) -> dict[str, str]:
+        """``{"filter_type": ..., "wrap_mode": ...}``: keyword arguments of every texture
+        lookup (:func:`~sb_mitsuba.render.sample_texture`, the renderers)."""
+        return {"filter_type": self.filter_type, "wrap_mode": self.wrap_mode}
 
 
 def _check_mesh(mesh: MeshData, src: Path) -> MeshData:
@@ -217,8 +234,9 @@ def _short(e: Exception) -> str:
     return msg[-1] if msg else type(e).__name__
 
 
-def _xml_bitmaps(path: Path) -> tuple[Path | None, dict[str, Path], int]:
-    """(reflectance bitmap of the first shape, {id: bitmap file} of textures, #shapes)."""
+def _xml_bitmaps(path: Path) -> tuple[Path | None, dict[str, Path], int, dict[str, str]]:
+    """(reflectance bitmap of the first shape, {id: bitmap file} of textures, #shapes,
+    {"filter_type", "wrap_mode"} of that bitmap, checked, Mitsuba's defaults where absent)."""
     root = ET.parse(path).getroot()
     base = path.parent
 
@@ -229,33 +247,47 @@ def _xml_bitmaps(path: Path) -> tuple[Path | None, dict[str, Path], int]:
         return None
 
     named: dict[str, Path] = {}
+    elements: dict[str, ET.Element] = {}
     for tex in root.iter("texture"):
         if tex.get("type") == "bitmap" and tex.get("id") and filename(tex) is not None:
             named[tex.get("id")] = filename(tex)
+            elements[tex.get("id")] = tex
     shapes = [s for s in root.iter("shape")]
-    reflectance = None
+    reflectance = element = None
     for shape in shapes:
         for tex in shape.iter("texture"):
             if tex.get("name") == "reflectance" and tex.get("type") == "bitmap":
-                reflectance = filename(tex)
+                reflectance, element = filename(tex), tex
                 break
         for ref in shape.iter("ref"):
             if ref.get("name") == "reflectance" and ref.get("id") in named:
-                reflectance = named[ref.get("id")]
+                reflectance, element = named[ref.get("id")], elements[ref.get("id")]
         if reflectance is not None:
             break
-    return reflectance, named, len(shapes)
+    defaults = {d.get("name"): d.get("value", "") for d in root.iter("default")}
+    sampling = {"filter_type": FILTER_TYPES[0], "wrap_mode": WRAP_MODES[0]}
+    for s in (element.findall("string") if element is not None else []):
+        key, allowed = s.get("name"), {"filter_type": FILTER_TYPES, "wrap_mode": WRAP_MODES}
+        if key in allowed:
+            value = s.get("value", "")
+            value = defaults.get(value[1:], value) if value.startswith("$") else value
+            if value not in allowed[key]:
+                raise InputError(f"scene {path}: the texture's bitmap {key} is {value!r}; "
+                                 f"expected one of {', '.join(map(repr, allowed[key]))}")
+            sampling[key] = value
+    return reflectance, named, len(shapes), sampling
 
 
 #: Shape plugins that load as :class:`mitsuba.Mesh`.
 _MESH_TYPES = ("obj", "ply", "serialized", "rectangle", "cube")
 
 
-def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str, Path]]:
+def _load_xml(path: Path, unwrap: bool
+              ) -> tuple[MeshData, Path | None, dict[str, Path], dict[str, str]]:
     import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
     with contextlib.suppress(ET.ParseError):  # huge bitmaps: refused before Mitsuba decodes them
-        reflectance, named, _ = _xml_bitmaps(path)
+        reflectance, named, _, _ = _xml_bitmaps(path)  # (checks filter_type and wrap_mode)
         for what, p in [("texture", reflectance), *named.items()]:
             if p is not None and Path(p).is_file():
                 check_image_size(p, f"{what} of scene {path.name}")
@@ -264,7 +296,7 @@ def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str
     except Exception as e:
         raise InputError(f"scene {path}: Mitsuba rejected it: {_short(e)}") from None
     try:
-        reflectance, named, _ = _xml_bitmaps(path)
+        reflectance, named, _, sampling = _xml_bitmaps(path)
         # Mitsuba merges meshes that share a BSDF into one, so count them in the XML too.
         n_xml = sum(s.get("type") in _MESH_TYPES for s in ET.parse(path).getroot().iter("shape"))
     except ET.ParseError as e:
@@ -288,7 +320,7 @@ def _load_xml(path: Path, unwrap: bool) -> tuple[MeshData, Path | None, dict[str
     mesh = _mesh_from_mitsuba(meshes[0])
     if mesh.uvs is None and unwrap:
         mesh = unwrap_mesh(mesh)
-    return _check_mesh(mesh, path), reflectance, named
+    return _check_mesh(mesh, path), reflectance, named, sampling
 
 
 def _fit(img: np.ndarray, shape: tuple[int, int], what: str, notices: list[str],
@@ -319,9 +351,10 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
     if path.is_dir():
         raise InputError(f"scene {path} is a folder; pass the .xml or mesh file inside it")
     named: dict[str, Path] = {}
+    sampling: dict[str, str] = {}
     suffix = path.suffix.lower()
     if suffix == ".xml":
-        mesh, tex_path, named = _load_xml(path, unwrap)
+        mesh, tex_path, named, sampling = _load_xml(path, unwrap)
     elif suffix in MESH_SUFFIXES:
         mesh, tex_path = _load_mesh_file(path, unwrap)
     else:
@@ -349,4 +382,4 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
         m = _fit(load_image(mask_path, what="style-mask texture", notices=notices), shape,
                  f"style-mask texture {mask_path}", notices, nearest=True)
         hashes["style_mask"] = file_sha256(mask_path)
-    return SceneInput(mesh, tex, g, m, path, tex_path, notices, hashes)
+    return SceneInput(mesh, tex, g, m, path, tex_path, notices, hashes, **sampling)

@@ -30,6 +30,30 @@ def spot(variant):
     return load_scene(SCENES / "spot" / "spot.xml")
 
 
+@pytest.fixture(scope="session")
+def spot_rendering(spot):
+    """A factory ``res -> (tex, views, renderer, frags)``, cached per resolution: spot's
+    texture at 64², 6 Fibonacci views at ``res`` px, their :class:`TextureRenderer` (holding
+    ``tex``) and fragments (the set-up of the renderer tests)."""
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.imageio import resize_image
+    from sb_mitsuba.render import TextureRenderer
+    from sb_mitsuba.views import make_views
+
+    made: dict[int, tuple] = {}
+
+    def make(res: int) -> tuple:
+        if res not in made:
+            tex = resize_image(spot.texture, (64, 64)).astype(np.float32)
+            views = make_views(spot.mesh.vertices, n=6, resolution=res)
+            renderer = TextureRenderer(spot.mesh, views, tex)
+            made[res] = (tex, views, renderer, render_fragments(spot.mesh, views,
+                                                                renderer=renderer))
+        return made[res]
+
+    return make
+
+
 @pytest.fixture()
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)

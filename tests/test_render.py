@@ -6,19 +6,24 @@ import torch
 
 from sb_mitsuba.fragments import render_fragments
 from sb_mitsuba.imageio import resize_image
-from sb_mitsuba.render import TextureRenderer, render_from_fragments, render_lit
+from sb_mitsuba.render import (
+    TextureRenderer,
+    render_from_fragments,
+    render_lit,
+    sample_texture,
+    used_texel_mask,
+)
+from sb_mitsuba.scene import FILTER_TYPES, WRAP_MODES, load_scene
 from sb_mitsuba.views import make_views, turntable_views
 
 RES = 48
+#: Every (filter_type, wrap_mode) pair of Mitsuba's bitmap plugin.
+SAMPLINGS = [(f, w) for f in FILTER_TYPES for w in WRAP_MODES]
 
 
 @pytest.fixture(scope="module")
-def setup(spot):
-    tex = resize_image(spot.texture, (64, 64)).astype(np.float32)
-    views = make_views(spot.mesh.vertices, n=6, resolution=RES)
-    renderer = TextureRenderer(spot.mesh, views, tex)
-    frags = render_fragments(spot.mesh, views, renderer=renderer)
-    return tex, views, renderer, frags
+def setup(spot_rendering):
+    return spot_rendering(RES)
 
 
 def test_mitsuba_and_fragment_renders_agree(setup):
@@ -113,3 +118,92 @@ def test_lit_preview_is_shaded(spot):
     centre = grey[12:36, 12:36].mean(-1)
     assert centre.std() > 0.02
     assert 0.0 <= imgs[0].min() and imgs[0].max() <= 1.0
+
+
+def _uvs_beyond_the_unit_square(n: int, seed: int = 0) -> torch.Tensor:
+    """``(n, 2)`` float32 UVs in [-1.7, 2.6]²: inside, left/above and right/below [0, 1]."""
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(n, 2, generator=g) * 4.3 - 1.7
+
+
+@pytest.mark.parametrize("filter_type,wrap_mode", SAMPLINGS)
+def test_lookup_equals_mitsubas_bitmap(variant, filter_type, wrap_mode):
+    """The fragment path's lookup equals Mitsuba's own ``bitmap`` plugin evaluated at the same
+    UVs, for each filter and wrap mode, on a non-square texture and at UVs outside [0, 1]."""
+    from sb_mitsuba.render import _bitmap, _mi
+
+    mi = _mi()
+    tex = np.random.default_rng(1).random((5, 7, 3), dtype=np.float32)
+    uv = _uvs_beyond_the_unit_square(4000)
+    bitmap = mi.load_dict(_bitmap(tex, filter_type=filter_type, wrap_mode=wrap_mode))
+    si = mi.SurfaceInteraction3f()
+    si.uv = mi.Point2f(uv[:, 0].numpy(), uv[:, 1].numpy())
+    ref = np.array(bitmap.eval(si))
+    ref = ref.T if ref.shape[0] == 3 else ref
+    ours = sample_texture(torch.from_numpy(tex), uv, filter_type=filter_type,
+                          wrap_mode=wrap_mode).numpy()
+    assert ours.shape == ref.shape == (4000, 3)
+    np.testing.assert_allclose(ours, ref, atol=2e-6)
+
+
+@pytest.mark.parametrize("filter_type,wrap_mode", SAMPLINGS)
+def test_used_texels_are_the_lookups_gradient_support(filter_type, wrap_mode):
+    """``used_texel_mask`` marks exactly the texels the lookups read (nonzero gradient)."""
+    h, w = 16, 16
+    uv = _uvs_beyond_the_unit_square(30, seed=2)
+    mask = torch.ones(30, dtype=torch.bool)
+    mask[::5] = False
+    t = torch.zeros(h, w, 3, requires_grad=True)
+    sample_texture(t, uv[mask], filter_type=filter_type, wrap_mode=wrap_mode).sum().backward()
+    support = t.grad.abs().sum(-1).numpy() > 0
+    used = used_texel_mask(uv, mask, h, w, filter_type=filter_type, wrap_mode=wrap_mode)
+    assert 0 < used.sum() < h * w
+    np.testing.assert_array_equal(used, support)
+
+
+def _scene_xml(tmp_path, spot, filter_type: str | None, wrap_mode: str | None):
+    """spot's geometry with a 12² copy of its texture (texels span several pixels), the
+    bitmap's ``filter_type`` / ``wrap_mode`` set where given."""
+    from sb_mitsuba.imageio import save_image
+
+    save_image(tmp_path / "small.png", resize_image(spot.texture, (12, 12)))
+    extra = "".join(f'<string name="{k}" value="{v}"/>' for k, v in
+                    (("filter_type", filter_type), ("wrap_mode", wrap_mode)) if v)
+    obj = (spot.source.parent / "spot_triangulated.obj").resolve()
+    xml = tmp_path / f"spot_{filter_type}_{wrap_mode}.xml"
+    xml.write_text(f'<scene version="3.0.0"><shape type="obj"><string name="filename" '
+                   f'value="{obj}"/><bsdf type="diffuse"><texture type="bitmap" '
+                   f'name="reflectance"><string name="filename" value="small.png"/>{extra}'
+                   "</texture></bsdf></shape></scene>")
+    return load_scene(xml)
+
+
+def test_scene_with_nearest_filter_renders_differently(spot, tmp_path):
+    """A scene XML whose bitmap says ``filter_type="nearest"`` renders blocky on both paths
+    and in the lit previews, unlike the same scene with the default (bilinear)."""
+    nearest = _scene_xml(tmp_path, spot, "nearest", "clamp")
+    default = _scene_xml(tmp_path, spot, None, None)
+    assert nearest.sampling == {"filter_type": "nearest", "wrap_mode": "clamp"}
+    assert default.sampling == {"filter_type": "bilinear", "wrap_mode": "repeat"}
+    views = make_views(spot.mesh.vertices, n=6, resolution=RES)
+    frags = render_fragments(spot.mesh, views)
+    tex = torch.from_numpy(nearest.texture)
+    for i in (0, 3):
+        m = frags.mask(i)
+        a = {n: render_from_fragments(tex, frags.uv(i), m, **sc.sampling)
+             for n, sc in (("nearest", nearest), ("default", default))}
+        b = {n: TextureRenderer(sc.mesh, views, nearest.texture, **sc.sampling)
+             .render_mitsuba(tex, i, centered=True)[0] for n, sc in (("nearest", nearest),
+                                                                     ("default", default))}
+        # Each path honours the setting ...
+        for fr, mit in ((a["nearest"], b["nearest"]), (a["default"], b["default"])):
+            off = ((fr - mit).abs().amax(-1) > 2e-3)[m]
+            assert off.float().mean() < 0.02  # (16-bit UVs: a few pixels on a texel edge)
+        # ... and nearest is another picture than bilinear.
+        assert (a["nearest"] - a["default"]).abs()[m].mean() > 0.01
+        assert (b["nearest"] - b["default"]).abs()[m].mean() > 0.01
+    lit = turntable_views(spot.mesh.vertices, n=1, size=RES)
+    ln = render_lit(spot.mesh, nearest.texture, lit, spp=4, **nearest.sampling)[0]
+    ld = render_lit(spot.mesh, nearest.texture, lit, spp=4, **default.sampling)[0]
+    # Same seed, same samples: only the lookup differs (measured 0.0053 over the whole image).
+    assert np.abs(ln - ld).mean() > 0.002

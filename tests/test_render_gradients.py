@@ -19,21 +19,15 @@ import numpy as np
 import pytest
 import torch
 
-from sb_mitsuba.fragments import render_fragments
-from sb_mitsuba.imageio import resize_image
-from sb_mitsuba.render import TextureRenderer, used_texel_mask
-from sb_mitsuba.views import make_views
+from sb_mitsuba.render import used_texel_mask
 
 RES = 40
 VIEWS = (1, 4)
 
 
 @pytest.fixture(scope="module")
-def setup(spot):
-    tex = resize_image(spot.texture, (64, 64)).astype(np.float32)
-    views = make_views(spot.mesh.vertices, n=6, resolution=RES)
-    renderer = TextureRenderer(spot.mesh, views, tex)
-    frags = render_fragments(spot.mesh, views, renderer=renderer)
+def setup(spot_rendering):
+    tex, _, renderer, frags = spot_rendering(RES)
     return tex, renderer, frags
 
 
