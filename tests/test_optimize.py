@@ -152,3 +152,32 @@ def test_style_shape_keeps_the_scale_ratio_for_small_styles():
     assert [style_shape((300, 200), cfg, f)[0] for f in (0.5, 1.0)] == [150, 300]
     assert [style_shape((512, 256), cfg, f)[0] for f in (0.5, 1.0)] == [192, 384]
     assert style_shape((20, 20), cfg, 0.25) == (16, 16)
+
+
+def test_scene_bitmap_lookup_reaches_the_optimizers_renders(spot, monkeypatch):
+    """The scene's ``filter_type``/``wrap_mode`` travel through ``ScaleData.sampling`` into the
+    fragment render of every step and into the Mitsuba renderer of ``--renderer mitsuba``."""
+    import dataclasses
+
+    import torch
+
+    from sb_mitsuba import optimize as opt_mod
+    from sb_mitsuba.render import render_from_fragments
+
+    nearest = dataclasses.replace(spot, filter_type="nearest", wrap_mode="clamp")
+    cfg = make_config("tiny", iterations=1, scales=1)
+    scales, _, _ = prepare(nearest, [Style(load_image(STYLE))], cfg)
+    data = scales[-1]
+    assert data.sampling == {"filter_type": "nearest", "wrap_mode": "clamp"}
+    tex = torch.from_numpy(np.ascontiguousarray(data.original, np.float32))
+    uv, m = data.fragments.uv(0), data.fragments.mask(0)
+    got = opt_mod._render(cfg, data, tex, 0, 0, None)
+    torch.testing.assert_close(got, render_from_fragments(tex, uv, m, 1.0, **data.sampling))
+    assert (got - render_from_fragments(tex, uv, m, 1.0)).abs().max() > 0.01
+
+    made = []
+    real = opt_mod.TextureRenderer
+    monkeypatch.setattr(opt_mod, "TextureRenderer",
+                        lambda *a, **k: made.append(k) or real(*a, **k))
+    opt_mod.optimize(dataclasses.replace(cfg, renderer="mitsuba"), scales, mesh=spot.mesh)
+    assert made and all(k == data.sampling for k in made)

@@ -104,3 +104,34 @@ def test_several_shapes_are_refused(assets, variant):
                                   + shape_xml("quad2.obj", BITMAP) + "</scene>")
     with pytest.raises(InputError, match="2 mesh shapes"):
         load_scene(assets / "s.xml")
+
+
+def test_bitmap_filter_and_wrap_are_read_and_checked(assets, variant):
+    """The reflectance bitmap's ``filter_type``/``wrap_mode`` (inline, by reference, through
+    a ``$`` default) are read once; Mitsuba's defaults where absent; a value Mitsuba does not
+    know is refused with expected-vs-actual before Mitsuba sees it."""
+    def bitmap(*settings: str) -> str:
+        return BITMAP.replace("</texture>", "".join(
+            f'<string name="{k}" value="{v}"/>' for k, v in zip(settings[::2], settings[1::2],
+                                                                 strict=True)) + "</texture>")
+
+    def scene(body: str, head: str = ""):
+        (assets / "s.xml").write_text(f'<scene version="3.0.0">{head}{body}</scene>')
+        return load_scene(assets / "s.xml")
+
+    assert scene(shape_xml(reflectance=BITMAP)).sampling == {"filter_type": "bilinear",
+                                                             "wrap_mode": "repeat"}
+    assert load_scene(assets / "quad.obj", texture=assets / "tex.png").wrap_mode == "repeat"
+    sc = scene(shape_xml(reflectance=bitmap("filter_type", "nearest", "wrap_mode", "mirror")))
+    assert (sc.filter_type, sc.wrap_mode) == ("nearest", "mirror")
+    ref = ('<texture type="bitmap" id="albedo"><string name="filename" value="tex.png"/>'
+           '<string name="wrap_mode" value="$wrap"/></texture>'
+           + shape_xml(reflectance='<ref name="reflectance" id="albedo"/>'))
+    sc = scene(ref, head='<default name="wrap" value="clamp"/>')
+    assert sc.sampling == {"filter_type": "bilinear", "wrap_mode": "clamp"}
+    with pytest.raises(InputError) as e:
+        scene(shape_xml(reflectance=bitmap("filter_type", "linear")))
+    assert "filter_type is 'linear'; expected one of 'bilinear', 'nearest'" in str(e.value)
+    with pytest.raises(InputError, match="wrap_mode is 'clamp_to_edge'; expected one of "
+                                         "'repeat', 'mirror', 'clamp'"):
+        scene(shape_xml(reflectance=bitmap("wrap_mode", "clamp_to_edge")))
