@@ -181,3 +181,18 @@ def test_scene_bitmap_lookup_reaches_the_optimizers_renders(spot, monkeypatch):
                         lambda *a, **k: made.append(k) or real(*a, **k))
     opt_mod.optimize(dataclasses.replace(cfg, renderer="mitsuba"), scales, mesh=spot.mesh)
     assert made and all(k == data.sampling for k in made)
+
+
+def test_random_initial_texture_is_one_noise_at_every_scale(spot):
+    """``init="random"`` draws the noise once at the input's size and resizes it per scale
+    (issue 11, item 5): the coarse start upsampled correlates with the fine one, where noise
+    drawn per scale would not (correlation ≈ 0)."""
+    from sb_mitsuba.imageio import resize_image
+
+    cfg = make_config("tiny", init="random", color_match=False)
+    scales, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg)
+    coarse, fine = scales[0].original, scales[1].original
+    assert coarse.shape != fine.shape
+    up = resize_image(coarse, fine.shape[:2])
+    corr = np.corrcoef(up.ravel(), fine.ravel())[0, 1]
+    assert corr > 0.5, corr
