@@ -16,16 +16,20 @@ Owns the Ray driver loop and the command's arguments; one job's files and the su
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .cache import default_cache_dir
+from tqdm import tqdm
+
+from .cache import atomic_write_text, default_cache_dir
 from .errors import InputError, SetupError
 from .jobs import (
     STATE_DIR,
@@ -60,12 +64,10 @@ class BatchOptions:
 
 def _init_ray(address: str | None):
     try:
-        import ray
+        import ray  # local: an optional dependency (extra "batch"), needed only to run jobs
     except ImportError:
         raise SetupError("`stylebrush batch` needs Ray: pip install 'sb_mitsuba[batch]' "
                          "(or pip install ray==2.60.0)") from None
-    import logging
-    import tempfile
 
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
@@ -89,8 +91,6 @@ def run_batch(jobs: list[Job], out: Path, opts: BatchOptions,
     130 interrupted). Writes ``batch.csv`` and ``batch.png`` at the end."""
     out.mkdir(parents=True, exist_ok=True)
     (out / STATE_DIR).mkdir(exist_ok=True)
-    from .cache import atomic_write_text
-
     todo: list[tuple[Job, bool]] = []
     for j in jobs:
         st = job_state(out, j.name)
@@ -121,8 +121,6 @@ def run_batch(jobs: list[Job], out: Path, opts: BatchOptions,
 
 
 def _run_on_ray(ray, todo, out: Path, opts: BatchOptions, echo, write_text) -> bool:
-    from tqdm import tqdm
-
     has_gpu = ray.cluster_resources().get("GPU", 0) > 0
     task = ray.remote(execute_job)
     limit = opts.max_parallel if opts.max_parallel > 0 else len(todo)

@@ -13,16 +13,22 @@ Owns the files under ``DIR/.batch`` and the summary; must not know about Ray (ba
 from __future__ import annotations
 
 import csv
+import ctypes
 import io
 import json
 import os
+import platform
 import re
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from .manifest import BOOL_KEYS, CONFIG_KEYS, PATH_LIST_KEYS, Job
 
@@ -145,8 +151,6 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
     """Ask Linux to SIGTERM this process when its parent (the Ray worker) dies, so an
     orphaned run saves its checkpoint and stops instead of running on unattended."""
     try:
-        import ctypes
-
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
@@ -157,8 +161,6 @@ def execute_job(name: str, argv: list[str], out: str, env: dict[str, str],
     """Run one job's CLI in a subprocess (the body of the Ray task). Returns its record:
     ``{"name", "status": done|failed|interrupted, "seconds", "error", "returncode", "node"}``.
     The run's stdout and stderr go to ``OUT/.batch/<name>.log``."""
-    import platform
-
     outp = Path(out)
     log = log_path(outp, name)
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -239,6 +241,8 @@ def job_record(out: Path, job: Job) -> dict[str, Any]:
 
 
 def write_csv(path: Path, records: list[dict[str, Any]]) -> None:
+    # local: .cache imports torch (~1.5 s), and every Ray worker imports this module to run
+    # execute_job, which needs none of it
     from .cache import atomic_write_text
 
     cols = ["name", "status", "seconds", "error", "folder"]
@@ -254,9 +258,6 @@ def write_csv(path: Path, records: list[dict[str, Any]]) -> None:
 
 def _thumb(path: Path | None, h: int, w: int | None = None):
     """The image at ``path`` fitted into ``(h, w or h)`` on white, uint8; None if unreadable."""
-    import numpy as np
-    from PIL import Image
-
     if path is None or not Path(path).is_file():
         return None
     w = w or h
@@ -280,12 +281,7 @@ def contact_sheet(path: Path, out: Path, jobs: list[Job], records: list[dict[str
                   h: int = 128) -> None:
     """``batch.png``: one row per job: label | input texture | style | stylized texture |
     unlit views of the result (from its ``views.png``). A failed job's row shows its error."""
-    import textwrap
-
-    import numpy as np
-    from PIL import Image, ImageDraw, ImageFont
-
-    from .imageio import save_image
+    from .imageio import save_image  # local: imports torch, as write_csv's .cache
 
     font = ImageFont.load_default(size=13)
     label_w, rows = 220, []
