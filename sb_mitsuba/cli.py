@@ -379,7 +379,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         t1 = time.perf_counter()
         if json_out:
             bars(Event("outputs", 0, 1))
-        export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex)
+        export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
         orig = final_texture(result.original, result.used, scene.texture.shape[:2])
         save_image(out / "texture_color_matched.png", orig)
         loss_plot(result.history, out / "loss.png")

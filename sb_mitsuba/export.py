@@ -18,6 +18,8 @@ know about runs or configs.
 from __future__ import annotations
 
 import io
+import json
+import struct
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -179,6 +181,33 @@ def write_obj(
     return [obj, mtl, tex_path]
 
 
+#: glTF sampler values of the scene bitmap's ``filter_type`` (mag and min filter, no
+#: mipmaps: Mitsuba's bitmap has none) and ``wrap_mode``.
+_GLTF_FILTER = {"bilinear": 9729, "nearest": 9728}  # LINEAR, NEAREST
+_GLTF_WRAP = {"repeat": 10497, "mirror": 33648, "clamp": 33071}  # REPEAT, MIRRORED_, CLAMP_TO_EDGE
+
+
+def glb_with_sampler(data: bytes, filter_type: str = "bilinear",
+                     wrap_mode: str = "repeat") -> bytes:
+    """A GLB (bytes) whose every texture uses one sampler with the scene bitmap's
+    ``filter_type``/``wrap_mode`` (trimesh writes none, which means repeat and a
+    viewer-chosen filter)."""
+    magic, version, _ = struct.unpack_from("<4sII", data, 0)
+    n, kind = struct.unpack_from("<I4s", data, 12)
+    if magic != b"glTF" or kind != b"JSON":
+        raise ValueError("not a GLB with a leading JSON chunk")
+    gltf = json.loads(data[20:20 + n])
+    f, w = _GLTF_FILTER[filter_type], _GLTF_WRAP[wrap_mode]
+    gltf["samplers"] = [{"magFilter": f, "minFilter": f, "wrapS": w, "wrapT": w}]
+    for tex in gltf.get("textures", []):
+        tex["sampler"] = 0
+    chunk = json.dumps(gltf, separators=(",", ":")).encode()
+    chunk += b" " * (-len(chunk) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
+    rest = data[20 + n:]
+    head = struct.pack("<4sII", magic, version, 20 + len(chunk) + len(rest))
+    return head + struct.pack("<I4s", len(chunk), b"JSON") + chunk + rest
+
+
 def write_glb(
     path: PathLike,
     vertices: np.ndarray,
@@ -187,6 +216,8 @@ def write_glb(
     texture: np.ndarray,
     *,
     normals: np.ndarray | None = None,
+    filter_type: str = "bilinear",
+    wrap_mode: str = "repeat",
 ) -> Path:
     """Write a textured mesh as a binary glTF (.glb) with the texture embedded as PNG.
 
@@ -196,6 +227,8 @@ def write_glb(
             for glTF).
         texture: (H, W, 3) float in [0, 1] or uint8.
         normals: optional (N, 3) per-vertex normals (otherwise trimesh computes them).
+        filter_type, wrap_mode: the scene bitmap's lookup, written as the glTF sampler
+            (:func:`glb_with_sampler`).
 
     Returns:
         ``Path(path)``.
@@ -212,12 +245,13 @@ def write_glb(
     mesh = trimesh.Trimesh(
         vertices=v, faces=f, vertex_normals=n, visual=visual, process=False, validate=False
     )
-    data = mesh.export(file_type="glb")
+    data = glb_with_sampler(mesh.export(file_type="glb"), filter_type, wrap_mode)
     return atomic_write_bytes(p, data)
 
 
 def export_mesh(
-    out_dir: PathLike, stem: str, mesh: trimesh.Trimesh, texture: np.ndarray
+    out_dir: PathLike, stem: str, mesh: trimesh.Trimesh, texture: np.ndarray, *,
+    filter_type: str = "bilinear", wrap_mode: str = "repeat",
 ) -> dict[str, Path]:
     """Write ``mesh`` with ``texture`` as ``<stem>.obj/.mtl/_texture.png`` and ``<stem>.glb``.
 
@@ -227,6 +261,8 @@ def export_mesh(
         mesh: ``trimesh.Trimesh`` with per-vertex UVs in ``mesh.visual.uv`` (OBJ convention).
             Its vertex normals (as stored, or computed by trimesh) are written too.
         texture: (H, W, 3) float in [0, 1] or uint8, already padded.
+        filter_type, wrap_mode: the scene bitmap's lookup, kept in the GLB's sampler (OBJ/MTL
+            has no portable way to say it).
 
     Returns:
         ``{"obj": ..., "mtl": ..., "texture": ..., "glb": ...}`` paths.
@@ -241,6 +277,7 @@ def export_mesh(
     fcs = np.asarray(mesh.faces)
     normals = np.asarray(mesh.vertex_normals)
     obj, mtl, tex = write_obj(out / f"{stem}.obj", v, fcs, uv, normals, texture)
-    glb = write_glb(out / f"{stem}.glb", v, fcs, uv, texture, normals=normals)
+    glb = write_glb(out / f"{stem}.glb", v, fcs, uv, texture, normals=normals,
+                    filter_type=filter_type, wrap_mode=wrap_mode)
     return {"obj": obj, "mtl": mtl, "texture": tex, "glb": glb}
 

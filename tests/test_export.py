@@ -183,3 +183,25 @@ def test_export_mesh_writes_both(tmp_path):
 
     with pytest.raises(InputError, match="no per-vertex UVs"):
         export_mesh(tmp_path / "x", "bare", box, tex)
+
+
+@pytest.mark.parametrize("filter_type,wrap_mode,gl", [("bilinear", "repeat", (9729, 10497)),
+                                                      ("nearest", "mirror", (9728, 33648)),
+                                                      ("nearest", "clamp", (9728, 33071))])
+def test_glb_keeps_the_scene_bitmap_lookup(tmp_path, filter_type, wrap_mode, gl):
+    """The GLB's texture sampler says the scene bitmap's filter and wrap (glTF constants), and
+    the file stays a valid GLB that trimesh reads back with the same UVs."""
+    v, f, uv, n = _quad_mesh()
+    p = write_glb(tmp_path / "q.glb", v, f, uv, _quadrant_texture(), normals=n,
+                  filter_type=filter_type, wrap_mode=wrap_mode)
+    data = p.read_bytes()
+    assert struct.unpack_from("<I", data, 8)[0] == len(data)
+    json_len = struct.unpack_from("<I", data, 12)[0]
+    assert json_len % 4 == 0
+    gltf = json.loads(data[20 : 20 + json_len])
+    assert gltf["samplers"] == [{"magFilter": gl[0], "minFilter": gl[0], "wrapS": gl[1],
+                                 "wrapT": gl[1]}]
+    assert gltf["textures"] and all(t["sampler"] == 0 for t in gltf["textures"])
+    np.testing.assert_allclose(_glb_texcoords(p), np.c_[uv[:, 0], 1 - uv[:, 1]], atol=1e-6)
+    m = trimesh.load(p, force="mesh", process=False)
+    np.testing.assert_allclose(m.visual.uv, uv, atol=1e-6)
