@@ -34,7 +34,8 @@ def test_optimization_render_step_moves_fragments_to_the_textures_device(frags):
     from sb_mitsuba import optimize
 
     cfg = make_config("tiny")
-    data = SimpleNamespace(fragments=frags)
+    data = SimpleNamespace(fragments=frags,  # the ScaleData fields _render reads
+                           sampling={"filter_type": "nearest", "wrap_mode": "clamp"})
     tex = torch.zeros(64, 64, 3, device="meta")
     for view in range(len(frags)):
         img = optimize._render(cfg, data, tex, view, 0, None)
