@@ -74,7 +74,8 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
         rgb, cov = renderer.render_mitsuba(tex, view, spp=cfg.spp, seed=step)
         return (rgb + (1 - cov)[..., None] * BACKGROUND)[win]
     frags = data.fragments  # on the CPU: render_from_fragments moves them to tex's device
-    return render_from_fragments(tex, frags.uv(view)[win], frags.mask(view)[win], BACKGROUND)
+    return render_from_fragments(tex, frags.uv(view)[win], frags.mask(view)[win], BACKGROUND,
+                                 **data.sampling)
 
 
 def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
@@ -146,7 +147,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         if cfg.renderer == "mitsuba":
             if mesh is None:
                 raise ValueError("renderer='mitsuba' needs the mesh")
-            renderer = TextureRenderer(mesh, data.views, data.original)
+            renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
         objective = make_objective(cfg, data, device)
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
         # references to the live Adam moments, so the snapshot must be a deep copy.
