@@ -9,10 +9,8 @@ Commands:
   batch      many runs from a TOML manifest, on Ray (sb_mitsuba/batch.py)
 
 Errors on bad input print one line (``error: ...``) and exit with status 2; ``--debug``
-shows the traceback.
-
-Owns argument parsing, progress display and error reporting only; the work is done by
-the library modules it calls.
+shows the traceback. Owns argument parsing, progress display and error reporting only; the
+work is done by the library modules it calls.
 """
 
 from __future__ import annotations
@@ -389,7 +387,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         timings["outputs"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
     write_run_json(out / "run.json", cfg, scene=scene, styles=args.style, timings=timings,
-                   history=result.history,
+                   history=result.history, peaks=result.peak_rss_mib,
                    extra={"invocation": invocation, "status": status,
                           "notices": scene.notices + result.notices})
     for n in result.notices:

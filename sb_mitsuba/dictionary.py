@@ -114,6 +114,17 @@ class StyleDictionary:
             self._cache[key] = out
         return self._cache[key]
 
+    def centred_norms(self, device: torch.device | str) -> torch.Tensor:
+        """(N,) float32 ‖feature − mean‖ on ``device``, cached (the search's re-scoring)."""
+        key = ("norms", str(torch.device(device)))
+        if key not in self._cache:
+            mean = self.mean.to(device)
+            step = 65536
+            self._cache[key] = torch.cat([
+                (self.features[i: i + step].to(device).float() - mean).norm(dim=1)
+                for i in range(0, self.features.shape[0], step)])
+        return self._cache[key]
+
     def to(self, device: torch.device | str) -> StyleDictionary:
         """A copy on ``device`` (key cache not carried over)."""
         return StyleDictionary(self.features.to(device), self.sets.to(device),

@@ -60,7 +60,8 @@ def nonempty_set_map(counts: torch.Tensor) -> torch.Tensor:
 def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT_CHUNK,
               rerank: int = 0, keys_exact: torch.Tensor | None = None,
               queries_exact: torch.Tensor | None = None,
-              key_mean: torch.Tensor | None = None) -> torch.Tensor:
+              key_mean: torch.Tensor | None = None,
+              key_norms: torch.Tensor | None = None) -> torch.Tensor:
     """Index of the max dot product key for each query, exactly and in bounded memory.
 
     queries (n, C), keys (m, C), same dtype (the search dtype), both L2-normalised.
@@ -69,7 +70,9 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
     top ``rerank`` candidates per query and re-score them exactly — for low-precision search
     dtypes. If ``key_mean`` (C,) is given, ``keys_exact`` are raw (e.g. float16 dictionary)
     features, centred and normalised in float32 after the gather, so no float32 copy of the
-    dictionary is needed. Returns (n,) int64 in [0, m).
+    dictionary is needed; with ``key_norms`` (m,) = ‖keys_exact − key_mean‖ as well, the
+    re-score is (q·c − q·μ)/‖c − μ‖, the same number without centring and normalising the
+    (rows, rerank, C) candidates. Returns (n,) int64 in [0, m).
     """
     n, m = queries.shape[0], keys.shape[0]
     cols = min(m, max(1, chunk))
@@ -95,9 +98,13 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
         if k > 1 and keys_exact is not None and queries_exact is not None:
             qe = queries_exact[r0: r0 + rows]
             cand = keys_exact[best_i].to(qe.dtype)  # (rows, k, C)
-            if key_mean is not None:
-                cand = F.normalize(cand - key_mean.to(qe), dim=2)
-            exact = torch.einsum("rc,rkc->rk", qe, cand)
+            if key_mean is not None and key_norms is not None:
+                exact = ((torch.einsum("rc,rkc->rk", qe, cand) - (qe @ key_mean.to(qe))[:, None])
+                         / key_norms.to(qe)[best_i].clamp_min(1e-12))
+            else:
+                if key_mean is not None:
+                    cand = F.normalize(cand - key_mean.to(qe), dim=2)
+                exact = torch.einsum("rc,rkc->rk", qe, cand)
             best_i = best_i.gather(1, exact.argmax(1, keepdim=True))
         idx[r0: r0 + rows] = best_i[:, 0]
     return idx
@@ -113,8 +120,9 @@ def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDi
     exact = None
     if rerank and search_dtype != exact_dtype:
         exact = dictionary.features.to(dev)  # raw; centred/normalised after the gather
+        norms = dictionary.centred_norms(dev)
     else:
-        rerank = 0
+        rerank, norms = 0, None
     offsets = dictionary.offsets.cpu().tolist()
     qs = q.to(search_dtype)
     order = torch.argsort(eff_sets, stable=True)
@@ -130,7 +138,8 @@ def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDi
         lo, hi = offsets[a], offsets[a + 1]
         local = nn_search(qs[rows], keys[lo:hi], chunk=chunk, rerank=rerank,
                           keys_exact=None if exact is None else exact[lo:hi],
-                          queries_exact=q[rows], key_mean=dictionary.mean)
+                          queries_exact=q[rows], key_mean=dictionary.mean,
+                          key_norms=None if norms is None else norms[lo:hi])
         idx_sorted[start: start + cnt] = local + lo
         start += cnt
     idx = torch.empty_like(order)
@@ -205,7 +214,8 @@ def _nnfm_sum(render_feats: torch.Tensor, render_sets: torch.Tensor,
             exact = dictionary.features.to(dev) if lowp else None
             idx = nn_search(r_hat.detach().to(search_dtype), keys, chunk=chunk,
                             rerank=rerank if lowp else 0, keys_exact=exact,
-                            queries_exact=r_hat.detach(), key_mean=dictionary.mean)
+                            queries_exact=r_hat.detach(), key_mean=dictionary.mean,
+                            key_norms=dictionary.centred_norms(dev) if lowp else None)
     fdev = dictionary.features.device
     s = dictionary.features[idx.to(fdev)].to(dev, exact_dtype)
     s_hat = F.normalize(s - dictionary.mean.to(dev, exact_dtype), dim=1)

@@ -29,6 +29,7 @@ from .config import Config
 from .errors import InputError
 from .footprint import scale_gradient, view_weights
 from .imageio import resize_image
+from .memory import take_peak
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
@@ -64,6 +65,8 @@ class Result:
     interrupted: bool = False
     notices: list[str] = field(default_factory=list)
     views: Views | None = None
+    #: peak resident memory (MiB) per phase, as ``timings`` (memory.py)
+    peak_rss_mib: dict[str, float] = field(default_factory=dict)
 
 
 def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int,
@@ -112,6 +115,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
     """
     history: list[dict[str, Any]] = list(resume["history"]) if resume else []
     timings: dict[str, float] = {}
+    memory: dict[str, float] = {}
+    take_peak()
     rng = np.random.default_rng(cfg.seed)
     tex_np = scales[0].original
     start_scale, start_it = 0, 0
@@ -200,13 +205,14 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 save_checkpoint(checkpoint_path,
                                 checkpoint_state(s, it + 1, tex, opt, rng, history, cfg))
         timings[phase] = time.perf_counter() - t0
+        memory[phase] = take_peak()
         tex_np = tex.detach().cpu().numpy()
         if interrupted:
             break
         resume = None
     last = scales[-1] if not interrupted else scales[s]
     return Result(np.asarray(tex_np, np.float32), last.original, last.used, history, timings,
-                  interrupted, views=last.views)
+                  interrupted, views=last.views, peak_rss_mib=memory)
 
 
 def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None, *,
@@ -232,8 +238,9 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
     dev = device or torch_device()
     torch.manual_seed(cfg.seed)
     t0 = time.perf_counter()
+    memory: dict[str, float] = {}
     scales, timings, notices = prepare(scene, styles, cfg, cache_dir=cache_dir,
-                                       callback=callback, device=dev)
+                                       callback=callback, device=dev, memory=memory)
     timings["precompute"] = time.perf_counter() - t0
     if resume is not None:
         saved = dict(resume.get("config", {}))
@@ -248,6 +255,7 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
                       checkpoint_path=checkpoint_path, resume=resume, device=dev,
                       mesh=scene.mesh)
     result.timings = {**timings, **result.timings}
+    result.peak_rss_mib = {**memory, **result.peak_rss_mib}
     result.notices = notices + result.notices
     if not math.isfinite(float(np.sum(result.texture))):
         raise RuntimeError("optimization produced a non-finite texture")

@@ -25,6 +25,7 @@ from .config import Config
 from .export import pad_texture
 from .fragments import render_fragments
 from .imageio import resize_image, save_image
+from .memory import take_peak
 from .render import render_lit
 from .scene import SceneInput
 from .views import make_views, turntable_views
@@ -135,7 +136,10 @@ def lit_previews(scene: SceneInput, textures: dict[str, np.ndarray], out: Path, 
 
 def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[str],
                    timings: dict[str, float], history: list[dict[str, Any]],
-                   extra: dict[str, Any] | None = None) -> None:
+                   extra: dict[str, Any] | None = None,
+                   peaks: dict[str, float] | None = None) -> None:
+    """run.json (and loss_history.json) of a run. ``peaks``: the run's peak RSS (MiB) per
+    phase (memory.py); the phase since the last reading is added as "outputs", and "total"."""
     last = history[-1] if history else {}
     tail = [h for h in history[-20:]]
     final = {k: float(np.mean([h[k] for h in tail])) for k in last if k not in
@@ -156,6 +160,9 @@ def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[s
                 data["metrics"] = old["metrics"]
         except (OSError, ValueError):
             pass
+    if peaks is not None:
+        data["peak_rss_mib"] = {**peaks, "outputs": take_peak()}
+        data["peak_rss_mib"]["total"] = max(data["peak_rss_mib"].values())
     if extra:
         data.update(extra)
     atomic_write_text(path, json.dumps(data, indent=2, default=str) + "\n")

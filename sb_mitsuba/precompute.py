@@ -33,6 +33,7 @@ from .footprint import density_matched_shape, texels_per_pixel, widen_lines
 from .fragments import Fragments, render_fragments
 from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
+from .memory import take_peak
 from .precision import vgg_dtype
 from .progress import Callback, Event
 from .render import wrap_index
@@ -233,10 +234,22 @@ def _load_contour_cache(path: Path, shape: tuple[int, int, int],
 
 def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             cache_dir: str | Path | None = None, callback: Callback | None = None,
-            device: str = "cpu") -> tuple[list[ScaleData], dict[str, float], list[str]]:
-    """Precompute every scale: views, fragments, contour sets, dictionaries, colour matching."""
+            device: str = "cpu", memory: dict[str, float] | None = None,
+            ) -> tuple[list[ScaleData], dict[str, float], list[str]]:
+    """Precompute every scale: views, fragments, contour sets, dictionaries, colour matching.
+
+    Returns the scales, seconds per phase and notices; ``memory``, if given, receives the peak
+    RSS (MiB) of each phase (memory.py).
+    """
     cache = Path(cache_dir) if cache_dir is not None else None
     timings: dict[str, float] = {}
+    if memory is not None:
+        take_peak()  # the phases' peaks start here
+
+    def done(phase: str, t0: float) -> None:
+        timings[phase] = time.perf_counter() - t0
+        if memory is not None:
+            memory[phase] = take_peak()
     notices: list[str] = []
     prepared = preflight(scene, styles, cfg, notices=notices)
     styles = [st for st, _ in prepared]
@@ -268,13 +281,13 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         t0 = time.perf_counter()
         frags = render_fragments(scene.mesh, views, cache_dir=cache,
                                  progress=report("fragments" + tag))
-        timings[f"fragments{tag}"] = time.perf_counter() - t0
+        done(f"fragments{tag}", t0)
         if cfg.texel_density:  # optimize at the density the views resolve (footprint.py)
             tex_shape = density_matched_shape(tex_shape, frags)
 
         t0 = time.perf_counter()
         sets = _contour_sets(scene, frags, cfg, cache, report("contours" + tag))
-        timings[f"contours{tag}"] = time.perf_counter() - t0
+        done(f"contours{tag}", t0)
         if cfg.method == "stylebrush":
             empty = int(((sets < 0) & frags.masks()).sum())
             if empty == int(frags.masks().sum()):
@@ -305,7 +318,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             if s == len(scale_factors(cfg.scales)) - 1:
                 notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "
                                f"{d.n_sets} angle sets, {d.nbytes / 2**20:.0f} MiB")
-        timings[f"dictionary{tag}"] = time.perf_counter() - t0
+        done(f"dictionary{tag}", t0)
 
         # Colour matching on the used texels (paper §3.4), per style region if several.
         t0 = time.perf_counter()
@@ -323,7 +336,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 reg = resize_image(regions_tex.astype(np.float32), tex_shape, nearest=True)
                 reg = np.where(used, np.round(reg).astype(np.int64), -1)
                 content = match_colors_regions(content, used, reg, pix)
-        timings[f"color{tag}"] = time.perf_counter() - t0
+        done(f"color{tag}", t0)
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
