@@ -93,3 +93,38 @@ def test_deep_layers_match_pastiches_own_vgg19():
     for a, k in zip(ours, ("block4_relu1", "block5_relu1"), strict=True):
         assert a.abs().max() > 0
         torch.testing.assert_close(a, ref[k], rtol=1e-5, atol=1e-3)
+
+
+def test_hypercolumn_resize_matrices_equal_torchs_antialiased_bilinear():
+    import torch.nn.functional as F
+
+    from sb_mitsuba.features import hypercolumns, resize_matrix
+
+    x = torch.rand(2, 5, 37, 52, dtype=torch.float64)
+    for size in ((9, 13), (18, 26), (37, 52), (50, 60)):
+        ref = F.interpolate(x, size=size, mode="bilinear", align_corners=False,
+                            antialias=size[0] < 37)
+        mine = resize_matrix(37, size[0], dtype=torch.float64) @ x @ \
+            resize_matrix(52, size[1], dtype=torch.float64).T
+        assert torch.allclose(mine, ref, atol=1e-6), size
+    layers = [torch.rand(1, 3, 40, 48), torch.rand(1, 4, 20, 24), torch.rand(1, 2, 10, 12)]
+    ref = torch.cat([F.interpolate(t, size=(10, 12), mode="bilinear", align_corners=False,
+                                   antialias=t.shape[-2] > 10) for t in layers], 1)
+    full = hypercolumns(layers, (10, 12))
+    assert full.shape == (1, 9, 10, 12) and torch.allclose(full, ref, atol=1e-6)
+    cells = torch.rand(10, 12) > 0.5
+    rows = hypercolumns(layers, (10, 12), cells)
+    assert torch.equal(rows, full[0][:, cells].T)
+
+
+def test_bf16_backbone_is_channels_last_and_close_to_fp32():
+    """A render permuted from (H, W, 3) once made every layer NCHW (and 2–6× slower); the
+    bf16 hypercolumns stay within a few per cent of the float32 ones."""
+    img = torch.rand(48, 56, 3).permute(2, 0, 1)[None]
+    layers = get_backbone("cpu", torch.bfloat16).forward_layers(img)
+    assert all(t.is_contiguous(memory_format=torch.channels_last) for t in layers)
+    f32 = get_extractor("cpu", 4)(img)
+    f16 = get_extractor("cpu", 4, torch.bfloat16)(img)
+    assert f16.dtype == torch.float32
+    rel = (f16 - f32).norm() / f32.norm()
+    assert 0 < float(rel) < 0.03

@@ -207,3 +207,24 @@ def test_scene_with_nearest_filter_renders_differently(spot, tmp_path):
     ld = render_lit(spot.mesh, nearest.texture, lit, spp=4, **default.sampling)[0]
     # Same seed, same samples: only the lookup differs (measured 0.0053 over the whole image).
     assert np.abs(ln - ld).mean() > 0.002
+
+
+def test_fragment_render_looks_up_covered_pixels_only_with_the_same_values():
+    """render_from_fragments samples only covered pixels; values and gradients are those of
+    sampling every pixel and masking (the formula it replaced), bit for bit."""
+    import torch
+
+    from sb_mitsuba.render import render_from_fragments, sample_texture
+
+    g = torch.Generator().manual_seed(0)
+    tex = torch.rand(16, 12, 3, generator=g, requires_grad=True)
+    uv = torch.rand(20, 24, 2, generator=g) * 1.4 - 0.2
+    mask = torch.rand(20, 24, generator=g) > 0.6
+    out = render_from_fragments(tex, uv, mask, 0.25)
+    m = mask[..., None].float()
+    ref = sample_texture(tex, uv) * m + (1 - m) * 0.25
+    assert torch.equal(out, ref)
+    w = torch.rand(20, 24, 3, generator=g)
+    (ga,) = torch.autograd.grad((out * w).sum(), tex)
+    (gb,) = torch.autograd.grad((ref * w).sum(), tex)
+    assert torch.allclose(ga, gb, atol=1e-6) and ga.abs().sum() > 0

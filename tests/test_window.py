@@ -1,0 +1,89 @@
+"""The view window (window.py): the loss, its value and its gradient to the texture, are those
+of the whole view when the render is cropped to the object's window."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.imageio import load_image
+from sb_mitsuba.objectives import make_objective
+from sb_mitsuba.precompute import prepare
+from sb_mitsuba.render import BACKGROUND, render_from_fragments
+from sb_mitsuba.style import Style
+from sb_mitsuba.window import RECEPTIVE_RADIUS, alignment, foreground_window, full_window
+
+STYLE = "scenes/styles/starry_night.jpg"
+
+
+def test_window_covers_the_object_plus_the_margin_on_the_grid():
+    m = torch.zeros(64, 96, dtype=torch.bool)
+    m[30:33, 50:52] = True
+    ys, xs = foreground_window(m, 4, margin=8)
+    assert ys.start % 4 == 0 and xs.start % 4 == 0 and ys.stop % 4 == 0 and xs.stop % 4 == 0
+    assert ys.start <= 30 - 8 and ys.stop >= 33 + 8 and xs.start <= 50 - 8 and xs.stop >= 52 + 8
+    assert ys.start > 30 - 8 - 4 and xs.stop < 52 + 8 + 4  # snapped, not grown further
+    m[0, 0] = True  # touching the border: clipped to the image
+    ys, xs = foreground_window(m, 4, margin=8)
+    assert (ys.start, xs.start) == (0, 0)
+    assert alignment(3) == 12
+    assert foreground_window(torch.zeros(64, 96, dtype=torch.bool), 4) == full_window((64, 96))
+    assert foreground_window(m[:62], 4) == full_window((62, 96))  # off the pooling grid
+
+
+@pytest.fixture(scope="module")
+def scale(spot):
+    cfg = make_config("tiny", render_size=160, scales=1, vgg_precision="fp32",
+                      search_precision="fp32")
+    return cfg, prepare(spot, [Style(load_image(STYLE))], cfg)[0][-1]
+
+
+@pytest.mark.parametrize("method", ["stylebrush", "wu2019"])
+def test_cropped_loss_and_gradient_equal_the_whole_views(spot, scale, method):
+    cfg, data = scale
+    cfg = cfg.replace(method=method)
+    objective = make_objective(cfg, data)
+    tex0 = torch.tensor(np.asarray(data.original, np.float32))
+    r = data.fragments.resolution
+    checked = 0
+    for v in range(len(data.views)):
+        mask = data.fragments.mask(v)
+        win = foreground_window(mask, cfg.feature_downsample)
+        if win == full_window((r, r)):
+            continue
+        out = []
+        for w in (full_window((r, r)), win):
+            tex = tex0.clone().requires_grad_(True)
+            img = render_from_fragments(tex, data.fragments.uv(v)[w], mask[w], BACKGROUND)
+            loss, _ = objective(img, v, w)
+            loss.backward()
+            out.append((float(loss.detach()), tex.grad))
+        (l_full, g_full), (l_win, g_win) = out
+        assert l_win == pytest.approx(l_full, rel=1e-5, abs=1e-7)
+        scale_g = float(g_full.abs().max())
+        assert scale_g > 0
+        assert float((g_win - g_full).abs().max()) < 1e-4 * scale_g, v
+        checked += 1
+    assert checked >= 3  # the windows really were crops
+
+
+def test_a_margin_below_vggs_reach_changes_the_loss(scale):
+    """The check above can fail: a window without VGG's margin gives another loss."""
+    cfg, data = scale
+    objective = make_objective(cfg, data)
+    tex = torch.tensor(np.asarray(data.original, np.float32))
+    r = data.fragments.resolution
+    diffs = []
+    for v in range(len(data.views)):
+        mask = data.fragments.mask(v)
+        tight = foreground_window(mask, cfg.feature_downsample, margin=0)
+        if tight == full_window((r, r)):
+            continue
+        full = objective(render_from_fragments(tex, data.fragments.uv(v), mask, BACKGROUND), v)
+        cut = objective(render_from_fragments(tex, data.fragments.uv(v)[tight], mask[tight],
+                                              BACKGROUND), v, tight)
+        diffs.append(abs(full[1]["style"] - cut[1]["style"]))
+    assert diffs and max(diffs) > 1e-4
+    assert RECEPTIVE_RADIUS >= 20
