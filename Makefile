@@ -11,13 +11,17 @@ STAMP   := .venv/.sb_installed
 BPY     := .venv-blender/bin/python
 export DRJIT_LIBLLVM_PATH ?= $(shell bash .ci/find_llvm.sh)
 
-.PHONY: setup setup-blender blender-zip demo test test-slow bench lint clean
+.PHONY: setup setup-cuda setup-blender blender-zip demo test test-slow bench lint clean
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml .ci/setup.sh
 	bash .ci/setup.sh
 	touch $(STAMP)
+
+# The same venv with PyPI's CUDA build of torch (Linux x86_64; needs an NVIDIA driver).
+setup-cuda:
+	TORCH_SPEC="torch==2.13.0 --index-url https://pypi.org/simple" bash .ci/setup.sh
 
 setup-blender:
 	bash .ci/setup_blender.sh
@@ -40,6 +44,7 @@ lint: setup
 	$(PY) -m ruff check sb_mitsuba tests benchmarks blender
 
 bench: setup
+	$(PY) benchmarks/speed.py --preset paper
 	$(PY) benchmarks/bench_fragments.py
 	$(PY) benchmarks/bench_etf.py
 	$(PY) benchmarks/bench_loss.py

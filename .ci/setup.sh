@@ -13,6 +13,8 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 # torch first and pinned: 2.13.0 is the CPU wheel; an unpinned torch pulls a CUDA build.
-.venv/bin/pip install -q --disable-pip-version-check torch==2.13.0
+# TORCH_SPEC overrides it (`make setup-cuda`: PyPI's CUDA build of the same version).
+# shellcheck disable=SC2086
+.venv/bin/pip install -q --disable-pip-version-check ${TORCH_SPEC:-torch==2.13.0}
 .venv/bin/pip install -q --disable-pip-version-check -e ".[dev,unwrap,batch]"
 echo "setup: ok (DRJIT_LIBLLVM_PATH=$(bash .ci/find_llvm.sh))"

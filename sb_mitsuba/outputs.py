@@ -163,6 +163,8 @@ def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[s
     if peaks is not None:
         data["peak_rss_mib"] = {**peaks, "outputs": take_peak()}
         data["peak_rss_mib"]["total"] = max(data["peak_rss_mib"].values())
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        data["peak_gpu_mib"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
     if extra:
         data.update(extra)
     atomic_write_text(path, json.dumps(data, indent=2, default=str) + "\n")
