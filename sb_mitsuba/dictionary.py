@@ -53,7 +53,7 @@ from .color import to_gray
 from .config import n_angle_sets
 from .errors import InputError
 from .etf import angle_sets, edge_tangent_flow
-from .features import FeatureExtractor
+from .features import FeatureExtractor, hypercolumns
 
 # 2: checked files (cache.py); 3: feature-cell labels follow the hypercolumn grid (cell_labels)
 FORMAT_VERSION = 3
@@ -168,6 +168,8 @@ def rotate_image(x: torch.Tensor, theta_deg: float, mode: str = "bilinear",
 
     Pixel centres are rotated about the image centre; samples outside the source are 0.
     ``mode`` is grid_sample's ("bilinear" or "nearest"). θ = 0 returns ``x`` unchanged.
+    Channels are resampled independently: maps stacked into one call get the values that
+    one call each would give.
     """
     c, h, w = x.shape
     hh, ww = size or rotated_canvas_size(h, w, theta_deg)
@@ -206,6 +208,68 @@ def _as_tensor(x, dtype=None) -> torch.Tensor:
 
 
 # --- building --------------------------------------------------------------------------------
+@dataclass
+class _Rotation:
+    """Which cells one rotation θ = kτ contributes, before any feature is computed.
+
+    k: the rotation; size: (H', W') its canvas; keep: (H'/d, W'/d) bool cells whose bin is
+    entirely valid; sets: (n_k,) int64 rotated sets of the kept cells, row-major cell order
+    (both empty when the canvas is under d px).
+    """
+
+    k: int
+    size: tuple[int, int]
+    keep: torch.Tensor
+    sets: torch.Tensor
+
+
+def _rotation(sets: torch.Tensor, valid: torch.Tensor, k: int, tau: float,
+              downsample: int) -> _Rotation:
+    """Rotate the angle sets and the validity by θ = kτ (one nearest-neighbour resampling)."""
+    n = n_angle_sets(tau)
+    d = downsample
+    h, w = sets.shape[-2:]
+    theta = k * tau
+    size = rotated_canvas_size(h, w, theta)
+    if size[0] < d or size[1] < d:
+        return _Rotation(k, size, torch.zeros(0, 0, dtype=torch.bool, device=sets.device),
+                         sets.new_zeros(0))
+    labels = rotate_image(torch.stack([sets.float(), valid.float()]), theta, "nearest", size)
+    set_r, val_r = labels[0].round().long(), labels[1] > 0.5
+    cells = (size[0] // d, size[1] // d)  # the hypercolumn grid (features.FeatureExtractor)
+    keep = cell_mask(val_r, cells)
+    s = (cell_labels(set_r, cells)[keep] - k) % n  # a CCW turn by θ maps angle a to a − θ
+    return _Rotation(k, size, keep, s)
+
+
+def _kept_features(img: torch.Tensor, fill: torch.Tensor, rot: _Rotation, tau: float,
+                   extractor: FeatureExtractor) -> torch.Tensor:
+    """(n_k, C) float32 hypercolumns of the kept cells of one rotation, row-major cell order.
+
+    img (3, H, W) RGB in [0, 1]; fill (3, 1, 1) the canvas colour. The image and its coverage
+    share one bilinear resampling. The same numbers as ``extractor(canvas)[0][:, keep].T``:
+    each layer is resized by :func:`sb_mitsuba.features.hypercolumns` and only its kept cells
+    are copied out (no (C, H'/d, W'/d) concatenation of the whole canvas).
+    """
+    n_k = int(rot.sets.numel())
+    out = torch.empty(n_k, extractor.channels, dtype=torch.float32, device=img.device)
+    if n_k == 0:
+        return out
+    h, w = img.shape[-2:]
+    ones = torch.ones(1, h, w, dtype=img.dtype, device=img.device)
+    both = rotate_image(torch.cat([img, ones]), rot.k * tau, "bilinear", rot.size)
+    canvas = both[:3] + (1 - both[3:]) * fill  # Departure: mean-colour canvas, not black
+    idx = rot.keep.flatten().nonzero()[:, 0]
+    with torch.inference_mode():
+        layers = extractor.forward_layers(canvas[None].clamp(0, 1))
+        del both, canvas
+        for sl, layer in zip(extractor.layer_slices, layers, strict=True):
+            x = hypercolumns([layer], tuple(rot.keep.shape))[0].flatten(1)  # (C_l, cells)
+            out[:, sl] = x.index_select(1, idx).T
+            del x
+    return out
+
+
 def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor, k: int,
                      tau: float, extractor: FeatureExtractor) -> tuple[torch.Tensor, torch.Tensor]:
     """Features of the style rotated by θ = kτ (CCW on screen) and their rotated angle sets.
@@ -214,28 +278,9 @@ def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor,
     (H, W) bool. Returns (n_k, C) float32 features of the feature-grid cells whose d×d block
     is entirely valid, and their (n_k,) int64 sets (s − k) mod 180/τ.
     """
-    n = n_angle_sets(tau)
-    d = extractor.downsample
-    h, w = img.shape[-2:]
-    theta = k * tau
-    size = rotated_canvas_size(h, w, theta)
-    c = extractor.channels
-    if size[0] < d or size[1] < d:
-        return img.new_zeros(0, c), sets.new_zeros(0)
-    dev = img.device
-    # Departure: the canvas around the rotated image is the style's mean colour, not black.
     fill = img[:, valid].mean(1).view(3, 1, 1)
-    cover = rotate_image(torch.ones(1, h, w, device=dev), theta, "bilinear", size)
-    img_r = rotate_image(img, theta, "bilinear", size) + (1 - cover) * fill
-    set_r = rotate_image(sets[None].float(), theta, "nearest", size)[0].round().long()
-    val_r = rotate_image(valid[None].float(), theta, "nearest", size)[0] > 0.5
-    with torch.no_grad():
-        feats = extractor(img_r[None].clamp(0, 1))[0]  # (C, H'/d, W'/d)
-    cells = tuple(feats.shape[-2:])
-    keep = cell_mask(val_r, cells)
-    fs = feats[:, keep].T.contiguous()
-    s = (cell_labels(set_r, cells)[keep] - k) % n  # a CCW turn by θ maps angle a to a − θ
-    return fs, s
+    rot = _rotation(sets, valid, k, tau, extractor.downsample)
+    return _kept_features(img, fill, rot, tau, extractor), rot.sets
 
 
 def cell_labels(labels: torch.Tensor, cells: tuple[int, int]) -> torch.Tensor:
@@ -312,27 +357,41 @@ def build_dictionary(
     sets = angle_sets(torch.as_tensor(angle).to(device), tau_deg=tau).long()
 
     img = style.permute(2, 0, 1).contiguous()  # (3, H, W)
-    chunks, chunk_sets = [], []
-    total = torch.zeros(extractor.channels, dtype=torch.float64, device=device)
-    count = 0
-    for k in range(n):
-        fs, s = rotated_features(img, sets, valid, k, tau, extractor)
-        total += fs.sum(0, dtype=torch.float64)
-        count += fs.shape[0]
-        chunks.append(fs.to(dtype))
-        chunk_sets.append(s)
-        if progress is not None:
-            progress(k + 1, n)
+    fill = img[:, valid].mean(1).view(3, 1, 1)
+    # Pass 1 (cheap, no VGG): every rotation's kept cells and sets give the final layout, so
+    # pass 2 writes each feature straight into its place: the same order as a stable sort by
+    # set of the rotations' features concatenated in k order, without the concatenation or
+    # the sort (each a copy of the whole dictionary).
+    rots = [_rotation(sets, valid, k, tau, d) for k in range(n)]
+    counts = torch.zeros(n, dtype=torch.int64, device=device)
+    for r in rots:
+        counts += torch.bincount(r.sets, minlength=n)
+    count = int(counts.sum())
     if count == 0:
         raise InputError("style dictionary is empty: the (masked) style is smaller than the "
                          f"feature grid ({d}×{d} pixels)")
-    feats = torch.cat(chunks)
-    all_sets = torch.cat(chunk_sets)
-    order = torch.argsort(all_sets, stable=True)
-    feats, all_sets = feats[order], all_sets[order]
-    counts = torch.bincount(all_sets, minlength=n)
     offsets = torch.zeros(n + 1, dtype=torch.int64, device=device)
     offsets[1:] = torch.cumsum(counts, 0)
+    feats = torch.empty(count, extractor.channels, dtype=dtype, device=device)
+    filled = offsets[:-1].clone()  # next free row of each set
+    total = torch.zeros(extractor.channels, dtype=torch.float64, device=device)
+    for rot in rots:
+        if rot.sets.numel():
+            fs = _kept_features(img, fill, rot, tau, extractor)
+            total += fs.sum(0, dtype=torch.float64)
+            order = torch.argsort(rot.sets, stable=True)
+            s_sorted = rot.sets[order]
+            c_k = torch.bincount(rot.sets, minlength=n)
+            first = torch.cumsum(c_k, 0) - c_k  # first position of each set in s_sorted
+            rank = torch.arange(order.numel(), device=device) - first[s_sorted]
+            dest = torch.empty_like(order)
+            dest[order] = filled[s_sorted] + rank  # row of each feature in the dictionary
+            feats[dest] = fs.to(dtype)
+            filled += c_k
+            del fs
+        if progress is not None:
+            progress(rot.k + 1, n)
+    all_sets = torch.repeat_interleave(torch.arange(n, device=device), counts)
     mean = (total / count).float()
     return StyleDictionary(feats, all_sets, offsets, mean, extractor.layer_slices, float(tau))
 

@@ -169,3 +169,63 @@ def test_feature_cell_labels_are_those_of_their_own_pixels():
     assert torch.equal(cell_labels(c2, (11, 32)), feature_grid_labels(c2, 4))
     m = torch.rand(44, 128) > 0.1
     assert torch.equal(cell_mask(m, (11, 32)), feature_grid_mask(m, 4))
+
+
+# --- the build against a straightforward reference (issue 13: the fast build) ---------------
+def _reference_build(style, mask, tau, extractor, dtype):
+    """The dictionary as first written: each rotation's canvas, coverage, sets and validity
+    rotated on their own, the full hypercolumns of the canvas, the kept cells copied out,
+    every rotation concatenated and stably sorted by set. (sets, offsets, features, mean)."""
+    from sb_mitsuba.color import to_gray
+    from sb_mitsuba.dictionary import cell_labels, cell_mask, rotated_canvas_size
+
+    h, w = style.shape[:2]
+    n = round(180 / tau)
+    img = style.permute(2, 0, 1).contiguous()
+    valid = mask if mask is not None else torch.ones(h, w, dtype=torch.bool)
+    sets = angle_sets(edge_tangent_flow(to_gray(style), 3, 2)[0], tau).long()
+    chunks, chunk_sets, total, count = [], [], torch.zeros(1152, dtype=torch.float64), 0
+    for k in range(n):
+        theta = k * tau
+        size = rotated_canvas_size(h, w, theta)
+        fill = img[:, valid].mean(1).view(3, 1, 1)
+        cover = rotate_image(torch.ones(1, h, w), theta, "bilinear", size)
+        img_r = rotate_image(img, theta, "bilinear", size) + (1 - cover) * fill
+        set_r = rotate_image(sets[None].float(), theta, "nearest", size)[0].round().long()
+        val_r = rotate_image(valid[None].float(), theta, "nearest", size)[0] > 0.5
+        with torch.no_grad():
+            feats = extractor(img_r[None].clamp(0, 1))[0]
+        cells = tuple(feats.shape[-2:])
+        keep = cell_mask(val_r, cells)
+        fs = feats[:, keep].T.contiguous()
+        total += fs.sum(0, dtype=torch.float64)
+        count += fs.shape[0]
+        chunks.append(fs.to(dtype))
+        chunk_sets.append((cell_labels(set_r, cells)[keep] - k) % n)
+    feats, all_sets = torch.cat(chunks), torch.cat(chunk_sets)
+    order = torch.argsort(all_sets, stable=True)
+    offsets = torch.zeros(n + 1, dtype=torch.int64)
+    offsets[1:] = torch.cumsum(torch.bincount(all_sets, minlength=n), 0)
+    return all_sets[order], offsets, feats[order], (total / count).float()
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_build_matches_the_reference(ex, masked):
+    """Sets, offsets and the order of features are the reference's; features and the mean
+    agree to 1e-5 relative (the same extractor dtype: float32)."""
+    g = stripes(37, 50, 30, period=7.0)  # sizes not multiples of d: cell bins drift
+    style = torch.stack([g, 1 - g * g, 0.3 + 0.5 * g.flip(1)], -1)
+    mask = None
+    if masked:
+        yy, xx = torch.meshgrid(torch.arange(37), torch.arange(50), indexing="ij")
+        mask = (yy - 18) ** 2 + (xx - 22) ** 2 < 16 ** 2
+    for dtype in (torch.float32, torch.float16):
+        d = build_dictionary(style, mask, tau=TAU, etf_radius=3, etf_iterations=2,
+                             extractor=ex, dtype=dtype)
+        sets, offsets, feats, mean = _reference_build(style, mask, TAU, ex, dtype)
+        assert torch.equal(d.sets, sets) and torch.equal(d.offsets, offsets)
+        assert d.features.dtype == dtype and d.features.shape == feats.shape
+        scale = float(feats.float().abs().max())
+        tol = 1e-5 if dtype == torch.float32 else 1e-3
+        assert float((d.features.float() - feats.float()).abs().max()) <= tol * scale
+        assert torch.allclose(d.mean, mean, rtol=1e-5, atol=1e-5 * float(mean.abs().max()))
