@@ -20,6 +20,9 @@ kernel ``(1 + tanh(u − v)) / 2`` on [0, 1]² into a rank-K sum ``Σ_k p_k(u) q
 Chebyshev interpolant, K = 5; max error 9e-7, the level of float32 FFT round-off). Then
 ``A(x) = Σ_k q_k(ĝ(x)) · (disk ∗ (p_k(ĝ) M))(x)`` — 3·K disk convolutions per iteration, done with
 FFTs. The only approximation is that 9e-7 on the weights; the cost is independent of the radius.
+For a small disk (r ≤ 6, e.g. the contour fields' r = 5) the same 3·K convolutions are done
+directly instead, one depthwise conv2d per image on channels-last planes: fewer operations than
+the FFT pair, and an image's result is the same bits alone or in any batch.
 ``method="direct"`` loops over the disk offsets with the literal formula; it is the reference the
 tests compare against (angles agree to < 1e-3 rad).
 
@@ -52,6 +55,9 @@ _WM_RANK = 5
 _WM_NODES = 16
 # Gradient magnitudes up to this times the image's max |value| count as zero (rounding noise).
 _ZERO_GRADIENT = 1e-6
+# Largest radius whose disk convolutions are direct (spatial) rather than FFTs: a (2r − 1)² disk
+# of r ≤ 6 costs fewer operations than the FFT pair (measured at 512²: r = 5 is 2.2× faster).
+_SPATIAL_MAX_RADIUS = 6
 # Bound on B·H·W pixels processed at once by the FFT method (peak memory ≈ 150 bytes per pixel).
 _CHUNK_PIXELS = 1 << 20
 
@@ -173,18 +179,26 @@ def _normalize(tx: torch.Tensor, ty: torch.Tensor) -> tuple[torch.Tensor, torch.
 # --------------------------------------------------------------------------------------------
 
 
+def _wm_planes(ghat: torch.Tensor, fg: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """ĝ (B, H, W), fg bool → (p, q) (B, K, H, W) float32: p_k(ĝ) (0 off-mask) and q_k(ĝ)."""
+    pu, qv = _wm_split()
+    basis = _chebyshev_basis(ghat, pu.shape[0])  # (B, n, H, W)
+    pu_t = torch.as_tensor(pu, dtype=torch.float32, device=ghat.device)
+    qv_t = torch.as_tensor(qv, dtype=torch.float32, device=ghat.device)
+    p = torch.einsum("bnhw,nk->bkhw", basis, pu_t) * fg[:, None]
+    q = torch.einsum("bnhw,nk->bkhw", basis, qv_t)
+    return p, q
+
+
 def _smooth_fft(tx, ty, ghat, fg, radius: int, iterations: int):
-    """All inputs (B, H, W); fg bool. Returns smoothed unit (tx, ty); background keeps its input."""
+    """All inputs (B, H, W); fg bool. Returns smoothed unit (tx, ty); background keeps its input.
+
+    The rank-K rewrite with its disk convolutions done by FFT (radius > _SPATIAL_MAX_RADIUS).
+    """
     b, h, w = tx.shape
     hp, wp = _fft_len(h + radius), _fft_len(w + radius)  # ≥ size + r: no wrap-around
     spec = _disk_spectrum(radius, hp, wp, tx.device)
-    pu, qv = _wm_split()
-    basis = _chebyshev_basis(ghat, pu.shape[0])  # (B, n, H, W)
-    pu_t = torch.as_tensor(pu, dtype=torch.float32, device=tx.device)
-    qv_t = torch.as_tensor(qv, dtype=torch.float32, device=tx.device)
-    p = torch.einsum("bnhw,nk->bkhw", basis, pu_t) * fg[:, None]  # (B, K, H, W), 0 off-mask
-    q = torch.einsum("bnhw,nk->bkhw", basis, qv_t)
-    del basis
+    p, q = _wm_planes(ghat, fg)
     tx0, ty0 = tx, ty
     for _ in range(iterations):
         cx, cy = tx * fg, ty * fg  # background neither contributes ...
@@ -198,6 +212,52 @@ def _smooth_fft(tx, ty, ghat, fg, radius: int, iterations: int):
             a.addcmul_(conv, q[:, k, None])
         nx = a[:, 0] * tx + a[:, 1] * ty
         ny = a[:, 1] * tx + a[:, 2] * ty
+        nx, ny = _normalize(nx, ny)
+        tx = torch.where(fg, nx, tx0)  # ... nor is updated
+        ty = torch.where(fg, ny, ty0)
+    return tx, ty
+
+
+def _disk_kernel(radius: int, channels: int, device: torch.device) -> torch.Tensor:
+    """(channels, 1, 2r − 1, 2r − 1) float32 depthwise conv2d weight of the disk (Kang's w_s)."""
+    ker = torch.zeros(2 * radius - 1, 2 * radius - 1, dtype=torch.float32)
+    for dy, dx in _disk_offsets(radius):
+        ker[dy + radius - 1, dx + radius - 1] = 1.0
+    return ker.expand(channels, 1, -1, -1).contiguous().to(device)
+
+
+def _smooth_spatial(tx, ty, ghat, fg, radius: int, iterations: int):
+    """As :func:`_smooth_fft`, the disk convolutions done directly (radius ≤ _SPATIAL_MAX_RADIUS).
+
+    Per image, channels last: the 3·K planes p_k·M_c of a pixel are contiguous, one depthwise
+    conv2d convolves them all (oneDNN's NHWC depthwise kernel, ~3× its NCHW one), and one image
+    per call keeps an image's result the same bits whatever batch it comes in (as :func:`sobel`).
+    """
+    outs = []
+    for i in range(tx.shape[0]):
+        outs.append(_smooth_spatial_one(tx[i], ty[i], ghat[i:i + 1], fg[i], radius, iterations))
+    return torch.stack([o[0] for o in outs]), torch.stack([o[1] for o in outs])
+
+
+def _smooth_spatial_one(tx, ty, ghat, fg, radius: int, iterations: int):
+    """tx, ty, fg (H, W); ghat (1, H, W). Returns the smoothed (tx, ty), (H, W) each."""
+    h, w = tx.shape
+    p, q = _wm_planes(ghat, fg[None])
+    rank = p.shape[1]
+    p = p[0].permute(1, 2, 0).contiguous()  # (H, W, K)
+    q = q[0].permute(1, 2, 0).contiguous()[..., None]  # (H, W, K, 1)
+    weight = _disk_kernel(radius, 3 * rank, tx.device)
+    tx0, ty0 = tx, ty
+    for _ in range(iterations):
+        cx, cy = tx * fg, ty * fg  # background neither contributes ...
+        m = torch.stack([cx * cx, cx * cy, cy * cy], dim=-1)  # (H, W, 3)
+        pm = (p[..., None] * m[:, :, None]).view(1, h, w, 3 * rank)  # (1, H, W, 3K)
+        conv = torch.nn.functional.conv2d(pm.permute(0, 3, 1, 2), weight, padding=radius - 1,
+                                          groups=3 * rank)  # (1, 3K, H, W) channels-last
+        conv = conv.permute(0, 2, 3, 1).reshape(h, w, rank, 3)
+        a = (conv * q).sum(dim=2)  # (H, W, 3)
+        nx = a[..., 0] * tx + a[..., 1] * ty
+        ny = a[..., 1] * tx + a[..., 2] * ty
         nx, ny = _normalize(nx, ny)
         tx = torch.where(fg, nx, tx0)  # ... nor is updated
         ty = torch.where(fg, ny, ty0)
@@ -305,7 +365,10 @@ def _etf_chunk(img, fg, radius, iterations, method):
     gmax = gmag.flatten(1).amax(dim=1).clamp_min(1e-30)[:, None, None]
     ghat = (gmag / gmax).clamp(0, 1)
     tx, ty = _normalize(-gy, gx)  # gradient rotated by 90°
-    smooth = _smooth_fft if method == "fft" else _smooth_direct
+    if method == "direct":
+        smooth = _smooth_direct
+    else:
+        smooth = _smooth_spatial if radius <= _SPATIAL_MAX_RADIUS else _smooth_fft
     tx, ty = smooth(tx, ty, ghat, fg, radius, iterations)
     angle = torch.remainder(torch.atan2(ty, tx), math.pi)
     angle = torch.where(angle >= math.pi, torch.zeros_like(angle), angle).to(torch.float32)

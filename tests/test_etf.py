@@ -10,7 +10,15 @@ import torch
 from scipy.ndimage import distance_transform_edt, gaussian_filter
 from skimage.draw import line as draw_line
 
-from sb_mitsuba.etf import _wm_split, angle_sets, edge_tangent_flow, set_angles
+from sb_mitsuba.etf import (
+    _SPATIAL_MAX_RADIUS,
+    _smooth_fft,
+    _smooth_spatial,
+    _wm_split,
+    angle_sets,
+    edge_tangent_flow,
+    set_angles,
+)
 
 N = 128
 MARGIN = 16
@@ -92,15 +100,19 @@ def test_flat_is_zero():
     assert float(axial_error(angle[:, 15:17], math.pi / 2).max()) < 1e-6
 
 
-def test_fft_matches_direct():
+@pytest.mark.parametrize("radius", [2, _SPATIAL_MAX_RADIUS, _SPATIAL_MAX_RADIUS + 1])
+def test_fft_matches_direct(radius):
+    """The default method (spatial disk convolutions up to _SPATIAL_MAX_RADIUS, FFTs above)
+    against the literal per-offset sum."""
     rng = np.random.default_rng(0)
     img = gaussian_filter(rng.random((48, 56)), 2)
     img = (img - img.min()) / (img.max() - img.min())
     mask = np.ones(img.shape, bool)
     mask[10:20, 5:40] = False
     for m in (None, mask):
-        a_fft, g_fft = edge_tangent_flow(img, radius=6, iterations=4, mask=m)
-        a_dir, g_dir = edge_tangent_flow(img, radius=6, iterations=4, mask=m, method="direct")
+        a_fft, g_fft = edge_tangent_flow(img, radius=radius, iterations=4, mask=m)
+        a_dir, g_dir = edge_tangent_flow(img, radius=radius, iterations=4, mask=m,
+                                         method="direct")
         assert float(axial_error(a_fft, a_dir).max()) < 1e-3
         assert torch.allclose(g_fft, g_dir)
 
@@ -139,6 +151,25 @@ def test_batch_matches_single():
         a_s, g_s = edge_tangent_flow(imgs[i], radius=5, iterations=3, mask=masks[i])
         assert float(axial_error(a_b[i], a_s).max()) < 1e-4
         assert torch.allclose(g_b[i], g_s)
+
+
+def test_spatial_and_fft_convolutions_agree():
+    """The two ways of doing the rank-K rewrite's disk convolutions give the same flow, and the
+    spatial one gives an image the same bits in a batch as alone (one conv2d per image)."""
+    rng = np.random.default_rng(2)
+    b, h, w = 3, 40, 52
+    ang = torch.from_numpy(gaussian_filter(rng.random((b, h, w)), (0, 3, 3)) * 20).float()
+    tx, ty = torch.cos(ang), torch.sin(ang)
+    ghat = torch.from_numpy(rng.random((b, h, w))).float()
+    fg = torch.from_numpy(rng.random((b, h, w)) > 0.1)
+    for radius in (2, 5):
+        sx, sy = _smooth_spatial(tx, ty, ghat, fg, radius, 3)
+        fx, fy = _smooth_fft(tx, ty, ghat, fg, radius, 3)
+        assert float(axial_error(torch.atan2(sy, sx), torch.atan2(fy, fx)).max()) < 1e-4
+        for i in range(b):
+            ox, oy = _smooth_spatial(tx[i:i + 1], ty[i:i + 1], ghat[i:i + 1], fg[i:i + 1],
+                                     radius, 3)
+            assert torch.equal(ox[0], sx[i]) and torch.equal(oy[0], sy[i])
 
 
 def test_mask_pixels_stay_out():

@@ -107,7 +107,7 @@ def test_contour_fields_batch_and_progress():
     for i in range(3):
         a1, s1 = contour_field(guides[i], masks[i])
         assert torch.equal(s1, sets[i])
-        assert torch.allclose(a1, angle[i], atol=1e-5)
+        assert torch.equal(a1, angle[i])  # radius 5: the ETF's per-image spatial path
 
 
 # --------------------------------------------------------------------------------------------
