@@ -264,7 +264,9 @@ def _kept_features(img: torch.Tensor, fill: torch.Tensor, rot: _Rotation, tau: f
         layers = extractor.forward_layers(canvas[None].clamp(0, 1))
         del both, canvas
         for sl, layer in zip(extractor.layer_slices, layers, strict=True):
-            x = hypercolumns([layer], tuple(rot.keep.shape))[0].flatten(1)  # (C_l, cells)
+            # layout first (a bf16 backbone's channels-last maps): the transposing copy then
+            # moves bf16, not float32, and hypercolumns' own one is a no-op; the same values
+            x = hypercolumns([layer.contiguous()], tuple(rot.keep.shape))[0].flatten(1)
             out[:, sl] = x.index_select(1, idx).T
             del x
     return out
