@@ -244,18 +244,22 @@ def _smooth_spatial_one(tx, ty, ghat, fg, radius: int, iterations: int):
     h, w = tx.shape
     p, q = _wm_planes(ghat, fg[None])
     rank = p.shape[1]
-    p = p[0].permute(1, 2, 0).contiguous()  # (H, W, K)
-    q = q[0].permute(1, 2, 0).contiguous()[..., None]  # (H, W, K, 1)
+    # (H, W, 3, K): p_k repeated for each of the 3 planes of M, so that the products below
+    # broadcast M along the innermost axis (vectorised; ~2× the other order)
+    p = p[0].permute(1, 2, 0)[:, :, None, :].expand(h, w, 3, rank).contiguous()
+    q = q[0].permute(1, 2, 0).contiguous()  # (H, W, K)
     weight = _disk_kernel(radius, 3 * rank, tx.device)
     tx0, ty0 = tx, ty
     for _ in range(iterations):
         cx, cy = tx * fg, ty * fg  # background neither contributes ...
         m = torch.stack([cx * cx, cx * cy, cy * cy], dim=-1)  # (H, W, 3)
-        pm = (p[..., None] * m[:, :, None]).view(1, h, w, 3 * rank)  # (1, H, W, 3K)
+        pm = (p * m[..., None]).view(1, h, w, 3 * rank)  # (1, H, W, 3K): p_k M_c at 3c + k
         conv = torch.nn.functional.conv2d(pm.permute(0, 3, 1, 2), weight, padding=radius - 1,
                                           groups=3 * rank)  # (1, 3K, H, W) channels-last
-        conv = conv.permute(0, 2, 3, 1).reshape(h, w, rank, 3)
-        a = (conv * q).sum(dim=2)  # (H, W, 3)
+        conv = conv.permute(0, 2, 3, 1).view(h, w, 3, rank)
+        a = conv[..., 0] * q[:, :, 0, None]  # (H, W, 3); term by term (3× a .sum over k)
+        for k in range(1, rank):
+            a.addcmul_(conv[..., k], q[:, :, k, None])
         nx = a[..., 0] * tx + a[..., 1] * ty
         ny = a[..., 1] * tx + a[..., 2] * ty
         nx, ny = _normalize(nx, ny)
