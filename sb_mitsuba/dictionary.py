@@ -6,6 +6,13 @@ validity mask (image extent ∧ partial-style mask, nearest) on an expanded canv
 hypercolumns at 1/d resolution → each feature whose d×d block is entirely valid goes to the
 set of its *rotated* direction.
 
+Order of the work (the result is that of the pipeline as written above, bit for bit; test
+``test_build_matches_the_reference``): first every rotation's I_α and validity (cheap, no VGG),
+which fixes how many features each set gets, hence the final layout; then one VGG pass per
+rotation whose kept cells are copied straight to their rows of the preallocated dictionary
+(no concatenation of the rotations and no sort by set, each a copy of the whole dictionary).
+Time is then almost all the backbone's (``benchmarks/bench_precompute.py``).
+
 Direction bookkeeping (image coordinates: x = columns to the right, y = rows *down*, angles
 from +x toward +y, as ``etf.edge_tangent_flow`` returns them). Rotating the picture by θ
 counter-clockwise *on screen* maps a vector (x, y) to (x cosθ + y sinθ, −x sinθ + y cosθ)
@@ -242,6 +249,20 @@ def _rotation(sets: torch.Tensor, valid: torch.Tensor, k: int, tau: float,
     return _Rotation(k, size, keep, s)
 
 
+def _contiguous(x: torch.Tensor) -> torch.Tensor:
+    """(1, C, H, W) in NCHW order, the same values: a bf16 backbone's channels-last maps are
+    transposed as one 2-D (H·W, C) → (C, H·W) copy (torch's blocked transpose, ~3× the generic
+    ``.contiguous()`` measured on a 64×589² bf16 map) and in their own dtype (half the bytes of
+    the float32 copy ``hypercolumns`` would otherwise make)."""
+    if x.is_contiguous() or x.shape[0] != 1 or not x.is_contiguous(
+            memory_format=torch.channels_last):
+        return x.contiguous()
+    _, c, h, w = x.shape
+    out = torch.empty(c, h * w, dtype=x.dtype, device=x.device)
+    out.copy_(x.permute(0, 2, 3, 1).reshape(h * w, c).t())
+    return out.view(1, c, h, w)
+
+
 def _kept_features(img: torch.Tensor, fill: torch.Tensor, rot: _Rotation, tau: float,
                    extractor: FeatureExtractor) -> torch.Tensor:
     """(n_k, C) float32 hypercolumns of the kept cells of one rotation, row-major cell order.
@@ -264,9 +285,7 @@ def _kept_features(img: torch.Tensor, fill: torch.Tensor, rot: _Rotation, tau: f
         layers = extractor.forward_layers(canvas[None].clamp(0, 1))
         del both, canvas
         for sl, layer in zip(extractor.layer_slices, layers, strict=True):
-            # layout first (a bf16 backbone's channels-last maps): the transposing copy then
-            # moves bf16, not float32, and hypercolumns' own one is a no-op; the same values
-            x = hypercolumns([layer.contiguous()], tuple(rot.keep.shape))[0].flatten(1)
+            x = hypercolumns([_contiguous(layer)], tuple(rot.keep.shape))[0].flatten(1)
             out[:, sl] = x.index_select(1, idx).T
             del x
     return out

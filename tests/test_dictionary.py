@@ -209,10 +209,12 @@ def _reference_build(style, mask, tau, extractor, dtype):
     return all_sets[order], offsets, feats[order], (total / count).float()
 
 
-@pytest.mark.parametrize("masked", [False, True])
-def test_build_matches_the_reference(ex, masked):
+@pytest.mark.parametrize(("masked", "backbone"), [(False, torch.float32), (True, torch.float32),
+                                                (False, torch.bfloat16)])
+def test_build_matches_the_reference(masked, backbone):
     """Sets, offsets and the order of features are the reference's; features and the mean
-    agree to 1e-5 relative (the same extractor dtype: float32)."""
+    agree to 1e-5 relative (the same extractor, float32 or bfloat16 backbone)."""
+    ex = get_extractor("cpu", downsample=4, dtype=backbone)
     g = stripes(37, 50, 30, period=7.0)  # sizes not multiples of d: cell bins drift
     style = torch.stack([g, 1 - g * g, 0.3 + 0.5 * g.flip(1)], -1)
     mask = None
@@ -229,3 +231,12 @@ def test_build_matches_the_reference(ex, masked):
         tol = 1e-5 if dtype == torch.float32 else 1e-3
         assert float((d.features.float() - feats.float()).abs().max()) <= tol * scale
         assert torch.allclose(d.mean, mean, rtol=1e-5, atol=1e-5 * float(mean.abs().max()))
+
+
+def test_channels_last_maps_are_copied_to_the_same_values():
+    from sb_mitsuba.dictionary import _contiguous
+
+    x = torch.rand(1, 5, 7, 9).to(torch.bfloat16)
+    y = _contiguous(x.contiguous(memory_format=torch.channels_last))
+    assert y.is_contiguous() and y.dtype == torch.bfloat16 and torch.equal(y, x)
+    assert _contiguous(x) is x
