@@ -60,7 +60,7 @@ from .color import to_gray
 from .config import n_angle_sets
 from .errors import InputError
 from .etf import angle_sets, edge_tangent_flow
-from .features import FeatureExtractor, hypercolumns
+from .features import FeatureExtractor
 
 # 2: checked files (cache.py); 3: feature-cell labels follow the hypercolumn grid (cell_labels)
 FORMAT_VERSION = 3
@@ -260,46 +260,24 @@ def _rotation(sets: torch.Tensor, valid: torch.Tensor, k: int, tau: float,
     return _Rotation(k, size, keep, s)
 
 
-def _contiguous(x: torch.Tensor) -> torch.Tensor:
-    """(1, C, H, W) in NCHW order, the same values: a bf16 backbone's channels-last maps are
-    transposed as one 2-D (H·W, C) → (C, H·W) copy (torch's blocked transpose, ~3× the generic
-    ``.contiguous()`` measured on a 64×589² bf16 map) and in their own dtype (half the bytes of
-    the float32 copy ``hypercolumns`` would otherwise make)."""
-    if x.is_contiguous() or x.shape[0] != 1 or not x.is_contiguous(
-            memory_format=torch.channels_last):
-        return x.contiguous()
-    _, c, h, w = x.shape
-    out = torch.empty(c, h * w, dtype=x.dtype, device=x.device)
-    out.copy_(x.permute(0, 2, 3, 1).reshape(h * w, c).t())
-    return out.view(1, c, h, w)
-
-
 def _kept_features(img: torch.Tensor, fill: torch.Tensor, rot: _Rotation, tau: float,
                    extractor: FeatureExtractor) -> torch.Tensor:
     """(n_k, C) float32 hypercolumns of the kept cells of one rotation, row-major cell order.
 
     img (3, H, W) RGB in [0, 1]; fill (3, 1, 1) the canvas colour. The image and its coverage
     share one bilinear resampling. The same numbers as ``extractor(canvas)[0][:, keep].T``:
-    each layer is resized by :func:`sb_mitsuba.features.hypercolumns` and only its kept cells
-    are copied out (no (C, H'/d, W'/d) concatenation of the whole canvas).
+    :func:`sb_mitsuba.features.hypercolumns` forms only the kept cells' columns (no
+    (C, H'/d, W'/d) concatenation of the whole canvas).
     """
     n_k = int(rot.sets.numel())
-    out = torch.empty(n_k, extractor.channels, dtype=torch.float32, device=img.device)
     if n_k == 0:
-        return out
+        return torch.empty(n_k, extractor.channels, dtype=torch.float32, device=img.device)
     h, w = img.shape[-2:]
     ones = torch.ones(1, h, w, dtype=img.dtype, device=img.device)
     both = rotate_image(torch.cat([img, ones]), rot.k * tau, "bilinear", rot.size)
     canvas = both[:3] + (1 - both[3:]) * fill  # Departure: mean-colour canvas, not black
-    idx = rot.keep.flatten().nonzero()[:, 0]
     with torch.inference_mode():
-        layers = extractor.forward_layers(canvas[None].clamp(0, 1))
-        del both, canvas
-        for sl, layer in zip(extractor.layer_slices, layers, strict=True):
-            x = hypercolumns([_contiguous(layer)], tuple(rot.keep.shape))[0].flatten(1)
-            out[:, sl] = x.index_select(1, idx).T
-            del x
-    return out
+        return extractor(canvas[None].clamp(0, 1), rot.keep)
 
 
 def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor, k: int,

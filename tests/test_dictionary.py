@@ -231,12 +231,3 @@ def test_build_matches_the_reference(masked, backbone):
         tol = 1e-5 if dtype == torch.float32 else 1e-3
         assert float((d.features.float() - feats.float()).abs().max()) <= tol * scale
         assert torch.allclose(d.mean, mean, rtol=1e-5, atol=1e-5 * float(mean.abs().max()))
-
-
-def test_channels_last_maps_are_copied_to_the_same_values():
-    from sb_mitsuba.dictionary import _contiguous
-
-    x = torch.rand(1, 5, 7, 9).to(torch.bfloat16)
-    y = _contiguous(x.contiguous(memory_format=torch.channels_last))
-    assert y.is_contiguous() and y.dtype == torch.bfloat16 and torch.equal(y, x)
-    assert _contiguous(x) is x
