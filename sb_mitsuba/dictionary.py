@@ -66,6 +66,11 @@ from .features import FeatureExtractor
 FORMAT_VERSION = 3
 
 
+#: Rows converted at a time when deriving search keys (8192 × 1152 float32 = 36 MiB of
+#: temporaries; 65536 rows made a 600 MiB spike on the first step).
+_BLOCK = 8192
+
+
 @dataclass
 class StyleDictionary:
     """Style features grouped by rotated angle set.
@@ -114,7 +119,7 @@ class StyleDictionary:
         if key not in self._cache:
             out = torch.empty(self.features.shape, dtype=dtype, device=device)
             mean = self.mean.to(device)
-            step = 65536  # convert in blocks: no full float32 copy of the dictionary
+            step = _BLOCK  # convert in blocks: no full float32 copy of the dictionary
             for i in range(0, self.features.shape[0], step):
                 x = self.features[i: i + step].to(device).float() - mean
                 out[i: i + step] = F.normalize(x, dim=1).to(dtype)
@@ -126,11 +131,15 @@ class StyleDictionary:
         key = ("norms", str(torch.device(device)))
         if key not in self._cache:
             mean = self.mean.to(device)
-            step = 65536
+            step = _BLOCK
             self._cache[key] = torch.cat([
                 (self.features[i: i + step].to(device).float() - mean).norm(dim=1)
                 for i in range(0, self.features.shape[0], step)])
         return self._cache[key]
+
+    def drop_search_cache(self) -> None:
+        """Free the cached search keys and norms (a finished scale's: ~the dictionary's size)."""
+        self._cache.clear()
 
     def to(self, device: torch.device | str) -> StyleDictionary:
         """A copy on ``device`` (key cache not carried over)."""

@@ -135,10 +135,13 @@ def _resize_matrix_cpu(n_in: int, n_out: int) -> torch.Tensor:
     # PyTorch's own weights, read off by resizing a stack of one-hot images; the images are
     # 2 px wide because torch 2.13's antialiased resize of 1-px-wide images is wrong (every
     # output row gets the first row's weights).
-    eye = torch.eye(n_in, dtype=torch.float64)[None, :, :, None].expand(1, n_in, n_in, 2)
-    m = F.interpolate(eye.contiguous(), size=(n_out, 2), mode="bilinear",
-                      align_corners=False, antialias=n_in > n_out)
-    return m[0, :, :, 0].T.float().contiguous()
+    # Cached: made outside inference mode (a dictionary build runs in it), or autograd could
+    # not save it for a later backward.
+    with torch.inference_mode(False), torch.no_grad():
+        eye = torch.eye(n_in, dtype=torch.float64)[None, :, :, None].expand(1, n_in, n_in, 2)
+        m = F.interpolate(eye.contiguous(), size=(n_out, 2), mode="bilinear",
+                          align_corners=False, antialias=n_in > n_out)
+        return m[0, :, :, 0].T.float().contiguous()
 
 
 def resize_matrix(n_in: int, n_out: int, device: torch.device | str = "cpu",

@@ -205,6 +205,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 save_checkpoint(checkpoint_path,
                                 checkpoint_state(s, it + 1, tex, opt, rng, history, cfg))
         timings[phase] = time.perf_counter() - t0
+        for d in data.dictionaries:  # this scale's search keys are not needed again
+            d.drop_search_cache()
         memory[phase] = take_peak()
         tex_np = tex.detach().cpu().numpy()
         if interrupted:

@@ -115,6 +115,13 @@ def test_hypercolumn_resize_matrices_equal_torchs_antialiased_bilinear():
     cells = torch.rand(10, 12) > 0.5
     rows = hypercolumns(layers, (10, 12), cells)
     assert torch.equal(rows, full[0][:, cells].T)
+    # the matrices are cached: first made in inference mode (a dictionary build), then used
+    # under autograd (a render's loss)
+    with torch.inference_mode():
+        hypercolumns([torch.rand(1, 2, 44, 36)], (11, 9))
+    x = torch.rand(1, 2, 44, 36, requires_grad=True)
+    hypercolumns([x], (11, 9)).sum().backward()
+    assert x.grad is not None
 
 
 def test_bf16_backbone_is_channels_last_and_close_to_fp32():

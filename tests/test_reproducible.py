@@ -5,7 +5,8 @@ objective, Adam) changes the hash.
 
 The reference values come from this repository's pinned CPU stack (x86_64, llvm_ad_rgb, torch
 CPU) with ``renderer="fragments"`` (Mitsuba's differentiable render uses LLVM atomics and is
-not bit-reproducible) and ``search_precision="fp32"`` ("auto" picks bf16 after timing the CPU).
+not bit-reproducible), ``search_precision="fp32"`` and ``vgg_precision="fp32"`` ("auto" picks
+bf16 on CPUs with native bf16).
 On another CPU family or library version the floats may legitimately differ; regenerate with
 ``python tests/test_reproducible.py`` on the unmodified code first, then compare.
 """
@@ -27,13 +28,15 @@ STYLE = "scenes/styles/starry_night.jpg"
 
 #: method → (sha256 of result.texture, sha256 of result.original), float32 C-order bytes.
 #: Regenerated deliberately for the clean-texture defaults (issue 11: view_weight_cos = 0.3,
-#: widen_guide, texel_density; the dictionary's cell labels), which change every method's result.
+#: widen_guide, texel_density; the dictionary's cell labels), which change every method's result,
+#: and again for the hypercolumns by resize matrices (issue 13), which change the NNFM methods'
+#: features by float rounding only (the stylebrush texture moved by at most 1.0e-5).
 GOLDEN = {
-    "stylebrush": ("eea379cf97507d0765a185bc0307e72a8434e23625bed6bd0e2b324943c6986e",
+    "stylebrush": ("f1e93468b2a7beb4306fc91ea666e4dbab6b7b220f3f7ed249efcb7232861bbb",
                    "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
     "wu2019": ("95c3d90d3a333ced3410db052f70db7588a61492f1980138fa39a7ce7f06509f",
                "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "nnfm": ("d1f37b0391d5c9c4da92aadcf25fa267ce796083fb62e85d7494018c6d230cf7",
+    "nnfm": ("dffce698db84df7e4749a9c2aad5038e975eaaee1a9167d537a386f057f8a229",
              "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
     "gram": ("7f9a9b66cda102aae264602f931a4d3040a766048da6252190f9d5518cfbdf77",
              "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
