@@ -25,6 +25,67 @@ import time
 import numpy as np
 
 
+def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
+    """CPU seconds of each part of a default step, timed separately (median over ``views``)."""
+    import torch
+
+    from sb_mitsuba.features import feature_grid_labels, feature_grid_mask, get_extractor
+    from sb_mitsuba.loss import _search_in_sets, nonempty_set_map
+    from sb_mitsuba.precision import search_dtype, vgg_dtype
+    from sb_mitsuba.render import BACKGROUND, render_from_fragments
+    from sb_mitsuba.window import foreground_window
+
+    ex = get_extractor("cpu", cfg.feature_downsample, vgg_dtype(cfg.vgg_precision, "cpu"))
+    d = data.dictionaries[0]
+    sd = search_dtype(cfg.search_precision, "cpu")
+    out: dict[str, list[float]] = {}
+
+    def clock(name, fn):
+        t = time.process_time()
+        r = fn()
+        out.setdefault(name, []).append(time.process_time() - t)
+        return r
+
+    for v in views:
+        mask = data.fragments.mask(v)
+        win = foreground_window(mask, cfg.feature_downsample)
+        tex = torch.tensor(np.asarray(data.original, np.float32), requires_grad=True)
+        uv, m = data.fragments.uv(v)[win], mask[win]
+
+        def render(tex=tex, uv=uv, m=m):
+            img = render_from_fragments(tex, uv, m, BACKGROUND)
+            img.sum().backward()
+            return img.detach()
+
+        img = clock("render (covered pixels)", render)
+        x = img.permute(2, 0, 1)[None].requires_grad_(True)
+        keep = feature_grid_mask(m, cfg.feature_downsample)
+        sets = feature_grid_labels(data.sets[v][win].long(), cfg.feature_downsample)
+        keep = keep & (sets >= 0)
+        layers = clock("VGG conv layers forward", lambda x=x: ex.backbone.forward_layers(x))
+        cut = [t.detach().requires_grad_(True) for t in layers]
+        size = tuple(keep.shape)
+
+        def hyper(cut=cut, keep=keep, size=size):
+            from sb_mitsuba.features import hypercolumns
+
+            f = hypercolumns(cut, size, keep)
+            f.sum().backward()
+            return f.detach()
+
+        feats = clock("hypercolumns (fwd+bwd)", hyper)
+        grads = [t.grad for t in cut]
+        clock("VGG conv layers backward",
+              lambda layers=layers, grads=grads: torch.autograd.backward(layers, grads))
+        q = torch.nn.functional.normalize(feats - feats.mean(0), dim=1)
+        eff = nonempty_set_map(d.counts)[sets[keep]]
+        clock("directional NN search", lambda q=q, eff=eff: _search_in_sets(
+            q, eff, d, sd or torch.float32, 1 << 24, 8, "loop"))
+        opt = torch.optim.Adam([tex], lr=cfg.lr)
+        clock("Adam step", opt.step)
+    return {k: float(np.median(v)) for k, v in out.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="paper")
@@ -108,6 +169,13 @@ def main() -> None:
             wall, cpu = np.median(np.array(ts), 0)
             print(f"  {name:>10}: {wall:6.3f} s/step wall ({ref[0] / wall:4.2f}× the reference)"
                   f", {cpu:6.3f} s CPU ({ref[1] / cpu:4.2f}×)")
+        if s == len(scales) - 1:
+            parts = breakdown(variants["default"][0], scales[s], [int(v) for v in order[1:]])
+            total = sum(parts.values())
+            print("  default step by part (each timed on its own, fwd+bwd, median over the "
+                  "views; CPU s):")
+            for k, v in parts.items():
+                print(f"    {k:>32}: {v:6.3f} s  {100 * v / total:4.1f} %")
         if a.profile and s == len(scales) - 1:
             from torch.profiler import ProfilerActivity, profile
 
