@@ -73,6 +73,7 @@ def spot_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Guides of scenes/spot seen through n Fibonacci views; raises if fragments are unusable."""
     os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
     from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.guidance import rendered_guides
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.variant import choose_variant
     from sb_mitsuba.views import make_views
@@ -85,9 +86,8 @@ def spot_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray, float]:
     t = time.perf_counter()
     frag = render_fragments(scene.mesh, views)
     t_render = time.perf_counter() - t
-    guide = torch.from_numpy(np.asarray(scene.guide, np.float32))[..., None]
-    guides = np.stack([frag.sample(guide, i)[..., 0].numpy() for i in range(len(frag))])
-    return guides, frag.masks().numpy(), t_render
+    guides, masks = rendered_guides(scene.guide, frag)
+    return guides.numpy(), masks.numpy(), t_render
 
 
 def main() -> None:

@@ -35,6 +35,10 @@ from .dictionary import StyleDictionary
 from .features import feature_grid_mask
 
 DEFAULT_CHUNK = 1 << 24  # similarity-block elements (64 MiB in float32)
+#: Low-precision query rows are padded to a multiple of this: the number of queries per angle
+#: set differs in every step, and each new shape made oneDNN JIT and cache another bf16 matmul
+#: primitive (the process grew by ~10 MiB per step on the paper preset, and steps slowed).
+ROW_BUCKET = 64
 
 
 # --- nearest-neighbour search ----------------------------------------------------------------
@@ -74,6 +78,12 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
     re-score is (q·c − q·μ)/‖c − μ‖, the same number without centring and normalising the
     (rows, rerank, C) candidates. Returns (n,) int64 in [0, m).
     """
+    n0 = queries.shape[0]
+    pad = -n0 % ROW_BUCKET if queries.dtype in (torch.bfloat16, torch.float16) else 0
+    if pad:  # zero rows, dropped at the end: few distinct (oneDNN) matmul shapes
+        queries = F.pad(queries, (0, 0, 0, pad))
+        if queries_exact is not None:
+            queries_exact = F.pad(queries_exact, (0, 0, 0, pad))
     n, m = queries.shape[0], keys.shape[0]
     cols = min(m, max(1, chunk))
     rows = max(1, chunk // cols)
@@ -107,7 +117,7 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
                 exact = torch.einsum("rc,rkc->rk", qe, cand)
             best_i = best_i.gather(1, exact.argmax(1, keepdim=True))
         idx[r0: r0 + rows] = best_i[:, 0]
-    return idx
+    return idx[:n0]
 
 
 def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDictionary,

@@ -24,6 +24,11 @@ import torch
 RECEPTIVE_RADIUS = 24
 #: VGG's two 2×2 max pools: a window must start on a multiple of 4 to keep their grid.
 POOL_GRID = 4
+#: Window sides are rounded up to multiples of this many pixels: every distinct input shape
+#: makes oneDNN create (JIT-compile) and cache new convolution primitives, and makes glibc's
+#: heap fragment; with exact boxes the 250 views of the paper preset gave ~250 shapes, and the
+#: process grew by ~25 MiB per step to 8.5 GiB (benchmarks/paper_run_log.txt of that code).
+SIZE_BUCKET = 64
 
 Window = tuple[slice, slice]
 
@@ -42,8 +47,10 @@ def foreground_window(mask: torch.Tensor, downsample: int,
                       margin: int = RECEPTIVE_RADIUS) -> Window:
     """Rows and columns ``(ys, xs)`` of the crop of a view that the loss needs.
 
-    mask: ``(H, W)`` bool coverage. The bounding box of the True pixels, grown by ``margin``
-    and snapped outward to :func:`alignment` (``downsample`` d), clipped to the image. When H
+    mask: ``(H, W)`` bool coverage. The bounding box of the True pixels, grown by ``margin``,
+    snapped outward to :func:`alignment` (``downsample`` d) and grown to a multiple of
+    :data:`SIZE_BUCKET` (towards the far side, or the near one at the image's edge), inside
+    the image. When H
     or W is not a multiple of the alignment the feature grid and the pooling floors of a crop
     would differ from the full image's, so the full image is returned; likewise for an empty
     mask.
@@ -55,10 +62,14 @@ def foreground_window(mask: torch.Tensor, downsample: int,
     rows = torch.nonzero(mask.any(1)).flatten()
     cols = torch.nonzero(mask.any(0)).flatten()
 
+    bucket = max(a, SIZE_BUCKET // a * a)
+
     def span(lo: int, hi: int, n: int) -> slice:
         lo = max(0, (lo - margin) // a * a)
         hi = min(n, -(-(hi + 1 + margin) // a) * a)
-        return slice(lo, hi)
+        size = min(n, -(-(hi - lo) // bucket) * bucket)  # grown to the bucket, in the image
+        hi = min(n, lo + size)
+        return slice(hi - size, hi)
 
     return span(int(rows[0]), int(rows[-1]), h), span(int(cols[0]), int(cols[-1]), w)
 

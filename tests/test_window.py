@@ -13,29 +13,37 @@ from sb_mitsuba.objectives import make_objective
 from sb_mitsuba.precompute import prepare
 from sb_mitsuba.render import BACKGROUND, render_from_fragments
 from sb_mitsuba.style import Style
-from sb_mitsuba.window import RECEPTIVE_RADIUS, alignment, foreground_window, full_window
+from sb_mitsuba.window import (
+    RECEPTIVE_RADIUS,
+    SIZE_BUCKET,
+    alignment,
+    foreground_window,
+    full_window,
+)
 
 STYLE = "scenes/styles/starry_night.jpg"
 
 
 def test_window_covers_the_object_plus_the_margin_on_the_grid():
-    m = torch.zeros(64, 96, dtype=torch.bool)
-    m[30:33, 50:52] = True
+    m = torch.zeros(256, 320, dtype=torch.bool)
+    m[100:103, 150:152] = True
     ys, xs = foreground_window(m, 4, margin=8)
-    assert ys.start % 4 == 0 and xs.start % 4 == 0 and ys.stop % 4 == 0 and xs.stop % 4 == 0
-    assert ys.start <= 30 - 8 and ys.stop >= 33 + 8 and xs.start <= 50 - 8 and xs.stop >= 52 + 8
-    assert ys.start > 30 - 8 - 4 and xs.stop < 52 + 8 + 4  # snapped, not grown further
-    m[0, 0] = True  # touching the border: clipped to the image
+    for sl in (ys, xs):
+        assert sl.start % 4 == 0 and sl.stop % 4 == 0
+        assert (sl.stop - sl.start) % SIZE_BUCKET == 0  # few distinct shapes
+    assert ys.start <= 100 - 8 and ys.stop >= 103 + 8 and xs.start <= 150 - 8 and xs.stop >= 152 + 8
+    assert ys.start > 100 - 8 - 4 and ys.stop - ys.start == SIZE_BUCKET  # not grown further
+    m[250, 310] = True  # the far edge: grown towards the near side, inside the image
     ys, xs = foreground_window(m, 4, margin=8)
-    assert (ys.start, xs.start) == (0, 0)
+    assert ys.stop == 256 and xs.stop == 320 and (ys.stop - ys.start) % SIZE_BUCKET == 0
     assert alignment(3) == 12
     assert foreground_window(torch.zeros(64, 96, dtype=torch.bool), 4) == full_window((64, 96))
-    assert foreground_window(m[:62], 4) == full_window((62, 96))  # off the pooling grid
+    assert foreground_window(m[:62], 4) == full_window((62, 320))  # off the pooling grid
 
 
 @pytest.fixture(scope="module")
 def scale(spot):
-    cfg = make_config("tiny", render_size=160, scales=1, vgg_precision="fp32",
+    cfg = make_config("tiny", render_size=256, scales=1, vgg_precision="fp32",
                       search_precision="fp32")
     return cfg, prepare(spot, [Style(load_image(STYLE))], cfg)[0][-1]
 
@@ -66,7 +74,7 @@ def test_cropped_loss_and_gradient_equal_the_whole_views(spot, scale, method):
         assert scale_g > 0
         assert float((g_win - g_full).abs().max()) < 1e-4 * scale_g, v
         checked += 1
-    assert checked >= 3  # the windows really were crops
+    assert checked >= 2  # the windows really were crops
 
 
 def test_a_margin_below_vggs_reach_changes_the_loss(scale):
