@@ -27,7 +27,7 @@ POOL_GRID = 4
 #: Window sides are rounded up to multiples of this many pixels: every distinct input shape
 #: makes oneDNN create (JIT-compile) and cache new convolution primitives, and makes glibc's
 #: heap fragment; with exact boxes the 250 views of the paper preset gave ~250 shapes, and the
-#: process grew by ~25 MiB per step to 8.5 GiB (benchmarks/paper_run_log.txt of that code).
+#: process grew to 8.5 GiB (benchmarks/paper_run_log_1_exact_windows.txt).
 SIZE_BUCKET = 64
 
 Window = tuple[slice, slice]
