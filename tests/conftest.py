@@ -57,3 +57,20 @@ def spot_rendering(spot):
 @pytest.fixture()
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+def _central_difference(loss, tex: np.ndarray, r: int, c: int, ch: int, eps: float) -> float:
+    import torch
+
+    tp, tm = torch.tensor(tex), torch.tensor(tex)
+    tp[r, c, ch] += eps
+    tm[r, c, ch] -= eps
+    with torch.no_grad():
+        return (loss(tp) - loss(tm)).item() / (2 * eps)
+
+
+@pytest.fixture(scope="session")
+def central_difference():
+    """``f(loss, tex, r, c, ch, eps)`` = (loss(tex + eps·e) − loss(tex − eps·e)) / 2eps for the
+    texel channel e = (r, c, ch); ``loss`` maps a torch texture to a scalar tensor."""
+    return _central_difference

@@ -59,7 +59,7 @@ def _seen_texels(frags, h, w):
 
 
 @pytest.mark.parametrize("path", ["fragments", "mitsuba"])
-def test_gradients_match_central_differences(setup, path):
+def test_gradients_match_central_differences(setup, path, central_difference):
     tex, views, renderer, frags = setup
     view = 2
     wts = _loss_weights(0).float()
@@ -80,12 +80,7 @@ def test_gradients_match_central_differences(setup, path):
     eps = 1e-2
     for r, c in seen[rng.choice(len(seen), 5, replace=False)]:
         for ch in range(3):
-            tp = torch.tensor(tex)
-            tm = torch.tensor(tex)
-            tp[r, c, ch] += eps
-            tm[r, c, ch] -= eps
-            with torch.no_grad():
-                fd = (loss(tp) - loss(tm)).item() / (2 * eps)
+            fd = central_difference(loss, tex, r, c, ch, eps)
             assert abs(fd - grad[r, c, ch]) < 2e-2 * max(1.0, abs(fd)), (r, c, ch, fd)
 
 

@@ -44,7 +44,7 @@ def _default_seed_grad(seed: int) -> int:
 
 @pytest.mark.parametrize("view", VIEWS)
 @pytest.mark.parametrize("spp", [1, 3, 8])
-def test_jittered_render_gradients_match_central_differences(setup, view, spp):
+def test_jittered_render_gradients_match_central_differences(setup, view, spp, central_difference):
     tex, renderer, frags = setup
     wts = _weights(view * 10 + spp)
     seed, seed_grad = 7 + spp, 1000 + spp
@@ -79,12 +79,7 @@ def test_jittered_render_gradients_match_central_differences(setup, view, spp):
     eps = 0.05
     for r, c in picks:
         for ch in range(3):
-            tp = torch.tensor(tex)
-            tm = torch.tensor(tex)
-            tp[r, c, ch] += eps
-            tm[r, c, ch] -= eps
-            with torch.no_grad():
-                fd = (loss(tp, seed_grad) - loss(tm, seed_grad)).item() / (2 * eps)
+            fd = central_difference(lambda t: loss(t, seed_grad), tex, r, c, ch, eps)
             assert abs(fd - grad[r, c, ch]) < 1e-3 + 1e-3 * abs(fd), (
                 view, spp, (r, c, ch), fd, grad[r, c, ch])
 
