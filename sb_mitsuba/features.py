@@ -130,8 +130,8 @@ def get_backbone(device: str | torch.device = "cpu",
         return _BACKBONES[key]
 
 
-@functools.lru_cache(maxsize=64)
-def _resize_matrix_cpu(n_in: int, n_out: int) -> torch.Tensor:
+@functools.lru_cache(maxsize=256)
+def _resize_matrix(n_in: int, n_out: int, device: str, dtype: torch.dtype) -> torch.Tensor:
     # PyTorch's own weights, read off by resizing a stack of one-hot images; the images are
     # 2 px wide because torch 2.13's antialiased resize of 1-px-wide images is wrong (every
     # output row gets the first row's weights).
@@ -141,15 +141,16 @@ def _resize_matrix_cpu(n_in: int, n_out: int) -> torch.Tensor:
         eye = torch.eye(n_in, dtype=torch.float64)[None, :, :, None].expand(1, n_in, n_in, 2)
         m = F.interpolate(eye.contiguous(), size=(n_out, 2), mode="bilinear",
                           align_corners=False, antialias=n_in > n_out)
-        return m[0, :, :, 0].T.float().contiguous()
+        return m[0, :, :, 0].T.float().contiguous().to(device, dtype)
 
 
 def resize_matrix(n_in: int, n_out: int, device: torch.device | str = "cpu",
                   dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """(n_out, n_in) matrix of a 1-D bilinear resize (align_corners=False), antialiased when
     shrinking: exactly ``F.interpolate(mode="bilinear", antialias=n_in > n_out)`` along one
-    axis, which is separable (tests/test_features.py)."""
-    return _resize_matrix_cpu(int(n_in), int(n_out)).to(device, dtype)
+    axis, which is separable (tests/test_features.py). Cached per (sizes, device, dtype):
+    every step asks for the same few."""
+    return _resize_matrix(int(n_in), int(n_out), str(torch.device(device)), dtype)
 
 
 def _resize_nhwc(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

@@ -108,13 +108,12 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
         if k > 1 and keys_exact is not None and queries_exact is not None:
             qe = queries_exact[r0: r0 + rows]
             cand = keys_exact[best_i].to(qe.dtype)  # (rows, k, C)
-            if key_mean is not None and key_norms is not None:
-                exact = ((torch.einsum("rc,rkc->rk", qe, cand) - (qe @ key_mean.to(qe))[:, None])
-                         / key_norms.to(qe)[best_i].clamp_min(1e-12))
-            else:
-                if key_mean is not None:
-                    cand = F.normalize(cand - key_mean.to(qe), dim=2)
-                exact = torch.einsum("rc,rkc->rk", qe, cand)
+            exact = torch.einsum("rc,rkc->rk", qe, cand)
+            if key_mean is not None:  # raw keys: q·(c − μ)/‖c − μ‖
+                mu = key_mean.to(qe)
+                norms = (key_norms.to(qe)[best_i] if key_norms is not None
+                         else (cand - mu).norm(dim=2))
+                exact = (exact - (qe @ mu)[:, None]) / norms.clamp_min(1e-12)
             best_i = best_i.gather(1, exact.argmax(1, keepdim=True))
         idx[r0: r0 + rows] = best_i[:, 0]
     return idx[:n0]

@@ -72,7 +72,7 @@ class Result:
 def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int,
             renderer, win: Window | None = None) -> torch.Tensor:
     """The render of ``view`` cropped to ``win`` (default: the whole view): ``(h, w, 3)``."""
-    win = win or full_window(data.fragments.mask(view).shape)
+    win = win or full_window((data.fragments.resolution,) * 2)
     if cfg.renderer == "mitsuba":
         rgb, cov = renderer.render_mitsuba(tex, view, spp=cfg.spp, seed=step)
         return (rgb + (1 - cov)[..., None] * BACKGROUND)[win]
