@@ -4,7 +4,8 @@ Run: ``.venv/bin/python benchmarks/bench_loss.py [--device cuda] [--tau 5] [--re
 Prints the dictionary build time/size for scenes/styles/starry_night.jpg (τ = 5°, ETF 10/10),
 then seconds per loss evaluation (forward + backward) of the VGG extractor and of NNFM
 separately at 256² and 512² renders (a great_wave crop, ~60 % foreground disc), comparing
-search variants side by side, with the fraction of neighbours equal to the float32 search.
+search variants side by side (full channels or the keys' principal axes, ``search_dims``),
+with the fraction of neighbours equal to the float32 exact search (the recall).
 """
 
 from __future__ import annotations
@@ -122,6 +123,9 @@ def main() -> None:
             ("bf16 loop + rerank 8", dict(search_dtype=torch.bfloat16)),
             ("bf16 loop, no rerank", dict(search_dtype=torch.bfloat16, rerank=0)),
             ("fp16 loop + rerank 8", dict(search_dtype=torch.float16)),
+            ("bf16 128 axes + rerank 16", dict(search_dtype=torch.bfloat16, dims=128)),
+            ("bf16 64 axes + rerank 16", dict(search_dtype=torch.bfloat16, dims=64)),
+            ("fp32 128 axes + rerank 16", dict(dims=128)),
         ]
         if size <= 256:  # 36× the work of the directional search
             variants.append(("fp32 undirected (τ=180)", dict(directional=False)))

@@ -75,6 +75,10 @@ class Config:
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
                                ("auto", "fp32", "bf16", "fp16"))
+    search_dims: int = _f(128, "nearest-neighbour search in this many principal axes of the "
+                          "style features, the best 16 candidates then re-scored in all "
+                          "channels (the same neighbours, measured; 0 = all channels; "
+                          "docs/PERFORMANCE.md)")
     vgg_precision: str = _f("auto", "precision of the VGG features of renders and style "
                             "dictionaries: auto = bf16 on CPUs with native bf16 (AMX / "
                             "AVX512-BF16) and on CUDA GPUs that have it, fp32 elsewhere "
@@ -134,7 +138,7 @@ class Config:
             if getattr(self, name) < 1:
                 bad(name, "an integer >= 1")
         for name in ("iterations", "style_etf_iterations", "contour_etf_iterations",
-                     "render_size", "texture_size"):
+                     "render_size", "texture_size", "search_dims"):
             if getattr(self, name) < 0:
                 bad(name, "an integer >= 0")
         if self.render_size and self.render_size < 32:

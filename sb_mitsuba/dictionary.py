@@ -69,6 +69,9 @@ FORMAT_VERSION = 3
 #: Rows converted at a time when deriving search keys (8192 × 1152 float32 = 36 MiB of
 #: temporaries; 65536 rows made a 600 MiB spike on the first step).
 _BLOCK = 8192
+#: Keys sampled (evenly strided) to estimate the search basis (StyleDictionary.search_basis):
+#: a 1152² second moment, ~0.5 s; more rows did not change the chosen neighbours.
+_BASIS_ROWS = 32768
 
 
 @dataclass
@@ -110,19 +113,47 @@ class StyleDictionary:
         """(n_α, C) features of set α."""
         return self.features[int(self.offsets[alpha]): int(self.offsets[alpha + 1])]
 
-    def search_keys(self, device: torch.device | str, dtype: torch.dtype) -> torch.Tensor:
-        """(N, C) centred (minus ``mean``), L2-normalised features in ``dtype`` on ``device``.
+    def search_dims(self, dims: int) -> int:
+        """The search's width: ``dims`` principal axes when 0 < dims < C, else 0 (all C)."""
+        return int(dims) if 0 < int(dims) < self.features.shape[1] else 0
 
-        Cached per (device, dtype): the nearest-neighbour search reuses it every iteration.
+    def search_basis(self, dims: int, device: torch.device | str) -> torch.Tensor:
+        """(C, dims) float32 orthonormal columns: the top ``dims`` principal axes (of the
+        uncentred second moment) of the search keys, so that q·k ≈ (qP)·(kP) for unit q, k.
+
+        Estimated from an evenly strided sample of at most ``_BASIS_ROWS`` keys (deterministic),
+        eigenvectors in float64. Cached per (dims, device).
         """
-        key = (str(torch.device(device)), dtype)
+        key = ("basis", int(dims), str(torch.device(device)))
         if key not in self._cache:
-            out = torch.empty(self.features.shape, dtype=dtype, device=device)
+            n = self.features.shape[0]
+            rows = torch.arange(0, n, max(1, -(-n // _BASIS_ROWS)), device=self.features.device)
+            x = F.normalize(self.features[rows].float() - self.mean.to(self.features.device),
+                            dim=1)
+            _, vecs = torch.linalg.eigh((x.T @ x).double())  # ascending eigenvalues
+            self._cache[key] = vecs[:, -dims:].flip(1).float().contiguous().to(device)
+        return self._cache[key]
+
+    def search_keys(self, device: torch.device | str, dtype: torch.dtype,
+                    dims: int = 0) -> torch.Tensor:
+        """(N, C) centred (minus ``mean``), L2-normalised features in ``dtype`` on ``device``;
+        with ``dims`` (:meth:`search_dims`), their (N, dims) coordinates on
+        :meth:`search_basis` instead (an approximate search, re-ranked exactly: loss.py).
+
+        Cached per (device, dtype, dims): the nearest-neighbour search reuses it every
+        iteration.
+        """
+        dims = self.search_dims(dims)
+        key = (str(torch.device(device)), dtype, dims)
+        if key not in self._cache:
+            basis = self.search_basis(dims, device) if dims else None
+            out = torch.empty(self.features.shape[0], dims or self.features.shape[1],
+                              dtype=dtype, device=device)
             mean = self.mean.to(device)
             step = _BLOCK  # convert in blocks: no full float32 copy of the dictionary
             for i in range(0, self.features.shape[0], step):
-                x = self.features[i: i + step].to(device).float() - mean
-                out[i: i + step] = F.normalize(x, dim=1).to(dtype)
+                x = F.normalize(self.features[i: i + step].to(device).float() - mean, dim=1)
+                out[i: i + step] = (x if basis is None else x @ basis).to(dtype)
             self._cache[key] = out
         return self._cache[key]
 

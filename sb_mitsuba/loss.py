@@ -17,6 +17,11 @@ Departures / choices not fixed by the paper:
   (tests/test_loss.py and benchmarks/bench_loss.py: identical neighbours on VGG features;
   2.5–4× faster on this AMX CPU with bfloat16). Final distances are always float32
   (float64 for float64 inputs, e.g. gradcheck).
+* ``dims`` (config ``search_dims``, default 128 of 1152 channels): the search runs on the
+  keys' first principal axes (StyleDictionary.search_basis) and the best PROJECTED_RERANK
+  candidates are re-scored in all channels, which picked the exact neighbour for every
+  feature measured; the keys take 1/9 of the memory (0.1 instead of 0.8 GiB on the paper
+  preset) and the search about 1/2 of the time.
 * Multiple styles: each style region is centred by its own mean (it is matched against its own
   style, whose dictionary is centred by its own mean); features with a negative style id are
   ignored.
@@ -39,6 +44,11 @@ DEFAULT_CHUNK = 1 << 24  # similarity-block elements (64 MiB in float32)
 #: set differs in every step, and each new shape made oneDNN JIT and cache another bf16 matmul
 #: primitive (the process grew by ~10 MiB per step on the paper preset, and steps slowed).
 ROW_BUCKET = 64
+#: Candidates re-scored exactly after a search in the keys' principal axes (``dims``): on the
+#: paper preset's scale-2 dictionary (359k keys × 1152) a 128-axis bf16 search with 16
+#: candidates chose the float32 exact neighbour for every one of 22.8k render features
+#: (8 candidates: 99.94 %); benchmarks/bench_loss.py measures it.
+PROJECTED_RERANK = 16
 
 
 # --- nearest-neighbour search ----------------------------------------------------------------
@@ -119,26 +129,38 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
     return idx[:n0]
 
 
+def _search_setup(q: torch.Tensor, dictionary: StyleDictionary, search_dtype: torch.dtype,
+                  rerank: int, dims: int):
+    """What a search of the (n, C) centred unit queries ``q`` needs: (queries in the search
+    space and dtype, keys, rerank, exact keys, key norms) — the keys' first ``dims`` principal
+    axes when ``dims`` (:meth:`StyleDictionary.search_dims`), re-ranked exactly then."""
+    dev = q.device
+    exact_dtype = torch.float64 if q.dtype == torch.float64 else torch.float32
+    dims = dictionary.search_dims(dims)
+    keys = dictionary.search_keys(dev, search_dtype, dims)
+    qs = (q @ dictionary.search_basis(dims, dev).to(q.dtype) if dims else q).to(search_dtype)
+    if dims:
+        rerank = max(rerank, PROJECTED_RERANK)
+    elif search_dtype == exact_dtype:
+        rerank = 0
+    if not rerank:
+        return qs, keys, 0, None, None
+    # raw (float16) features, centred and normalised after the gather: no float32 copy
+    return qs, keys, rerank, dictionary.features.to(dev), dictionary.centred_norms(dev)
+
+
 def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDictionary,
                     search_dtype: torch.dtype, chunk: int, rerank: int,
-                    mode: str) -> torch.Tensor:
+                    mode: str, dims: int = 0) -> torch.Tensor:
     """Global dictionary index of the nearest same-set style feature for each query row."""
-    dev = q.device
-    keys = dictionary.search_keys(dev, search_dtype)
-    exact_dtype = torch.float64 if q.dtype == torch.float64 else torch.float32
-    exact = None
-    if rerank and search_dtype != exact_dtype:
-        exact = dictionary.features.to(dev)  # raw; centred/normalised after the gather
-        norms = dictionary.centred_norms(dev)
-    else:
-        rerank, norms = 0, None
     offsets = dictionary.offsets.cpu().tolist()
-    qs = q.to(search_dtype)
+    if mode == "batched":
+        keys = dictionary.search_keys(q.device, search_dtype)
+        return _batched_search(q.to(search_dtype), eff_sets, keys, offsets, chunk)
+    qs, keys, rerank, exact, norms = _search_setup(q, dictionary, search_dtype, rerank, dims)
     order = torch.argsort(eff_sets, stable=True)
     counts = torch.bincount(eff_sets, minlength=dictionary.n_sets).cpu().tolist()
     idx_sorted = torch.empty_like(order)
-    if mode == "batched":
-        return _batched_search(qs, eff_sets, keys, offsets, chunk)
     start = 0
     for a, cnt in enumerate(counts):  # one matmul block per present set
         if cnt == 0:
@@ -199,7 +221,7 @@ def _batched_search(qs: torch.Tensor, eff_sets: torch.Tensor, keys: torch.Tensor
 def _nnfm_sum(render_feats: torch.Tensor, render_sets: torch.Tensor,
               dictionary: StyleDictionary, *, directional: bool, chunk: int,
               search_dtype: torch.dtype | None, rerank: int,
-              mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+              mode: str, dims: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Σ_i (1 − cos) over the N rows, and the chosen global dictionary indices (N,)."""
     if render_feats.ndim != 2 or render_feats.shape[1] != dictionary.features.shape[1]:
         raise ValueError(f"render_feats must be (N, {dictionary.features.shape[1]}), "
@@ -216,15 +238,13 @@ def _nnfm_sum(render_feats: torch.Tensor, render_sets: torch.Tensor,
         if directional and dictionary.n_sets > 1:
             eff = nonempty_set_map(dictionary.counts).to(dev)[render_sets.to(dev).long()]
             idx = _search_in_sets(r_hat.detach(), eff, dictionary, search_dtype, chunk,
-                                  rerank, mode)
+                                  rerank, mode, dims)
         else:
-            keys = dictionary.search_keys(dev, search_dtype)
-            lowp = rerank and search_dtype != exact_dtype
-            exact = dictionary.features.to(dev) if lowp else None
-            idx = nn_search(r_hat.detach().to(search_dtype), keys, chunk=chunk,
-                            rerank=rerank if lowp else 0, keys_exact=exact,
+            qs, keys, rr, exact, norms = _search_setup(r_hat.detach(), dictionary, search_dtype,
+                                                       rerank, dims)
+            idx = nn_search(qs, keys, chunk=chunk, rerank=rr, keys_exact=exact,
                             queries_exact=r_hat.detach(), key_mean=dictionary.mean,
-                            key_norms=dictionary.centred_norms(dev) if lowp else None)
+                            key_norms=norms)
     fdev = dictionary.features.device
     s = dictionary.features[idx.to(fdev)].to(dev, exact_dtype)
     s_hat = F.normalize(s - dictionary.mean.to(dev, exact_dtype), dim=1)
@@ -235,7 +255,8 @@ def _nnfm_sum(render_feats: torch.Tensor, render_sets: torch.Tensor,
 def nnfm_loss(render_feats: torch.Tensor, render_sets: torch.Tensor,
               dictionary: StyleDictionary, *, directional: bool = True,
               chunk: int = DEFAULT_CHUNK, search_dtype: torch.dtype | None = None,
-              rerank: int = 8, mode: str = "loop", return_indices: bool = False):
+              rerank: int = 8, mode: str = "loop", dims: int = 0,
+              return_indices: bool = False):
     """Directional NNFM loss (paper eq. 3).
 
     render_feats: (N, C) float hypercolumns of the N foreground render pixels (feature grid).
@@ -244,10 +265,13 @@ def nnfm_loss(render_feats: torch.Tensor, render_sets: torch.Tensor,
     search_dtype: None = float32 (float64 for float64 inputs); torch.bfloat16 is ~5× faster
     on AMX CPUs, torch.float16 on GPUs; ``rerank`` float32 re-scoring then applies.
     mode: "loop" (one matmul per present set) or "batched" (padded bmm; no rerank).
+    dims: search in the dictionary's first ``dims`` principal axes (``search_dims`` in the
+    config; 0 = all channels) and re-score the best max(rerank, PROJECTED_RERANK) exactly.
     Returns a scalar tensor in [0, 2] (and the (N,) int64 chosen dictionary indices).
     """
     total, idx = _nnfm_sum(render_feats, render_sets, dictionary, directional=directional,
-                           chunk=chunk, search_dtype=search_dtype, rerank=rerank, mode=mode)
+                           chunk=chunk, search_dtype=search_dtype, rerank=rerank, mode=mode,
+                           dims=dims)
     loss = total / max(1, render_feats.shape[0])
     return (loss, idx) if return_indices else loss
 
@@ -270,7 +294,7 @@ def multi_style_nnfm_loss(render_feats: torch.Tensor, render_sets: torch.Tensor,
                             directional=kw.get("directional", True),
                             chunk=kw.get("chunk", DEFAULT_CHUNK),
                             search_dtype=kw.get("search_dtype"), rerank=kw.get("rerank", 8),
-                            mode=kw.get("mode", "loop"))
+                            mode=kw.get("mode", "loop"), dims=kw.get("dims", 0))
         total = total + part
     return total / max(1, int(valid.sum()))
 

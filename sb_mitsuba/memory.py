@@ -10,6 +10,8 @@ Owns the memory readings; it must not know about phases' content.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import resource
 import sys
 from pathlib import Path
@@ -39,8 +41,34 @@ def reset_peak() -> bool:
         return False
 
 
+def release_free_memory() -> bool:
+    """Return the C heap's free pages to the OS (glibc ``malloc_trim``); False elsewhere.
+
+    Large tensors freed by a phase (the contour fields' ETF, a dictionary build's rotations)
+    stay in glibc's heap and count in the RSS until trimmed: on the paper preset that was
+    ~1 GiB carried from the contour fields into the dictionary build, and 0.6 GiB after it.
+    """
+    global _LIBC
+    if _LIBC is None:
+        name = ctypes.util.find_library("c")
+        try:
+            _LIBC = ctypes.CDLL(name) if name else False
+            _LIBC.malloc_trim  # noqa: B018  (absent outside glibc)
+        except (OSError, AttributeError):
+            _LIBC = False
+    if not _LIBC:
+        return False
+    _LIBC.malloc_trim(0)
+    return True
+
+
+_LIBC = None
+
+
 def take_peak() -> float:
-    """The peak RSS (MiB) of the phase that just ended, and start the next phase's."""
+    """The peak RSS (MiB) of the phase that just ended; then free the heap's unused pages
+    (:func:`release_free_memory`) and start the next phase's peak from what is live."""
     peak = peak_rss_mib()
+    release_free_memory()
     reset_peak()
     return round(peak, 1)

@@ -67,7 +67,8 @@ class Objective:
         else:
             fr = self.extractor(x, keep)  # (N, C): only the cells the loss reads
             sr = sets[keep] if cfg.method == "stylebrush" else torch.zeros_like(sets[keep])
-            kw = {"search_dtype": search_dtype(cfg.search_precision, img.device)}
+            kw = {"search_dtype": search_dtype(cfg.search_precision, img.device),
+                  "dims": cfg.search_dims}
             if data.regions is not None:
                 style = multi_style_nnfm_loss(fr, sr, reg[keep], data.dictionaries, **kw)
             else:

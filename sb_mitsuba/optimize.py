@@ -104,7 +104,7 @@ def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,
              should_stop: Callable[[], bool] | None = None,
              checkpoint_path: str | Path | None = None, resume: dict | None = None,
-             device: str = "cpu", mesh=None) -> Result:
+             device: str = "cpu", mesh=None, release: bool = False) -> Result:
     """Multiscale Adam (paper §3.5) over the prepared scales; see the module docstring.
 
     Args:
@@ -112,6 +112,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         should_stop: polled every step; True saves a checkpoint and returns early.
         checkpoint_path: where checkpoints go every ``cfg.checkpoint_every`` steps.
         mesh: the :class:`~sb_mitsuba.scene.MeshData` (needed for ``renderer="mitsuba"``).
+        release: replace each finished scale but the last in ``scales`` by None, freeing its
+            fragments, sets and dictionaries before the next scale allocates its own
+            (:func:`stylize` does; nothing reads them again).
     """
     history: list[dict[str, Any]] = list(resume["history"]) if resume else []
     timings: dict[str, float] = {}
@@ -207,10 +210,14 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         timings[phase] = time.perf_counter() - t0
         for d in data.dictionaries:  # this scale's search keys are not needed again
             d.drop_search_cache()
-        memory[phase] = take_peak()
         tex_np = tex.detach().cpu().numpy()
         if interrupted:
+            memory[phase] = take_peak()
             break
+        if release and s < len(scales) - 1:
+            scales[s] = data = objective = renderer = None
+            weights.clear()
+        memory[phase] = take_peak()
         resume = None
     last = scales[-1] if not interrupted else scales[s]
     return Result(np.asarray(tex_np, np.float32), last.original, last.used, history, timings,
@@ -255,7 +262,7 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
                              f"({', '.join(diff)}); resume with the same config")
     result = optimize(cfg, scales, callback=callback, should_stop=should_stop,
                       checkpoint_path=checkpoint_path, resume=resume, device=dev,
-                      mesh=scene.mesh)
+                      mesh=scene.mesh, release=True)
     result.timings = {**timings, **result.timings}
     result.peak_rss_mib = {**memory, **result.peak_rss_mib}
     result.notices = notices + result.notices

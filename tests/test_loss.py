@@ -146,6 +146,41 @@ def test_low_precision_search_same_neighbours(realistic):
     assert (i == i32).float().mean() > 0.8 and abs(l.item() - l32.item()) < 1e-3
 
 
+def test_projected_search_same_neighbours(realistic):
+    """A search in the keys' first 32 of 1152 principal axes, re-ranked in all channels,
+    picks the exact float32 neighbours (in fp32 and bf16); without re-ranking it would not."""
+    from sb_mitsuba.loss import _search_setup
+
+    fs, fr = realistic
+    sets = torch.randint(0, 4, (fs.shape[0],), generator=torch.Generator().manual_seed(1))
+    d = make_dict(fs, sets, 4)
+    rs = torch.randint(0, 4, (fr.shape[0],), generator=torch.Generator().manual_seed(2))
+    l32, i32 = nnfm_loss(fr, rs, d, return_indices=True)
+    for dt in (None, torch.bfloat16):
+        l, i = nnfm_loss(fr, rs, d, search_dtype=dt, dims=32, return_indices=True)
+        assert torch.equal(i, i32), (dt, (i != i32).float().mean())
+        assert torch.allclose(l, l32, atol=1e-6)
+    q = F.normalize(fr - fr.mean(0), dim=1)
+    qs, keys, rerank, exact, _ = _search_setup(q, d, torch.float32, 0, 32)
+    assert keys.shape == (fs.shape[0], 32) and rerank >= 16 and exact is not None
+    raw = nn_search(qs, keys)  # the projected scores alone
+    assert (raw != nn_search(q, d.search_keys("cpu", torch.float32))).any()
+
+
+def test_search_basis_is_the_keys_principal_subspace(realistic):
+    fs, _ = realistic
+    d = make_dict(fs, torch.zeros(fs.shape[0], dtype=torch.int64), 1)
+    p = d.search_basis(16, "cpu")
+    assert p.shape == (1152, 16)
+    assert torch.allclose(p.T @ p, torch.eye(16), atol=1e-4)  # orthonormal columns
+    k = d.search_keys("cpu", torch.float32)  # unit keys
+    kept = (k @ p).square().sum(1).mean()  # energy on 16 principal axes
+    rand = torch.linalg.qr(torch.randn(1152, 16, generator=torch.Generator().manual_seed(0)))[0]
+    assert kept > 0.5 and kept > 5 * (k @ rand).square().sum(1).mean()
+    assert d.search_dims(16) == 16 and d.search_dims(0) == 0 and d.search_dims(1152) == 0
+    assert torch.equal(d.search_keys("cpu", torch.float32, 2000), k)  # ≥ C: all channels
+
+
 def test_multi_style():
     d0, d1 = random_dict(seed=0), random_dict(seed=1)
     r = torch.rand(100, 16) * 3

@@ -196,3 +196,18 @@ def test_random_initial_texture_is_one_noise_at_every_scale(spot):
     up = resize_image(coarse, fine.shape[:2])
     corr = np.corrcoef(up.ravel(), fine.ravel())[0, 1]
     assert corr > 0.5, corr
+
+
+def test_release_frees_finished_scales_and_changes_nothing(spot):
+    """optimize(release=True) (what stylize does) drops a finished scale's data before the
+    next scale and gives the same texture as keeping it."""
+    from sb_mitsuba.optimize import optimize
+
+    cfg = make_config("tiny", iterations=3, scales=2, search_precision="fp32",
+                      vgg_precision="fp32")
+    scales, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg)
+    kept = optimize(cfg, scales)
+    assert all(s is not None for s in scales)
+    released = optimize(cfg, scales, release=True)
+    assert scales[0] is None and scales[1] is not None
+    np.testing.assert_array_equal(released.texture, kept.texture)
