@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # `make demo` (preview preset, scenes/spot + The Starry Night) with a cold cache (a fresh cache
-# folder), timed by /usr/bin/time; writes the log to benchmarks/demo_log.txt and the run's
-# run.json to benchmarks/demo_run.json (the figures the README quotes).
+# folder), timed by /usr/bin/time; then `stylebrush eval out/demo` (held-out views, not timed);
+# writes the log to benchmarks/demo_log.txt and the run's run.json, with the evaluation, to
+# benchmarks/demo_run.json (the figures the README quotes).
 #   bash benchmarks/demo_run.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,6 +16,7 @@ cache=$(mktemp -d)
 } > "$log"
 SB_MITSUBA_CACHE="$cache" /usr/bin/time -v make demo 2>&1 | tr '\r' '\n' \
   | awk '/it\/s|s\/it/ {last[$1" "$2]=$0; next} {print} END {for (k in last) print last[k]}' >> "$log"
+SB_MITSUBA_CACHE="$cache" .venv/bin/python -m sb_mitsuba.cli eval out/demo > /dev/null
 cp out/demo/run.json benchmarks/demo_run.json
 .venv/bin/python - >> "$log" <<'PY'
 import json
