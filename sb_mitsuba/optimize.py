@@ -29,7 +29,7 @@ from .config import Config
 from .errors import InputError
 from .footprint import scale_gradient, view_weights
 from .imageio import resize_image
-from .memory import take_peak
+from .memory import release_free_memory, take_peak
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
@@ -42,6 +42,12 @@ from .views import Views
 from .window import Window, foreground_window, full_window
 
 __all__ = ["Callback", "Event", "Result", "Style", "optimize", "stylize"]
+
+#: Steps between returns of the C heap's free pages to the OS (memory.release_free_memory).
+#: A 512² step frees ~0.85 GiB of temporaries that glibc keeps, and a heap that is never
+#: trimmed fragments: the paper preset's RSS grew to 4.4 GiB; trimmed, the heap re-faults
+#: its pages once per interval (~0.1 s).
+TRIM_EVERY = 25
 
 
 @dataclass
@@ -202,6 +208,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 good = tex.detach().clone()
                 good_opt = copy.deepcopy(opt.state_dict())
                 good_len = len(history)
+            if (it + 1) % TRIM_EVERY == 0:
+                release_free_memory()
             if callback is not None:
                 callback(Event(phase, it + 1, cfg.iterations, loss=terms_sum))
             if checkpoint_path is not None and (it + 1) % cfg.checkpoint_every == 0:

@@ -271,9 +271,34 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
     tau = cfg.tau if cfg.method in ("stylebrush", "wu2019") else 180.0
     regions_tex = style_regions(scene.style_mask, len(styles)) if multi else None
 
+    # The dictionaries first, while the process is small: a build's temporaries (VGG on the
+    # rotated canvases) then no longer stack on the fragments and contour fields (the paper
+    # preset's peak, 4.4 GiB during the scale-2 build, docs/PERFORMANCE.md).
+    dictionaries = []
+    for s in range(cfg.scales):
+        tag = f" {s + 1}/{cfg.scales}"
+        t0 = time.perf_counter()
+        dicts = []
+        for k, (st, scaled) in enumerate(prepared):
+            img_s, mask_s = scaled[s]
+            if cfg.method in GRAM_METHODS:  # Gram baselines need no dictionary
+                continue
+            d = build_or_load(img_s, mask_s, cache_dir=cache or default_cache_dir(),
+                              tau=tau, etf_radius=cfg.style_etf_radius,
+                              etf_iterations=cfg.style_etf_iterations, extractor=extractor,
+                              progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),
+                              max_bytes=MAX_DICTIONARY_BYTES)
+            dicts.append(d)
+            if s == cfg.scales - 1:
+                notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "
+                               f"{d.n_sets} angle sets, {d.nbytes / 2**20:.0f} MiB")
+        dictionaries.append(dicts)
+        done(f"dictionary{tag}", t0)
+
     out = []
     for s, f in enumerate(scale_factors(cfg.scales)):
         tag = f" {s + 1}/{cfg.scales}"
+        dicts = dictionaries[s]
         res = max(32, int(round(full_views.resolution * f)))
         views = full_views.with_resolution(res)
         tex_shape = scaled_size(scene.texture.shape[:2], max(8, int(round(tex_long * f))))
@@ -301,24 +326,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                                                   wrap_mode=scene.wrap_mode)
                                    for i in range(len(frags))]).to(torch.int8)
 
-        t0 = time.perf_counter()
-        dicts, style_images, style_masks = [], [], []
-        for k, (st, scaled) in enumerate(prepared):
-            img_s, mask_s = scaled[s]
-            style_images.append(img_s)
-            style_masks.append(mask_s)
-            if cfg.method in GRAM_METHODS:  # Gram baselines need no dictionary
-                continue
-            d = build_or_load(img_s, mask_s, cache_dir=cache or default_cache_dir(),
-                              tau=tau, etf_radius=cfg.style_etf_radius,
-                              etf_iterations=cfg.style_etf_iterations, extractor=extractor,
-                              progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),
-                              max_bytes=MAX_DICTIONARY_BYTES)
-            dicts.append(d)
-            if s == len(scale_factors(cfg.scales)) - 1:
-                notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "
-                               f"{d.n_sets} angle sets, {d.nbytes / 2**20:.0f} MiB")
-        done(f"dictionary{tag}", t0)
+        style_images = [scaled[s][0] for _, scaled in prepared]
+        style_masks = [scaled[s][1] for _, scaled in prepared]
 
         # Colour matching on the used texels (paper §3.4), per style region if several.
         t0 = time.perf_counter()
