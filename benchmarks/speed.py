@@ -11,6 +11,7 @@ breakdown of one default step by kind of work.
 Variants (all on the fragment renderer, the same views, the same texture):
   reference   fp32 VGG, fp32 exact search, the whole view rendered (no window)
   window      the reference cropped to the object's window (window.py)
+  all axes    the default with the search in all 1152 channels (search_dims = 0)
   default     the preset's config as it is (vgg_precision / search_precision = auto, window)
 """
 
@@ -80,7 +81,7 @@ def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
         q = torch.nn.functional.normalize(feats - feats.mean(0), dim=1)
         eff = nonempty_set_map(d.counts)[sets[keep]]
         clock("directional NN search", lambda q=q, eff=eff: _search_in_sets(
-            q, eff, d, sd or torch.float32, 1 << 24, 8, "loop"))
+            q, eff, d, sd or torch.float32, 1 << 24, 8, "loop", cfg.search_dims))
         opt = torch.optim.Adam([tex], lr=cfg.lr)
         clock("Adam step", opt.step)
     return {k: float(np.median(v)) for k, v in out.items()}
@@ -129,6 +130,7 @@ def main() -> None:
     variants = {
         "reference": (base.replace(vgg_precision="fp32", search_precision="fp32"), False),
         "window": (base.replace(vgg_precision="fp32", search_precision="fp32"), True),
+        "all axes": (base.replace(search_dims=0), True),
         "default": (base, True),
     }
     for s, data in enumerate(scales):

@@ -139,13 +139,18 @@ def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> 
 # --------------------------------------------------------------------------------------------
 
 
-def write_checked(path: PathLike, payload: bytes) -> Path:
-    """Write ``MAGIC + sha256(payload) + payload`` to ``path`` atomically."""
-    return atomic_write_bytes(path, MAGIC + hashlib.sha256(payload).digest() + payload)
+def write_checked(path: PathLike, payload: bytes | memoryview) -> Path:
+    """Write ``MAGIC + sha256(payload) + payload`` to ``path`` atomically, in three writes (no
+    concatenated copy: a paper-preset dictionary is 0.8 GiB)."""
+    digest = hashlib.sha256(payload).digest()
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        for part in (MAGIC, digest, payload):
+            f.write(part)
+    return Path(path)
 
 
-def read_checked(path: PathLike) -> bytes:
-    """The payload of a file written by :func:`write_checked`.
+def read_checked(path: PathLike) -> memoryview:
+    """The payload of a file written by :func:`write_checked` (a view of the bytes read).
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -161,7 +166,7 @@ def read_checked(path: PathLike) -> bytes:
     head = len(MAGIC) + _DIGEST
     if len(data) < head or not data.startswith(MAGIC):
         raise CorruptCacheError(f"{path}: not a cache file of this format (or truncated)")
-    payload = data[head:]
+    payload = memoryview(data)[head:]  # a view, not a copy
     if hashlib.sha256(payload).digest() != data[len(MAGIC):head]:
         raise CorruptCacheError(f"{path}: checksum mismatch (truncated or corrupt)")
     return payload
@@ -171,7 +176,7 @@ def save_arrays(path: PathLike, *, compressed: bool = False, **arrays: np.ndarra
     """numpy arrays → a checked ``.npz`` file (no pickles)."""
     buf = io.BytesIO()
     (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    return write_checked(path, buf.getvalue())
+    return write_checked(path, buf.getbuffer())
 
 
 def load_arrays(path: PathLike) -> dict[str, np.ndarray]:
@@ -188,7 +193,7 @@ def save_state(path: PathLike, state: Any) -> Path:
     """A torch object (tensors, dicts, lists) → a checked file (``torch.save`` payload)."""
     buf = io.BytesIO()
     torch.save(state, buf)
-    return write_checked(path, buf.getvalue())
+    return write_checked(path, buf.getbuffer())
 
 
 def load_state(path: PathLike, *, weights_only: bool = True) -> Any:

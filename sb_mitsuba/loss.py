@@ -49,6 +49,8 @@ ROW_BUCKET = 64
 #: candidates chose the float32 exact neighbour for every one of 22.8k render features
 #: (8 candidates: 99.94 %); benchmarks/bench_loss.py measures it.
 PROJECTED_RERANK = 16
+#: Query rows re-scored at a time (their (rows, k, C) float32 candidates: 19 MiB at k = 16).
+RERANK_ROWS = 256
 
 
 # --- nearest-neighbour search ----------------------------------------------------------------
@@ -117,16 +119,25 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
                 best_i = i.gather(1, sel)
         if k > 1 and keys_exact is not None and queries_exact is not None:
             qe = queries_exact[r0: r0 + rows]
-            cand = keys_exact[best_i].to(qe.dtype)  # (rows, k, C)
-            exact = torch.einsum("rc,rkc->rk", qe, cand)
-            if key_mean is not None:  # raw keys: q·(c − μ)/‖c − μ‖
-                mu = key_mean.to(qe)
-                norms = (key_norms.to(qe)[best_i] if key_norms is not None
-                         else (cand - mu).norm(dim=2))
-                exact = (exact - (qe @ mu)[:, None]) / norms.clamp_min(1e-12)
-            best_i = best_i.gather(1, exact.argmax(1, keepdim=True))
+            best_i = torch.cat([  # in row blocks: (rows, k, C) float32 candidates were 0.2 GiB
+                _rerank(qe[b: b + RERANK_ROWS], best_i[b: b + RERANK_ROWS], keys_exact,
+                        key_mean, key_norms)
+                for b in range(0, best_i.shape[0], RERANK_ROWS)])
         idx[r0: r0 + rows] = best_i[:, 0]
     return idx[:n0]
+
+
+def _rerank(qe: torch.Tensor, cand_i: torch.Tensor, keys_exact: torch.Tensor,
+             key_mean: torch.Tensor | None, key_norms: torch.Tensor | None) -> torch.Tensor:
+    """The best of each row's candidates ``cand_i`` (r, k) re-scored exactly against the
+    (r, C) queries ``qe`` → (r, 1) indices (see :func:`nn_search`)."""
+    cand = keys_exact[cand_i].to(qe.dtype)  # (r, k, C)
+    exact = torch.einsum("rc,rkc->rk", qe, cand)
+    if key_mean is not None:  # raw keys: q·(c − μ)/‖c − μ‖
+        mu = key_mean.to(qe)
+        norms = key_norms.to(qe)[cand_i] if key_norms is not None else (cand - mu).norm(dim=2)
+        exact = (exact - (qe @ mu)[:, None]) / norms.clamp_min(1e-12)
+    return cand_i.gather(1, exact.argmax(1, keepdim=True))
 
 
 def _search_setup(q: torch.Tensor, dictionary: StyleDictionary, search_dtype: torch.dtype,

@@ -117,6 +117,17 @@ def test_nn_search_rerank_recovers_exact():
     assert torch.equal(exact, low)
 
 
+def test_rerank_in_row_blocks_is_the_same(monkeypatch):
+    import sb_mitsuba.loss as L
+
+    q = F.normalize(torch.randn(64, 32), dim=1)
+    k = F.normalize(torch.randn(1000, 32), dim=1)
+    exact = nn_search(q, k)
+    monkeypatch.setattr(L, "RERANK_ROWS", 5)  # blocks of 5 rows, the last one short
+    assert torch.equal(exact, nn_search(q.bfloat16(), k.bfloat16(), rerank=8, keys_exact=k,
+                                        queries_exact=q))
+
+
 @pytest.fixture(scope="module")
 def realistic():
     """VGG hypercolumns of two crops of starry_night: a 'style' and a 'render'."""
