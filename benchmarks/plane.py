@@ -130,9 +130,9 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
     base_render = O._render
     sscache: dict = {}
 
-    def render(cfg, data, tex, view, step, renderer):
+    def render(cfg, data, tex, view, step, renderer, win=None):
         if "ss2" not in names:
-            return base_render(cfg, data, tex, view, step, renderer)
+            return base_render(cfg, data, tex, view, step, renderer, win)
         from sb_mitsuba.fragments import render_fragments
         from sb_mitsuba.render import render_from_fragments
 
@@ -146,9 +146,11 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
         r = data.views.resolution
         hi = hi.reshape(r, 2, r, 2, 3).mean((1, 3))
         cov = cov.reshape(r, 2, r, 2).mean((1, 3))
-        return hi + (1 - cov)[..., None] * O.BACKGROUND
+        out = hi + (1 - cov)[..., None] * O.BACKGROUND
+        return out if win is None else out[win]
 
-    O._render = render
+    if "ss2" in names:
+        O._render = render
     if "frontal" in names:
         from sb_mitsuba import precompute as P
 

@@ -71,6 +71,10 @@ class Config:
     tau: float = _f(5.0, "angle-set tolerance in degrees (must divide 180)")
     style_etf_radius: int = _f(10, "ETF kernel radius for style images")
     style_etf_iterations: int = _f(10, "ETF iterations for style images")
+    style_stroke_check: float = _f(15.0, "keep only the style features whose strokes (local "
+                                   "structure tensor) run within this many degrees of their "
+                                   "ETF angle set; 0 = keep all (the paper); see "
+                                   "docs/DESIGN.md")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
@@ -145,6 +149,8 @@ class Config:
             bad("lr", "a learning rate > 0")
         if not 0 <= self.beta <= 1:
             bad("beta", "a blend weight in [0, 1]")
+        if not 0 <= self.style_stroke_check <= 90:
+            bad("style_stroke_check", "an angle in degrees in [0, 90] (0 = off)")
         if not 0 <= self.view_weight_cos < 1:
             bad("view_weight_cos", "a cosine in [0, 1) (0 = off)")
         for name in ("tv_weight", "content_weight", "direction_weight"):

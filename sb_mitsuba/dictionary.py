@@ -61,9 +61,15 @@ from .config import n_angle_sets
 from .errors import InputError
 from .etf import angle_sets, edge_tangent_flow
 from .features import FeatureExtractor
+from .orientation import orientation_field
 
 # 2: checked files (cache.py); 3: feature-cell labels follow the hypercolumn grid (cell_labels)
 FORMAT_VERSION = 3
+
+#: Integration scale (style pixels) of the structure tensor that checks each feature's strokes
+#: against its ETF angle (:func:`stroke_agreement`): the scale at which the stroke metrics of
+#: ``texture_metrics`` look at a result (σ = 2 rendered pixels = 2 style pixels).
+STROKE_SIGMA = 2.0
 
 
 #: Rows converted at a time when deriving search keys (8192 × 1152 float32 = 36 MiB of
@@ -251,8 +257,12 @@ class _Rotation:
 
 
 def _rotation(sets: torch.Tensor, valid: torch.Tensor, k: int, tau: float,
-              downsample: int) -> _Rotation:
-    """Rotate the angle sets and the validity by θ = kτ (one nearest-neighbour resampling)."""
+              downsample: int, agree: torch.Tensor | None = None) -> _Rotation:
+    """Rotate the angle sets and the validity by θ = kτ (one nearest-neighbour resampling).
+
+    agree: (H, W) bool or None: pixels whose strokes agree with their set
+    (:func:`stroke_agreement`); a cell is kept only if the pixel under its centre does.
+    """
     n = n_angle_sets(tau)
     d = downsample
     h, w = sets.shape[-2:]
@@ -261,10 +271,13 @@ def _rotation(sets: torch.Tensor, valid: torch.Tensor, k: int, tau: float,
     if size[0] < d or size[1] < d:
         return _Rotation(k, size, torch.zeros(0, 0, dtype=torch.bool, device=sets.device),
                          sets.new_zeros(0))
-    labels = rotate_image(torch.stack([sets.float(), valid.float()]), theta, "nearest", size)
+    maps = [sets.float(), valid.float()] + ([] if agree is None else [agree.float()])
+    labels = rotate_image(torch.stack(maps), theta, "nearest", size)
     set_r, val_r = labels[0].round().long(), labels[1] > 0.5
     cells = (size[0] // d, size[1] // d)  # the hypercolumn grid (features.FeatureExtractor)
     keep = cell_mask(val_r, cells)
+    if agree is not None:
+        keep = keep & (cell_labels(labels[2], cells) > 0.5)
     s = (cell_labels(set_r, cells)[keep] - k) % n  # a CCW turn by θ maps angle a to a − θ
     return _Rotation(k, size, keep, s)
 
@@ -300,6 +313,25 @@ def rotated_features(img: torch.Tensor, sets: torch.Tensor, valid: torch.Tensor,
     fill = img[:, valid].mean(1).view(3, 1, 1)
     rot = _rotation(sets, valid, k, tau, extractor.downsample)
     return _kept_features(img, fill, rot, tau, extractor), rot.sets
+
+
+def stroke_agreement(gray: torch.Tensor, angle: torch.Tensor, max_deg: float,
+                     sigma: float = STROKE_SIGMA) -> torch.Tensor:
+    """(H, W) bool: pixels whose local stroke direction is within ``max_deg`` of their ETF angle.
+
+    gray (H, W) float style luma; angle (H, W) radians, the ETF the angle sets come from. The
+    local direction is the structure tensor's (``orientation.orientation_field``, integrated
+    over σ = ``sigma`` px), a second estimate independent of the ETF's smoothing (radius 10 on
+    the style: it carries a stroke's direction across the flat ground beside it and across
+    stroke ends, where the pixels have no strokes of that direction). Pixels without a defined
+    direction (coherence 0) disagree.
+    """
+    with torch.no_grad():
+        vec, coh, _ = orientation_field(gray.float(), None, float(sigma))
+    theta = 0.5 * torch.atan2(vec[..., 1], vec[..., 0])
+    diff = torch.remainder(theta - angle.to(theta), math.pi)
+    diff = torch.minimum(diff, math.pi - diff)
+    return (diff <= math.radians(max_deg)) & (coh > 0)
 
 
 def cell_labels(labels: torch.Tensor, cells: tuple[int, int]) -> torch.Tensor:
@@ -338,6 +370,7 @@ def build_dictionary(
     dtype: torch.dtype = torch.float16,
     progress: Callable[[int, int], None] | None = None,
     max_bytes: int | None = None,
+    stroke_check: float = 0.0,
 ) -> StyleDictionary:
     """Build F^S_α from a style image.
 
@@ -345,6 +378,10 @@ def build_dictionary(
     mask or None (whole image). ``extractor`` gives the device and the downsampling d.
     progress(done, total) is called after each of the 180/τ rotations. ``max_bytes``: refuse
     (InputError) before building when :func:`estimate_dictionary_bytes` exceeds it.
+    stroke_check: > 0 keeps only the features whose strokes run within that many degrees of
+    their set (:func:`stroke_agreement` at the cell centre); 0 keeps all (the paper).
+    Departure from the paper (config ``style_stroke_check``, docs/DESIGN.md): the restricted
+    search otherwise prefers the features whose strokes are *not* along their set's angle.
     """
     style = _as_tensor(style, torch.float32)
     if style.ndim != 3 or style.shape[-1] != 3:
@@ -372,8 +409,11 @@ def build_dictionary(
             raise InputError("style mask is empty: no style pixels selected")
         valid = valid & mask
 
-    angle, _ = edge_tangent_flow(to_gray(style), radius=etf_radius, iterations=etf_iterations)
-    sets = angle_sets(torch.as_tensor(angle).to(device), tau_deg=tau).long()
+    gray = to_gray(style)
+    angle, _ = edge_tangent_flow(gray, radius=etf_radius, iterations=etf_iterations)
+    angle = torch.as_tensor(angle).to(device)
+    sets = angle_sets(angle, tau_deg=tau).long()
+    agree = stroke_agreement(gray, angle, stroke_check) if stroke_check > 0 else None
 
     img = style.permute(2, 0, 1).contiguous()  # (3, H, W)
     fill = img[:, valid].mean(1).view(3, 1, 1)
@@ -381,14 +421,16 @@ def build_dictionary(
     # pass 2 writes each feature straight into its place: the same order as a stable sort by
     # set of the rotations' features concatenated in k order, without the concatenation or
     # the sort (each a copy of the whole dictionary).
-    rots = [_rotation(sets, valid, k, tau, d) for k in range(n)]
+    rots = [_rotation(sets, valid, k, tau, d, agree) for k in range(n)]
     counts = torch.zeros(n, dtype=torch.int64, device=device)
     for r in rots:
         counts += torch.bincount(r.sets, minlength=n)
     count = int(counts.sum())
     if count == 0:
         raise InputError("style dictionary is empty: the (masked) style is smaller than the "
-                         f"feature grid ({d}×{d} pixels)")
+                         f"feature grid ({d}×{d} pixels)"
+                         + (" or has no strokes that pass style_stroke_check"
+                            if agree is not None else ""))
     offsets = torch.zeros(n + 1, dtype=torch.int64, device=device)
     offsets[1:] = torch.cumsum(counts, 0)
     feats = torch.empty(count, extractor.channels, dtype=dtype, device=device)
@@ -417,7 +459,8 @@ def build_dictionary(
 
 def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
               etf_iterations: int = 10, downsample: int = 4,
-              dtype: torch.dtype = torch.float16, extra: str = "") -> str:
+              dtype: torch.dtype = torch.float16, extra: str = "",
+              stroke_check: float = 0.0) -> str:
     """sha256 hex of the style bytes, mask, every build parameter and the package version.
 
     ``extra`` names anything else that changes the features (e.g. the backbone's dtype).
@@ -431,6 +474,8 @@ def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
         h.update(b"mask" + str(m.shape).encode() + np.packbits(m).tobytes())
     params = (f"tau={float(tau)};r={etf_radius};it={etf_iterations};d={downsample};"
               f"dtype={dtype};fmt={FORMAT_VERSION};v={__version__};{extra}")
+    if stroke_check > 0:  # (0 keeps the keys of the dictionaries built before the check)
+        params += f";stroke_check={float(stroke_check)}/{STROKE_SIGMA}"
     h.update(params.encode())
     return h.hexdigest()
 
@@ -439,7 +484,7 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
                   etf_radius: int = 10, etf_iterations: int = 10,
                   extractor: FeatureExtractor, dtype: torch.dtype = torch.float16,
                   progress: Callable[[int, int], None] | None = None,
-                  max_bytes: int | None = None) -> StyleDictionary:
+                  max_bytes: int | None = None, stroke_check: float = 0.0) -> StyleDictionary:
     """Load the cached dictionary for these inputs, or build and save it.
 
     A corrupt or truncated cache file is rebuilt (and overwritten); several processes asking
@@ -448,7 +493,8 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
     bb_dtype = getattr(extractor.backbone, "compute_dtype", "")
     key = cache_key(style, mask, tau=tau, etf_radius=etf_radius, etf_iterations=etf_iterations,
                     downsample=extractor.downsample, dtype=dtype,
-                    extra=f"{type(extractor.backbone).__name__}:{bb_dtype}")
+                    extra=f"{type(extractor.backbone).__name__}:{bb_dtype}",
+                    stroke_check=stroke_check)
     path = Path(cache_dir) / f"style_dict_{key[:32]}.pt"
     try:
         device = next(extractor.parameters()).device
@@ -458,5 +504,6 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
         path, lambda p: StyleDictionary.load(p, device),
         lambda: build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
                                  etf_iterations=etf_iterations, extractor=extractor,
-                                 dtype=dtype, progress=progress, max_bytes=max_bytes),
+                                 dtype=dtype, progress=progress, max_bytes=max_bytes,
+                                 stroke_check=stroke_check),
         lambda p, d: d.save(p))

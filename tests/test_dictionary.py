@@ -231,3 +231,44 @@ def test_build_matches_the_reference(masked, backbone):
         tol = 1e-5 if dtype == torch.float32 else 1e-3
         assert float((d.features.float() - feats.float()).abs().max()) <= tol * scale
         assert torch.allclose(d.mean, mean, rtol=1e-5, atol=1e-5 * float(mean.abs().max()))
+
+
+def test_stroke_agreement_follows_the_local_strokes():
+    """Pixels of stripes at a agree with an ETF angle a, not with a + 45° or a + 90°; pixels
+    of a flat patch (no strokes) never agree."""
+    from sb_mitsuba.dictionary import stroke_agreement
+
+    g = stripes(48, 48, 30.0)
+    for off, lo, hi in ((0.0, 0.95, 1.0), (45.0, 0.0, 0.05), (90.0, 0.0, 0.05)):
+        a = torch.full((48, 48), math.radians(30.0 + off))
+        frac = float(stroke_agreement(g, a, 15.0).float().mean())
+        assert lo <= frac <= hi, (off, frac)
+    flat = torch.full((48, 48), 0.5)
+    assert not bool(stroke_agreement(flat, torch.zeros(48, 48), 15.0).any())
+
+
+def test_stroke_check_keeps_only_the_stroked_features(ex):
+    """A style of stripes beside a flat patch: the flat half's ETF angles are the stripes'
+    carried across (Kang's smoothing), so without the check its features sit in the stripes'
+    set; with it, only the stripe half's features are kept, in every rotation, and the cache
+    key tells the two apart."""
+    g = stripes(32, 64, 0.0)
+    g[:, 32:] = 0.5
+    style = torch.stack([g, g, g], -1)
+    kw = dict(tau=45.0, etf_radius=3, etf_iterations=2, extractor=ex)
+    full = build_dictionary(style, **kw)
+    checked = build_dictionary(style, stroke_check=15.0, **kw)
+    assert int(full.counts.sum()) > 1.6 * int(checked.counts.sum()), (full.counts, checked.counts)
+    # rotation k = 0 keeps the stripe half (cell columns 0-7) and at most the flat half's
+    # first column (its cell centres are within the structure tensor's σ of the stripes)
+    from sb_mitsuba.dictionary import _rotation, stroke_agreement
+
+    angle, _ = edge_tangent_flow(g, radius=3, iterations=2)
+    angle = torch.as_tensor(angle)
+    sets = angle_sets(angle, 45.0).long()
+    rot = _rotation(sets, torch.ones(32, 64, dtype=torch.bool), 0, 45.0, 4,
+                    stroke_agreement(g, angle, 15.0))
+    assert not bool(rot.keep[:, 9:].any()) and int(rot.keep[:, :7].sum()) >= 0.9 * 7 * 8, rot.keep
+    k = dict(tau=45.0, etf_radius=3, etf_iterations=2)
+    assert cache_key(style, **k) != cache_key(style, stroke_check=15.0, **k)
+    assert cache_key(style, **k) == cache_key(style, stroke_check=0.0, **k)
