@@ -30,9 +30,11 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: Regenerated deliberately for the clean-texture defaults (issue 11: view_weight_cos = 0.3,
 #: widen_guide, texel_density; the dictionary's cell labels), which change every method's result,
 #: and again for the hypercolumns by resize matrices (issue 13), which change the NNFM methods'
-#: features by float rounding only (the stylebrush texture moved by at most 1.0e-5).
+#: features by float rounding only (the stylebrush texture moved by at most 1.0e-5); stylebrush
+#: again for the style dictionary's stroke check (``style_stroke_check`` = 15°, issue 12), which
+#: drops the features whose strokes do not run along their set (nnfm, tau = 180°, is unchanged).
 GOLDEN = {
-    "stylebrush": ("f1e93468b2a7beb4306fc91ea666e4dbab6b7b220f3f7ed249efcb7232861bbb",
+    "stylebrush": ("d1d0599fbafe04e5438ded6932e7862a61b7123cfeec4b8c3d74c49dede060e7",
                    "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
     "wu2019": ("95c3d90d3a333ced3410db052f70db7588a61492f1980138fa39a7ce7f06509f",
                "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
