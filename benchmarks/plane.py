@@ -112,7 +112,7 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
     return fig
 
 
-VARIANTS = ("ss2", "frontal")
+VARIANTS = ("ss2", "frontal", "roll")
 #: Config overrides that restore the optimizer as it was before the clean-texture work.
 LEGACY = {"texel_density": False, "view_weight_cos": 0.0, "widen_guide": False,
           "optimizer": "adam"}
@@ -123,7 +123,10 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
     texel_density, view_weight_cos, widen_guide, optimizer; ``--legacy`` turns them all off):
 
     ss2: the fragment render 2×2-supersampled (fragments at 2R, box-averaged);
-    frontal: only the views that see the plane within 53° of its normal.
+    frontal: only the views that see the plane within 53° of its normal;
+    roll: every training camera rolled about its axis by a random angle (seeded), so the
+    screen's pixel axes are not the texture's axes in every view (the training cameras all
+    have world y up: on the plane, screen x always runs along u).
     """
     from sb_mitsuba import optimize as O
 
@@ -151,17 +154,41 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
 
     if "ss2" in names:
         O._render = render
-    if "frontal" in names:
+    if "frontal" in names or "roll" in names:
         from sb_mitsuba import precompute as P
+        from sb_mitsuba.views import Views, _rolled_ups
 
         base_views = P.make_views
 
         def make_views(vertices, n=250, resolution=0, **kw):
             v = base_views(vertices, n, resolution, **kw)
             d = v.origins - v.center
-            return v.subset(np.flatnonzero(np.abs(d[:, 2]) / np.linalg.norm(d, axis=1) > 0.6))
+            if "roll" in names:
+                dirs = d / np.linalg.norm(d, axis=1, keepdims=True)
+                roll = np.random.default_rng(0).uniform(0.0, 360.0, len(dirs))
+                v = Views(v.origins, _rolled_ups(dirs, roll), v.center, v.fov, v.resolution)
+            if "frontal" in names:
+                v = v.subset(np.flatnonzero(np.abs(d[:, 2]) / np.linalg.norm(d, axis=1) > 0.6))
+            return v
 
         P.make_views = make_views
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``["key=value", ...]`` → config overrides (int, float, true/false or the string)."""
+    over = {}
+    for kv in items:
+        k, v = kv.split("=", 1)
+        for conv in (int, float):
+            try:
+                v = conv(v)
+                break
+            except ValueError:
+                pass
+        if v in ("true", "false"):
+            v = v == "true"
+        over[k] = v
+    return over
 
 
 def main(argv=None) -> int:
@@ -181,18 +208,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out/plane")
     p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
     a = p.parse_args(argv)
-    over = {}
-    for kv in a.set:
-        k, v = kv.split("=", 1)
-        for conv in (int, float):
-            try:
-                v = conv(v)
-                break
-            except ValueError:
-                pass
-        if v in ("true", "false"):
-            v = v == "true"
-        over[k] = v
+    over = parse_overrides(a.set)
     cfg = make_config(a.preset, **({**LEGACY, **over} if a.legacy else over))
     style, sname = load_style(a.style)
     size = a.guide_size or cfg.texture_size or 512

@@ -30,7 +30,11 @@ Departures from the paper, all documented where they happen: the canvas outside 
 image is filled with the style's mean colour (so border features see a neutral surround, not
 black); features whose d×d block touches the padding or the partial mask's outside are dropped;
 the ETF is computed on the whole style image even with a partial mask (directions near the
-mask's border continue the strokes outside it).
+mask's border continue the strokes outside it); with ``stroke_check`` > 0 (config
+``style_stroke_check``, default 15°) features whose own strokes do not run along their ETF
+angle are dropped (:func:`stroke_agreement`; on the plane the restricted search chose exactly
+those: docs/DESIGN.md). The check keeps 64 % of *The Starry Night*'s pixels at 384 px, 51 % of
+*The Great Wave*'s, 79 % of *The Scream*'s, and the dictionary shrinks by as much.
 
 Example sizes (τ = 5°, d = 4, fp16, 1152 channels): for the 512×320 starry_night style the
 bound of :func:`estimate_dictionary_bytes` is 813 MiB; the built dictionary holds 361 812
