@@ -143,6 +143,18 @@ def test_strokes_turn_with_the_guide(runs):
     assert diff < TURN_TOL, (a["dominant_deg"], b["dominant_deg"])
 
 
+#: Bounds on the per-texel error and the coherence of both runs. Measured 25.3° / 24.8° and
+#: 0.54 / 0.54; without the dictionary's stroke check (style_stroke_check = 0) 35.5° / 31.1° and
+#: 0.27 / 0.37: the restricted search then picks the features whose strokes are off their set.
+LOCAL_ERROR, MIN_COHERENCE = 29.0, 0.45
+
+
+def test_strokes_are_locally_aligned(runs):
+    for angle in (45.0, 135.0):
+        a = runs("stylebrush", angle)
+        assert a["error_deg"] < LOCAL_ERROR and a["coherence"] > MIN_COHERENCE, (angle, a)
+
+
 def test_stylebrush_beats_undirected_nnfm(runs):
     a, n = runs("stylebrush", 45.0), runs("nnfm", 45.0)
     # the undirected baseline keeps the style's own 0° strokes: 45° off the guide
