@@ -2,8 +2,9 @@
 neighbours' own stroke angles (issue 12; docs/DESIGN.md, "Local alignment").
 
     python benchmarks/plane_diagnose.py ceiling scenes/styles/*.jpg [--style-size 384]
-    python benchmarks/plane_diagnose.py neighbours out/plane/starry_night_30_stylebrush/texture.png \\
-        --angle 30 --style scenes/styles/starry_night.jpg --preset preview [--set key=value ...]
+    python benchmarks/plane_diagnose.py neighbours \\
+        out/plane/starry_night_30_stylebrush/texture.png --angle 30 \\
+        --style scenes/styles/starry_night.jpg --preset preview [--set key=value ...]
 
 ``ceiling``: per style (at ``style_size``), the per-pixel disagreement between the ETF the
 dictionary's labels come from and the structure-tensor orientation at σ px (the UV metric's
