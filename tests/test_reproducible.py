@@ -33,8 +33,10 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: features by float rounding only (the stylebrush texture moved by at most 1.0e-5); stylebrush
 #: again for the style dictionary's stroke check (``style_stroke_check`` = 15°, issue 12), which
 #: drops the features whose strokes do not run along their set (nnfm, tau = 180°, is unchanged).
+#: Recorded with torch's default threads on the 2-core CI machine (2): another thread count
+#: changes the order of float reductions, and so the hashes (OMP_NUM_THREADS=1 fails them all).
 GOLDEN = {
-    "stylebrush": ("d1d0599fbafe04e5438ded6932e7862a61b7123cfeec4b8c3d74c49dede060e7",
+    "stylebrush": ("ab216c34910a17ac5a5e626f82e41180d7baf40e3300f87868f993accbc913d0",
                    "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
     "wu2019": ("95c3d90d3a333ced3410db052f70db7588a61492f1980138fa39a7ce7f06509f",
                "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
