@@ -28,32 +28,42 @@ from scipy import ndimage
 
 from .cache import PathLike, atomic_write_bytes, atomic_write_text
 from .errors import InputError
-from .imageio import save_image, to_uint8
+from .imageio import resize_image, save_image, to_uint8
 
 if TYPE_CHECKING:
     import trimesh
 
-__all__ = ["export_mesh", "pad_texture", "write_glb", "write_obj"]
+__all__ = ["export_mesh", "pad_texture", "push_pull_fill", "write_glb", "write_obj"]
 
 # --------------------------------------------------------------------------------------------
 # padding
 # --------------------------------------------------------------------------------------------
 
 
-def pad_texture(texture: np.ndarray, used: np.ndarray) -> np.ndarray:
-    """Fill every texel outside the UV islands with the colour of its nearest island texel.
+#: Gutter texels within this many texels of a chart copy their nearest chart texel exactly
+#: (what bilinear lookups and the first mip levels at a chart border read); beyond, the
+#: gutter is filled smoothly (:func:`push_pull_fill`).
+PAD_BAND = 2
 
-    So mipmaps and bilinear lookups at island borders show no seams, and nothing is blended
-    across islands: each gutter texel is an exact copy of one chart texel (the nearest in
-    Euclidean distance, :func:`scipy.ndimage.distance_transform_edt`; ties broken by SciPy).
+
+def pad_texture(texture: np.ndarray, used: np.ndarray, band: int = PAD_BAND) -> np.ndarray:
+    """Fill every texel outside the UV islands: a copy of its nearest island texel within
+    ``band`` texels of an island, a smooth push-pull fill beyond.
+
+    So bilinear lookups and mipmaps at island borders show no seams (the texels next to an
+    island continue its edge), and the wide gutters hold no radial mosaic of nearest-texel
+    copies (docs/DESIGN.md, "Clean textures"): past the band each gutter texel is a smooth,
+    convex blend of the nearby island colours.
 
     Args:
         texture: (H, W, C) or (H, W) float; values of unused texels are ignored.
         used: (H, W) bool, True on texels covered by a UV island (at least one must be True).
+        band: width in texels of the nearest-copy band (the nearest in Euclidean distance,
+            :func:`scipy.ndimage.distance_transform_edt`; ties broken by SciPy); 0 = none.
 
     Returns:
         float32 array of ``texture``'s shape; used texels are bit-for-bit ``texture``'s (as
-        float32).
+        float32), every value is within the range of the used texels' values.
     """
     tex = np.asarray(texture, dtype=np.float32)
     used = np.asarray(used, dtype=bool)
@@ -65,8 +75,41 @@ def pad_texture(texture: np.ndarray, used: np.ndarray) -> np.ndarray:
         raise ValueError("pad_texture: 'used' is all False; there is nothing to pad from")
     if used.all():
         return tex.copy()
-    _, (rows, cols) = ndimage.distance_transform_edt(~used, return_indices=True)
-    return np.ascontiguousarray(tex[rows, cols])
+    dist, (rows, cols) = ndimage.distance_transform_edt(~used, return_indices=True)
+    near = np.ascontiguousarray(tex[rows, cols])
+    return push_pull_fill(near, dist <= band)
+
+
+def push_pull_fill(texture: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Replace the texels outside ``known`` by a smooth fill from the known ones (push-pull,
+    Gortler et al. 1996): pull = 2×2 coverage-weighted averages down to one texel, a level's
+    coverage the sum of its children's clamped to 1; push = from the coarsest level up, each
+    level's average blended by its coverage over the bilinear upsampling of the level below.
+
+    texture (H, W, C) or (H, W) float32, known (H, W) bool with at least one True. Returns
+    float32 of the same shape; known texels unchanged; each filled texel a convex combination
+    of known texels.
+    """
+    x = np.asarray(texture, np.float32)
+    flat = x[..., None] if x.ndim == 2 else x
+    w = np.asarray(known, np.float32)[..., None]
+    levels = [(flat, w)]  # (average of the known texels, coverage in [0, 1]) per level
+    while max(levels[-1][1].shape[:2]) > 1:
+        avg, cov = levels[-1]
+        h, wd = avg.shape[:2]
+        pad = ((0, h % 2), (0, wd % 2), (0, 0))
+        avg, cov = np.pad(avg * cov, pad), np.pad(cov, pad)
+        h2, w2 = avg.shape[0] // 2, avg.shape[1] // 2
+        s = avg.reshape(h2, 2, w2, 2, -1).sum((1, 3))
+        c = cov.reshape(h2, 2, w2, 2, -1).sum((1, 3))
+        levels.append((s / np.maximum(c, 1e-12), np.minimum(c, 1.0)))
+    fill = levels[-1][0]
+    for avg, cov in reversed(levels[:-1]):
+        h, wd = avg.shape[:2]
+        up = resize_image(fill, (2 * fill.shape[0], 2 * fill.shape[1]))[:h, :wd]
+        fill = cov * avg + (1.0 - cov) * up.reshape(h, wd, -1)
+    out = np.where(np.asarray(known, bool)[..., None], flat, fill).astype(np.float32)
+    return out[..., 0] if x.ndim == 2 else out
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,5 +1,6 @@
-"""Tests of sb_mitsuba.outputs (and the padding it applies): every gutter texel is a copy of its
-nearest chart texel, nothing is blended across islands, and output files are atomic.
+"""Tests of sb_mitsuba.outputs (and the padding it applies): every gutter texel near a chart is a
+copy of its nearest chart texel, the wide gutters are a smooth fill (no mosaic), and output
+files are atomic.
 (OBJ/GLB round trips: tests/test_export.py; atomic-write primitives: tests/test_cache.py.)"""
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from sb_mitsuba import outputs
-from sb_mitsuba.export import pad_texture
+from sb_mitsuba.export import PAD_BAND, pad_texture, push_pull_fill
 from sb_mitsuba.outputs import final_texture
 
 
@@ -31,33 +32,64 @@ def nearest_distance(used: np.ndarray) -> np.ndarray:
     return np.sqrt(d2.min(-1))
 
 
-def test_every_gutter_texel_copies_its_nearest_chart_texel():
+def test_gutter_texels_near_a_chart_copy_their_nearest_chart_texel():
     tex, used = islands()
     out = pad_texture(tex, used)
     assert out.shape == tex.shape and out.dtype == np.float32
     np.testing.assert_array_equal(out[used], tex[used])
     ur, uc = np.nonzero(used)
     dist = nearest_distance(used)
-    for r, c in zip(*np.nonzero(~used), strict=True):
+    band = ~used & (dist <= PAD_BAND)
+    assert band.sum() > 100
+    for r, c in zip(*np.nonzero(band), strict=True):
         d = np.sqrt((ur - r) ** 2 + (uc - c) ** 2)
         nearest = np.abs(d - dist[r, c]) < 1e-9  # all chart texels at the minimum distance
         # Exactly the colour of one of them: a copy, not a blend.
         assert (tex[ur[nearest], uc[nearest]] == out[r, c]).all(-1).any(), (r, c)
 
 
-def test_no_colour_is_blended_across_islands():
-    tex = np.zeros((12, 12, 3), np.float32)
-    used = np.zeros((12, 12), bool)
-    used[2:5, 2:5] = True
-    tex[2:5, 2:5] = [0.9, 0.1, 0.3]
-    used[8:11, 8:11] = True
-    tex[8:11, 8:11] = [0.1, 0.7, 0.2]
+def test_the_wide_gutters_are_a_smooth_fill_not_a_mosaic():
+    """Past the band, the gutter of a noisy texture is smooth (the texel-noise statistic of
+    texture_metrics, far below the nearest-texel mosaic's) and a convex blend of chart colours;
+    each island's band keeps its own colour, even where two islands are close."""
+    from scipy.ndimage import distance_transform_edt
+
+    from sb_mitsuba.texture_metrics import texel_noise
+
+    tex, used = islands(64, 64)
     out = pad_texture(tex, used)
-    colours = {tuple(x) for x in out.reshape(-1, 3).tolist()}
-    assert colours == {tuple(np.float32([0.9, 0.1, 0.3]).tolist()),
-                       tuple(np.float32([0.1, 0.7, 0.2]).tolist())}
-    np.testing.assert_array_equal(out[0, 0], tex[2, 2])
-    np.testing.assert_array_equal(out[11, 11], tex[10, 10])
+    far = nearest_distance(used) > PAD_BAND + 2
+    _, (rows, cols) = distance_transform_edt(~used, return_indices=True)
+    mosaic = tex[rows, cols]
+    assert texel_noise(out, far) < 0.1 * texel_noise(mosaic, far)
+    lo, hi = tex[used].min(0), tex[used].max(0)
+    assert (out >= lo).all() and (out <= hi).all()
+    # two flat islands 5 texels apart: each band is its island's colour exactly
+    two = np.zeros((12, 16, 3), np.float32)
+    used2 = np.zeros((12, 16), bool)
+    used2[2:10, 1:5] = True
+    two[2:10, 1:5] = [0.9, 0.1, 0.3]
+    used2[2:10, 10:14] = True
+    two[2:10, 10:14] = [0.1, 0.7, 0.2]
+    out2 = pad_texture(two, used2)
+    np.testing.assert_array_equal(out2[2:10, 5:7], np.broadcast_to(two[2, 1], (8, 2, 3)))
+    np.testing.assert_array_equal(out2[2:10, 8:10], np.broadcast_to(two[2, 10], (8, 2, 3)))
+
+
+def test_push_pull_keeps_the_known_texels_and_fills_a_ramp_smoothly():
+    """A linear ramp (1/63 a texel) known on a sparse grid every 8 texels: known texels
+    unchanged, the fill in between close to the ramp and without steps (a nearest-texel mosaic
+    jumps by 8/63 = 0.127 between cells)."""
+    h = w = 64
+    ramp = np.broadcast_to(np.linspace(0, 1, w, dtype=np.float32), (h, w)).copy()
+    known = np.zeros((h, w), bool)
+    known[3::8, 3::8] = True
+    out = push_pull_fill(ramp, known)
+    np.testing.assert_array_equal(out[known], ramp[known])
+    inner = (slice(8, -8), slice(8, -8))
+    assert np.abs(out - ramp)[inner].mean() < 0.01
+    assert np.abs(np.diff(out, axis=1))[inner].max() < 0.04
+    assert np.abs(np.diff(out, axis=0))[inner].max() < 0.01
 
 
 def test_pad_grey_all_used_and_errors():
