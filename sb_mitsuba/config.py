@@ -85,6 +85,16 @@ class Config:
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
     lr: float = _f(0.01, "Adam learning rate")
+    # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
+    # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
+    # like lr·√steps (texel noise 1.98x the painting's at --preset preview, 1.41x with this
+    # decay; alignment and SWD as before: docs/DESIGN.md, "Clean textures").
+    lr_end: float = _f(0.1, "learning rate at the last step of each scale, as a fraction of lr "
+                       "(cosine decay from lr), against texel speckle (docs/DESIGN.md); "
+                       "1 = constant, the paper's")
+    grad_sigma: float = _f(0.0, "blur the texture's gradient by a Gaussian of this many texels "
+                           "before each Adam step: cleaner texels at the cost of style distance "
+                           "(docs/DESIGN.md); 0 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
     iterations: int = _f(1000, "Adam iterations per scale")
@@ -143,11 +153,13 @@ class Config:
             bad("texture_size", "0 (input's) or >= 16 texels")
         if not self.lr > 0:
             bad("lr", "a learning rate > 0")
+        if not 0 <= self.lr_end <= 1:
+            bad("lr_end", "a fraction of lr in [0, 1] (1 = constant)")
         if not 0 <= self.beta <= 1:
             bad("beta", "a blend weight in [0, 1]")
         if not 0 <= self.view_weight_cos < 1:
             bad("view_weight_cos", "a cosine in [0, 1) (0 = off)")
-        for name in ("tv_weight", "content_weight", "direction_weight"):
+        for name in ("tv_weight", "content_weight", "direction_weight", "grad_sigma"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")
         return self

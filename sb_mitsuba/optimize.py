@@ -33,7 +33,7 @@ from .memory import take_peak
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
-from .pyramid import make_optimizer
+from .pyramid import cosine_lr, make_optimizer, set_lr, smooth_gradient
 from .render import BACKGROUND, TextureRenderer, render_from_fragments
 from .scene import SceneInput
 from .style import Style
@@ -154,6 +154,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 raise ValueError("renderer='mitsuba' needs the mesh")
             renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
         objective = make_objective(cfg, data, device)
+        used = torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
         # references to the live Adam moments, so the snapshot must be a deep copy.
         good = tex.detach().clone()
@@ -168,6 +169,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 break
             views = rng.choice(len(data.views), size=cfg.views_per_iter, replace=False)
             opt.zero_grad(set_to_none=True)
+            set_lr(opt, cosine_lr(cfg.lr, cfg.lr_end, it, cfg.iterations))
             terms_sum: dict[str, float] = {}
             finite = True
             for v in map(int, views):
@@ -191,6 +193,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                                    message=f"non-finite loss at step {it + 1}: restored the "
                                            "last good state and skipped the step"))
                 continue
+            if cfg.grad_sigma > 0 and tex.grad is not None:
+                # blurred, but kept off the texels no view sees (they stay the original's)
+                tex.grad = smooth_gradient(tex.grad, cfg.grad_sigma) * used
             opt.step()
             with torch.no_grad():
                 tex.clamp_(0.0, 1.0)

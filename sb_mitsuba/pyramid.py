@@ -18,6 +18,8 @@ always the truth.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -83,6 +85,7 @@ class PyramidAdam(torch.optim.Optimizer):
         mult = level_lr or [1.0] * n
         if len(mult) != n:
             raise ValueError(f"level_lr has {len(mult)} entries, expected {n}")
+        self.level_lr = list(mult)
         self.inner = _ADAM(
             [{"params": [lev], "lr": lr * m} for lev, m in zip(self.levels, mult, strict=True)],
             lr=lr, betas=betas, eps=eps)
@@ -120,6 +123,52 @@ class PyramidAdam(torch.optim.Optimizer):
             for lev, saved in zip(self.levels, state["levels"], strict=True):
                 lev.copy_(saved)
         self.inner.load_state_dict(state["inner"])
+
+
+def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
+    """(H, W, C) texture gradient blurred by a separable Gaussian of ``sigma`` texels (radius
+    ⌈2σ⌉, edges replicated); ``sigma = 0`` returns it unchanged.
+
+    Why (docs/DESIGN.md, "Clean textures"): bilinear renders barely see texel-scale
+    (Nyquist) patterns, so the loss hardly constrains them and Adam's per-texel normalisation
+    lets them random-walk into speckle; a blurred gradient (a preconditioner) leaves them
+    alone while the strokes, several texels wide, still get their full gradient.
+    """
+    if sigma <= 0:
+        return grad
+    r = max(1, math.ceil(2 * sigma))
+    x = torch.arange(-r, r + 1, dtype=grad.dtype, device=grad.device)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    k = k / k.sum()
+    g = grad.permute(2, 0, 1)[:, None]  # (C, 1, H, W)
+    g = F.conv2d(F.pad(g, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
+    g = F.conv2d(F.pad(g, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
+    return g[:, 0].permute(1, 2, 0)
+
+
+def cosine_lr(lr: float, lr_end: float, it: int, iterations: int) -> float:
+    """Learning rate of step ``it`` (0-based) of ``iterations``: cosine from ``lr`` at the first
+    step to ``lr · lr_end`` at the last; ``lr_end = 1`` is a constant ``lr``.
+
+    Why (docs/DESIGN.md, "Clean textures"): texels whose gradient changes sign from view to
+    view random-walk under Adam (each step is about ``lr`` whatever the gradient's size), so
+    the speckle grows like ``lr·√steps``; decaying the rate stops the walk once the strokes have
+    formed. A pure function of the step, so a resumed run takes the same steps.
+    """
+    if lr_end == 1.0 or iterations <= 1:
+        return lr
+    t = it / (iterations - 1)
+    return lr * (lr_end + (1.0 - lr_end) * 0.5 * (1.0 + math.cos(math.pi * t)))
+
+
+def set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
+    """Set the learning rate of an optimizer from :func:`make_optimizer` (a
+    :class:`PyramidAdam` keeps its per-level multipliers)."""
+    if isinstance(opt, PyramidAdam):
+        for g, m in zip(opt.inner.param_groups, opt.level_lr, strict=True):
+            g["lr"] = lr * m
+    for g in opt.param_groups:
+        g["lr"] = lr
 
 
 def make_optimizer(name: str, tex: torch.Tensor, lr: float) -> torch.optim.Optimizer:

@@ -72,6 +72,16 @@ def test_only_used_texels_change(tiny_run):
     assert (diff[r.used] > 1e-4).mean() > 0.3
 
 
+def test_the_blurred_gradient_keeps_unseen_texels_unchanged(spot):
+    """``grad_sigma`` blurs the gradient over the texture, but never onto a texel no view sees
+    (they must stay the colour-matched original's); seen texels still move."""
+    cfg = make_config("tiny", iterations=3, scales=1, grad_sigma=1.5)
+    r = stylize(spot, [Style(load_image(STYLE))], cfg)
+    diff = np.abs(r.texture - r.original).sum(-1)
+    assert diff[~r.used].max() == 0.0
+    assert (diff[r.used] > 1e-4).mean() > 0.3
+
+
 def test_fixed_seed_reproduces(tiny_run):
     _, r1, r2 = tiny_run
     np.testing.assert_array_equal(r1.texture, r2.texture)

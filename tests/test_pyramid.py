@@ -1,5 +1,7 @@
 """Laplacian-pyramid Adam: exact decomposition, steps that land on coarse levels, restores."""
 
+import math
+
 import torch
 
 from sb_mitsuba.pyramid import PyramidAdam, decompose, default_levels, reconstruct
@@ -50,3 +52,43 @@ def test_outside_changes_are_kept_and_state_round_trips():
     opt2 = PyramidAdam([before.clone().requires_grad_(True)], lr=0.05)
     opt2.load_state_dict(state)
     assert all(torch.equal(a, b) for a, b in zip(opt2.levels, state["levels"], strict=True))
+
+
+def test_cosine_lr_runs_from_lr_to_its_end_fraction_and_is_constant_at_one():
+    from sb_mitsuba.pyramid import cosine_lr
+
+    lrs = [cosine_lr(0.01, 0.1, i, 200) for i in range(200)]
+    assert lrs[0] == 0.01 and abs(lrs[-1] - 0.001) < 1e-12
+    assert abs(lrs[100] - 0.01 * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 100 / 199)))) < 1e-12
+    assert all(a >= b for a, b in zip(lrs, lrs[1:], strict=False))  # never rises
+    assert {cosine_lr(0.01, 1.0, i, 200) for i in range(200)} == {0.01}
+
+
+def test_set_lr_reaches_plain_and_pyramid_adam():
+    from sb_mitsuba.pyramid import make_optimizer, set_lr
+
+    for name in ("adam", "pyramid"):
+        tex = torch.full((64, 64, 3), 0.5, requires_grad=True)
+        opt = make_optimizer(name, tex, 0.01)
+        set_lr(opt, 0.002)
+        tex.grad = torch.ones_like(tex)
+        opt.step()
+        # Adam's first step is lr · sign(g) on every texel (the pyramid's levels sum to it)
+        step = float((0.5 - tex.detach()).abs().max())
+        levels = 1 if name == "adam" else default_levels((64, 64))  # 3 for the pyramid
+        assert 0.0015 < step < 0.0021 * levels, (name, step)
+
+
+def test_smooth_gradient_is_a_normalised_gaussian_blur():
+    from sb_mitsuba.pyramid import smooth_gradient
+
+    g = torch.zeros(21, 21, 3)
+    g[10, 10] = 1.0
+    out = smooth_gradient(g, 1.0)
+    assert abs(float(out.sum()) - 3.0) < 1e-5  # the impulse's mass is kept (away from edges)
+    row = out[10, :, 0]
+    assert abs(float(row[11] / row[10]) - math.exp(-0.5)) < 1e-5  # Gaussian of σ = 1 texel
+    assert torch.allclose(out[10, 9], out[9, 10]) and torch.allclose(out[..., 0], out[..., 2])
+    flat = torch.full((8, 9, 3), 0.25)
+    assert torch.allclose(smooth_gradient(flat, 1.5), flat)  # edges replicated: constant kept
+    assert smooth_gradient(g, 0.0) is g

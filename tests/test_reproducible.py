@@ -30,16 +30,17 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: Regenerated deliberately for the clean-texture defaults (issue 11: view_weight_cos = 0.3,
 #: widen_guide, texel_density; the dictionary's cell labels), which change every method's result,
 #: and again for the hypercolumns by resize matrices (issue 13), which change the NNFM methods'
-#: features by float rounding only (the stylebrush texture moved by at most 1.0e-5).
+#: features by float rounding only (the stylebrush texture moved by at most 1.0e-5), and again
+#: for the cosine decay of the learning rate over each scale (issue 11: ``lr_end = 0.1``).
 GOLDEN = {
-    "stylebrush": ("f1e93468b2a7beb4306fc91ea666e4dbab6b7b220f3f7ed249efcb7232861bbb",
+    "gram": ("1e38faa40516f3997ad98483b3480ed2beef3826edc4ceed7c2ad994f70d97a1",
+             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "nnfm": ("3c3c0f1f5600f25fba9787eb006b82ce0897bf14e1b10ee37f7305d7cc8d27d8",
+             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "stylebrush": ("050232c48616cbb3cb3775eb7e84bea001c3c8f5e791805cedc15b30d11c7b7a",
                    "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "wu2019": ("95c3d90d3a333ced3410db052f70db7588a61492f1980138fa39a7ce7f06509f",
+    "wu2019": ("42aa2815f94315ea5d22c609bf12139262d9d4fdaca4f462504da508fa147b3f",
                "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "nnfm": ("dffce698db84df7e4749a9c2aad5038e975eaaee1a9167d537a386f057f8a229",
-             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "gram": ("7f9a9b66cda102aae264602f931a4d3040a766048da6252190f9d5518cfbdf77",
-             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
 }
 
 

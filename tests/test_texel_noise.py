@@ -13,8 +13,10 @@ from sb_mitsuba import texture_metrics as tm
 
 STYLE = "scenes/styles/starry_night.jpg"
 RUN = dict(texture_size=384, iterations=30, scales=1, n_views=8, render_size=96)
-#: Bound on the texel-noise ratio (issue 11: ≤ 1.5 is done, 1.0 the goal).
-BOUND = 1.5
+#: Bound on the texel-noise ratio (issue 11: ≤ 1.5 is done, 1.0 the goal). This run gives 0.66
+#: with the default cosine decay of the rate (``lr_end = 0.1``), 1.05 at the paper's constant
+#: rate (``lr_end = 1``) and 4.26 without the density-matched texture (docs/DESIGN.md).
+BOUND = 0.85
 
 
 def noise_run(spot, cache, **over) -> dict:
