@@ -32,18 +32,20 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: and again for the hypercolumns by resize matrices (issue 13), which change the NNFM methods'
 #: features by float rounding only (the stylebrush texture moved by at most 1.0e-5); stylebrush
 #: again for the style dictionary's stroke check (``style_stroke_check`` = 15°, issue 12), which
-#: drops the features whose strokes do not run along their set (nnfm, tau = 180°, is unchanged).
+#: drops the features whose strokes do not run along their set (nnfm, tau = 180°, is
+#: unchanged); all four again for the cosine decay of the learning rate over each scale
+#: (issue 11: ``lr_end = 0.1``).
 #: Recorded with torch's default threads on the 2-core CI machine (2): another thread count
 #: changes the order of float reductions, and so the hashes (OMP_NUM_THREADS=1 fails them all).
 GOLDEN = {
-    "stylebrush": ("ab216c34910a17ac5a5e626f82e41180d7baf40e3300f87868f993accbc913d0",
-                   "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "wu2019": ("95c3d90d3a333ced3410db052f70db7588a61492f1980138fa39a7ce7f06509f",
-               "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "nnfm": ("dffce698db84df7e4749a9c2aad5038e975eaaee1a9167d537a386f057f8a229",
-             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "gram": ("7f9a9b66cda102aae264602f931a4d3040a766048da6252190f9d5518cfbdf77",
-             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "gram": ("8e2804cd3119e2f8e59f96e46645bacb3bb0afc02f3e7c6513c871c9d244b7ad",
+            "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "nnfm": ("de444ee8e341dbba4ca8de4e650431eb3685f63d9e24cf2741ea8c95ef9a1320",
+            "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "stylebrush": ("2472b0cb17064696426bc59775dd6e79dc56ce8337d3cbaf7f392f86124d5bb7",
+                  "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "wu2019": ("cb22cfbbf2090dfde2664b195181fc2d14743482bb475b1c1cf41fed90678fa5",
+              "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
 }
 
 
