@@ -12,12 +12,12 @@ from sb_mitsuba.dictionary import (
     build_or_load,
     cache_key,
     estimate_dictionary_bytes,
-    rotate_image,
     rotated_features,
 )
 from sb_mitsuba.errors import InputError
 from sb_mitsuba.etf import angle_sets, edge_tangent_flow
 from sb_mitsuba.features import get_extractor
+from sb_mitsuba.rotation import rotate_image
 
 TAU = 15.0  # 12 sets: keeps the tests fast
 
@@ -143,8 +143,9 @@ def test_feature_cell_labels_are_those_of_their_own_pixels():
     rotated canvases whose size is not a multiple of d (issue 11, item 5)."""
     import torch
 
-    from sb_mitsuba.dictionary import cell_labels, cell_mask, rotated_features
+    from sb_mitsuba.dictionary import rotated_features
     from sb_mitsuba.features import FeatureExtractor, feature_grid_labels, feature_grid_mask
+    from sb_mitsuba.rotation import cell_labels, cell_mask
 
     class Coordinates:  # a "backbone" whose only layer is the image itself
         layer_channels = (3,)
@@ -177,7 +178,7 @@ def _reference_build(style, mask, tau, extractor, dtype):
     rotated on their own, the full hypercolumns of the canvas, the kept cells copied out,
     every rotation concatenated and stably sorted by set. (sets, offsets, features, mean)."""
     from sb_mitsuba.color import to_gray
-    from sb_mitsuba.dictionary import cell_labels, cell_mask, rotated_canvas_size
+    from sb_mitsuba.rotation import cell_labels, cell_mask, rotated_canvas_size
 
     h, w = style.shape[:2]
     n = round(180 / tau)

@@ -94,7 +94,11 @@ TURN_TOL = 30.0
 RUN = dict(n_views=16, render_size=96, texture_size=256, iterations=40, scales=1,
            style_size=96, tau=15.0, style_etf_radius=3, style_etf_iterations=2,
            contour_etf_radius=2, contour_etf_iterations=2, checkpoint_every=1000,
-           search_precision="fp32")
+           search_precision="fp32",
+           # The constant rate: the cosine decay (lr_end = 0.1, a fix for texel noise over
+           # hundreds of steps) leaves a 40-step run about half its movement (per-texel error
+           # 31.6° at 45° with it, against 25° without).
+           lr_end=1.0)
 
 
 def plane_run(method: str, angle: float, cache, **over) -> dict:
