@@ -36,12 +36,13 @@ def env() -> dict:
 
 
 def phase_key(phase: str) -> tuple[int, int]:
-    """Where a phase may come: set-up phases per scale, then the scales, then outputs."""
+    """Where a phase may come: the style dictionaries per scale, then the other set-up phases
+    per scale, then the scales, then outputs."""
     kind = phase.split()[0]
     if kind == "outputs":
-        return (2, 0)
+        return (3, 0)
     k = int(phase.split()[-1].split("/")[0])
-    return (1, k) if kind == "scale" else (0, k)
+    return ({"dictionary": 0, "scale": 2}.get(kind, 1), k)
 
 
 def check_updates(lines: list[dict]) -> None:
