@@ -122,8 +122,9 @@ def _index(token: str) -> tuple[int, int]:
 
 def fraction(update: dict | None, scales: int) -> float:
     """Overall progress in [0, 1], rising through the CLI's phases (see
-    ``sb_mitsuba.cli.JsonProgress``): set-up (``fragments``, ``contours``, ``dictionary j/m``
-    of each scale) 5 %, the optimization (``scale k/N``) 90 %, ``outputs`` the rest."""
+    ``sb_mitsuba.cli.JsonProgress``) in their order: set-up 5 % (the style dictionaries
+    ``dictionary j/m k/N`` of every scale first, then ``fragments`` and ``contours`` per scale),
+    the optimization (``scale k/N``) 90 %, ``outputs`` the rest."""
     if not update:
         return 0.0
     words = update["phase"].split()
@@ -133,12 +134,14 @@ def fraction(update: dict | None, scales: int) -> float:
     k, n = _index(words[-1])
     if words[0] == "scale":
         return 0.05 + 0.9 * min(1.0, (k + part) / max(1, n, scales))
-    kinds = ("fragments", "contours", "dictionary")
+    if words[0] == "dictionary":  # the first third of the set-up
+        if len(words) == 3:  # "dictionary j/m k/N"
+            j, m = _index(words[1])
+            part = (j + part) / m
+        return 0.05 / 3 * (k + part) / n
+    kinds = ("fragments", "contours")
     i = kinds.index(words[0]) if words[0] in kinds else 0
-    if words[0] == "dictionary" and len(words) == 3:  # "dictionary j/m k/N"
-        j, m = _index(words[1])
-        part = (j + part) / m
-    return 0.05 * (k + (i + part) / len(kinds)) / n
+    return 0.05 * (1 / 3 + 2 / 3 * (k + (i + part) / len(kinds)) / n)
 
 
 class Job:

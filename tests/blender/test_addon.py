@@ -356,11 +356,13 @@ def test_stylize_cancel_resume(addon, spot, original):
         time.sleep(0.1)
     assert job.cancelled and res is not None and res[0] == "WARNING", (res, job.error_text())
     # Set-up phases first (a fast one, e.g. a cache hit, may fall between two ticks), in
-    # pipeline order: scale 1/2's before scale 2/2's; then the optimization.
+    # pipeline order: the style dictionaries, then the other set-up phases, each with scale
+    # 1/2's before scale 2/2's; then the optimization.
     setup = phases[:-1]
     assert setup and phases[-1] == "scale 1/2", phases
     assert all(p.split()[0] in ("fragments", "contours", "dictionary") for p in setup), phases
-    assert [p.endswith("2/2") for p in setup] == sorted(p.endswith("2/2") for p in setup), phases
+    order = [(not p.startswith("dictionary"), p.endswith("2/2")) for p in setup]
+    assert order == sorted(order), phases
     # stopped within scale 1 (at most half of the optimization's 90 %)
     assert fractions == sorted(fractions) and 0.05 < fractions[-1] <= 0.5, fractions[-5:]
     assert ops.RUN["job"] is None and s.status.startswith("interrupted")
