@@ -65,7 +65,7 @@ from .config import n_angle_sets
 from .errors import InputError
 from .etf import angle_sets, edge_tangent_flow
 from .features import FeatureExtractor
-from .orientation import orientation_field
+from .orientation import axial_difference, orientation_field
 from .rotation import cell_labels, cell_mask, rotate_image, rotated_canvas_size
 
 # 2: checked files (cache.py); 3: feature-cell labels follow the hypercolumn grid (cell_labels)
@@ -331,9 +331,7 @@ def stroke_agreement(gray: torch.Tensor, angle: torch.Tensor, max_deg: float,
     with torch.no_grad():
         vec, coh, _ = orientation_field(gray.float(), None, float(sigma))
     theta = 0.5 * torch.atan2(vec[..., 1], vec[..., 0])
-    diff = torch.remainder(theta - angle.to(theta), math.pi)
-    diff = torch.minimum(diff, math.pi - diff)
-    return (diff <= math.radians(max_deg)) & (coh > 0)
+    return (axial_difference(theta, angle) <= math.radians(max_deg)) & (coh > 0)
 
 
 def build_dictionary(

@@ -71,7 +71,7 @@ from .loss import (
     relative_gram_loss,
     style_layer_grams,
 )
-from .orientation import orientation_field
+from .orientation import axial_difference, orientation_field
 from .render import BACKGROUND, render_from_fragments
 from .scene import load_scene
 from .style import load_style, prepare_style
@@ -133,8 +133,7 @@ def direction_alignment(image, guide_angle, mask, sigma: float = 8.0,
         img, ang, m = _alignment_inputs(image, guide_angle, mask)
         vec, coh, support = orientation_field(to_gray(img[..., :3]), m, sigma)
         theta = torch.remainder(0.5 * torch.atan2(vec[..., 1], vec[..., 0]), math.pi)
-        d = torch.remainder(theta - ang.to(theta), math.pi)
-        err = torch.rad2deg(torch.minimum(d, math.pi - d))
+        err = torch.rad2deg(axial_difference(theta, ang))
         keep = m & (support >= min_support)
         n = int(keep.sum())
         if n == 0:
@@ -166,8 +165,7 @@ def etf_alignment(image, guide_angle, mask, radius: int = 10,
         # Score only pixels whose 3×3 neighbourhood is foreground: no silhouette gradients.
         inner = F.max_pool2d((~m)[None, None].float(), 3, 1, 1)[0, 0] == 0
         theta, mag = edge_tangent_flow(to_gray(img[..., :3]), radius, iterations, mask=m)
-        d = torch.remainder(theta - ang.to(theta), math.pi)
-        err = torch.rad2deg(torch.minimum(d, math.pi - d))
+        err = torch.rad2deg(axial_difference(theta, ang))
         keep = inner & (mag > 0)
         n = int(keep.sum())
         if n == 0:

@@ -163,7 +163,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 raise ValueError("renderer='mitsuba' needs the mesh")
             renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
         objective = make_objective(cfg, data, device)
-        used = torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
+        used = (torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
+                if cfg.grad_sigma > 0 else None)  # the blur's mask (below)
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
         # references to the live Adam moments, so the snapshot must be a deep copy.
         good = tex.detach().clone()

@@ -1,7 +1,8 @@
 """Pattern orientation of an image from its smoothed structure tensor (differentiable).
 
-Owns :func:`orientation_field`, read by the wu2019 objective and by the metrics; it must not
-know about runs, views or losses.
+Owns :func:`orientation_field`, read by the wu2019 objective, the style dictionary's stroke
+check and the metrics, and :func:`axial_difference`; it must not know about runs, views or
+losses.
 """
 
 from __future__ import annotations
@@ -13,7 +14,14 @@ import torch.nn.functional as F
 
 from .etf import sobel
 
-__all__ = ["orientation_field"]
+__all__ = ["axial_difference", "orientation_field"]
+
+
+def axial_difference(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """|a − b| of axial angles (radians, period π; any shapes that broadcast) → radians in
+    [0, π/2]."""
+    d = torch.remainder(a - b.to(a), math.pi)
+    return torch.minimum(d, math.pi - d)
 
 
 def _gaussian_kernel(sigma: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
