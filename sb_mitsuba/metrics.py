@@ -86,6 +86,8 @@ __all__ = ["OPTIMIZED_BY", "direction_alignment", "etf_alignment", "evaluate_run
 CONTENT_METRIC_LAYER = 6  # relu3_3
 #: Fewest pooled feature vectors for a sliced Wasserstein distance (else NaN).
 MIN_SWD_SAMPLES = 16
+#: Training views (evenly spaced) whose texel density sets the texel-noise reference's scale.
+TEXEL_DENSITY_VIEWS = 8
 #: Which methods' losses optimize each metric (``_before`` and per-style keys inherit).
 OPTIMIZED_BY = {
     "align_mean_deg": "wu2019 (exactly this, at another scale); stylebrush's angle sets use "
@@ -464,16 +466,19 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
             "nearest_train_deg": [round(float(a), 2) for a in g.nearest_train_deg],
             "metrics": _summarize(acc, styles)})
     out["heldout"] = _summarize(_merge(accs), styles)
+    def train_fragments(n: int):
+        pick = np.unique(np.linspace(0, len(train) - 1, min(n, len(train))).round().astype(int))
+        return render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
+
     if train_views > 0:
-        pick = np.unique(np.linspace(0, len(train) - 1, min(train_views, len(train)))
-                         .round().astype(int))
-        frags_t = render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
-        out["train"] = _summarize(
-            _view_metrics(scene, frags_t, textures, styles, cfg, extractor, dev), styles)
-    # texel noise of the texture as written, against the painting at its magnification
+        out["train"] = _summarize(_view_metrics(scene, train_fragments(train_views), textures,
+                                                styles, cfg, extractor, dev), styles)
+    # Texel noise of the texture as written, against the painting at its magnification on the
+    # texture: the texel density of the *training* views (always; a held-out close-up group's
+    # density would magnify the reference 2-4x too little).
     out["texture"] = texture_quality(
         scene.mesh, load_image(run_dir / "texture.png", what="stylized texture"),
-        [st["image"] for st in styles], frags_t if train_views > 0 else frags, cfg.style_size)
+        [st["image"] for st in styles], train_fragments(TEXEL_DENSITY_VIEWS), cfg.style_size)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
     info["metrics"] = out

@@ -121,6 +121,30 @@ def test_cli_eval_prints_and_stores(tiny_run, capsys):
     assert saved["n_views"] == 2 and "train" not in saved
 
 
+def test_texel_noise_reference_is_magnified_by_the_training_views(tiny_run):
+    """The texel-noise reference is the painting magnified by the *training* views' texel
+    density, whatever ``train_views`` is: with ``train_views=0`` it used to take the last
+    held-out group's (a 4x close-up's) density, 4-5x too small, so the ratio read 6x low."""
+    from sb_mitsuba.config import Config
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.metrics import TEXEL_DENSITY_VIEWS, evaluate_run
+    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.texture_metrics import texels_per_pixel
+    from sb_mitsuba.views import make_views
+
+    info = json.loads((tiny_run / "run.json").read_text())
+    cfg = Config(**info["config"])
+    scene = load_scene(SCENES / "spot" / "spot.xml")
+    train = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
+    pick = np.unique(np.linspace(0, len(train) - 1, min(TEXEL_DENSITY_VIEWS, len(train)))
+                     .round().astype(int))
+    want = texels_per_pixel(render_fragments(scene.mesh, train.subset(pick)),
+                            scene.texture.shape[:2])
+    for train_views in (0, 2):
+        m = evaluate_run(tiny_run, n_views=5, train_views=train_views)
+        assert m["texture"]["texels_per_pixel"] == pytest.approx(want, rel=1e-6), train_views
+
+
 def test_evaluate_run_refuses_a_non_run(tmp_path):
     from sb_mitsuba.errors import InputError
     from sb_mitsuba.metrics import evaluate_run
