@@ -34,7 +34,7 @@ demo: setup
 		--preset preview --out out/demo --force
 
 test: setup setup-blender
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=30
 	STYLEBRUSH_PYTHON=$(CURDIR)/$(PY) $(BPY) -m pytest -q tests/blender
 
 test-slow: setup

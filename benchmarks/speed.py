@@ -8,16 +8,19 @@ breakdown of one default step by kind of work.
 
     .venv/bin/python benchmarks/speed.py [--preset paper] [--steps 8] [--profile]
 
-Variants (all on the fragment renderer, the same views, the same texture):
+Variants (on the fragment renderer but the last; the same views, the same texture):
   reference   fp32 VGG, fp32 exact search, the whole view rendered (no window)
   window      the reference cropped to the object's window (window.py)
   all axes    the default with the search in all 1152 channels (search_dims = 0)
   default     the preset's config as it is (vgg_precision / search_precision = auto, window)
+  mitsuba     the default with Mitsuba's antialiased render in the loop (renderer = mitsuba,
+              spp from the texel density, the film cropped to the same window)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import resource
@@ -110,10 +113,12 @@ def main() -> None:
     from sb_mitsuba import Style
     from sb_mitsuba.cache import default_cache_dir
     from sb_mitsuba.config import make_config
+    from sb_mitsuba.footprint import samples_per_pixel, texels_per_pixel
     from sb_mitsuba.imageio import load_image
     from sb_mitsuba.objectives import make_objective
     from sb_mitsuba.optimize import view_loss
     from sb_mitsuba.precompute import prepare
+    from sb_mitsuba.render import TextureRenderer
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.window import full_window
 
@@ -132,6 +137,9 @@ def main() -> None:
         "window": (base.replace(vgg_precision="fp32", search_precision="fp32"), True),
         "all axes": (base.replace(search_dims=0), True),
         "default": (base, True),
+        # the design's render in the loop: Mitsuba through dr.wrap, antialiased, film cropped
+        # to the same window, spp from the texel density (Config.spp = 0)
+        "mitsuba": (base.replace(renderer="mitsuba"), True),
     }
     for s, data in enumerate(scales):
         r = data.fragments.resolution
@@ -146,15 +154,20 @@ def main() -> None:
             # the dictionaries of this variant's precision (prepare builds or loads them)
             d = scales[s] if cfg.vgg_precision == base.vgg_precision else \
                 prepare(scene, [style], cfg, cache_dir=default_cache_dir())[0][s]
+            rend = None
+            if cfg.renderer == "mitsuba":
+                d = dataclasses.replace(d, spp=samples_per_pixel(
+                    texels_per_pixel(d.fragments, d.tex_shape)))
+                rend = TextureRenderer(scene.mesh, d.views, d.original, **d.sampling)
             state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
-                           make_objective(cfg, d), wins, {})
+                           make_objective(cfg, d), wins, {}, rend)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
 
         def step(name: str, v: int, state=state) -> tuple[float, float]:
-            cfg, d, tex, opt, obj, wins, weights = state[name]
+            cfg, d, tex, opt, obj, wins, weights, rend = state[name]
             t, c = time.perf_counter(), time.process_time()
             opt.zero_grad(set_to_none=True)
-            loss, _ = view_loss(cfg, d, tex, v, 0, None, obj, wins, weights)
+            loss, _ = view_loss(cfg, d, tex, v, 0, rend, obj, wins, weights)
             loss.backward()
             opt.step()
             return time.perf_counter() - t, time.process_time() - c
@@ -167,6 +180,9 @@ def main() -> None:
         ref = np.median(np.array(times["reference"]), 0)
         print(f"\nscale {s + 1}/{len(scales)}: render {r}², texture {data.tex_shape}, "
               f"{a.steps} steps per variant (median wall and CPU seconds per step)")
+        spp = state["mitsuba"][1].spp
+        print(f"  (mitsuba: {spp} spp from {texels_per_pixel(data.fragments, data.tex_shape):.2f}"
+              " texels per pixel side)")
         for name, ts in times.items():
             wall, cpu = np.median(np.array(ts), 0)
             print(f"  {name:>10}: {wall:6.3f} s/step wall ({ref[0] / wall:4.2f}× the reference)"

@@ -56,7 +56,8 @@ class Config:
                        "fragment lookup (bit-reproducible) or Mitsuba's antialiased "
                        "differentiable render via dr.wrap (see docs/PERFORMANCE.md)",
                        ("fragments", "mitsuba"))
-    spp: int = _f(4, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba)")
+    spp: int = _f(0, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba); "
+                  "0 = from the texel density: ceil(texels per pixel side)², 4 to 16")
     views_per_iter: int = _f(1, "views rendered per optimization step")
     texture_size: int = _f(2048, "texture resolution optimized at the finest scale; 0 = input's")
     texel_density: bool = _f(True, "optimize at the texel density the views resolve (at most "
@@ -147,12 +148,12 @@ class Config:
         except InputError:
             bad("tau", "a positive angle in degrees that divides 180 (e.g. 5, 10, 45, 180)")
         for name in ("n_views", "style_etf_radius", "contour_etf_radius", "feature_downsample",
-                     "style_size", "scales", "views_per_iter", "spp", "preview_spp",
+                     "style_size", "scales", "views_per_iter", "preview_spp",
                      "preview_size", "checkpoint_every"):
             if getattr(self, name) < 1:
                 bad(name, "an integer >= 1")
         for name in ("iterations", "style_etf_iterations", "contour_etf_iterations",
-                     "render_size", "texture_size", "search_dims"):
+                     "render_size", "texture_size", "search_dims", "spp"):
             if getattr(self, name) < 0:
                 bad(name, "an integer >= 0")
         if self.render_size and self.render_size < 32:

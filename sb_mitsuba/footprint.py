@@ -76,6 +76,18 @@ def texels_per_pixel(frags, tex_shape: tuple[int, int], max_views: int = 32) -> 
     return float(np.median(vals)) if len(vals) else float("nan")
 
 
+#: Fewest and most samples per pixel that :func:`samples_per_pixel` picks.
+MIN_SPP, MAX_SPP = 4, 16
+
+
+def samples_per_pixel(texels: float) -> int:
+    """Samples per pixel of the antialiased render for a footprint of ``texels`` texels per
+    pixel side: ``ceil(texels)²`` (a k×k grid of samples spaced at most a texel apart, so every
+    texel of the footprint gets gradient), within [:data:`MIN_SPP`, :data:`MAX_SPP`]."""
+    k = math.ceil(texels) if math.isfinite(texels) and texels > 0 else 1
+    return int(min(MAX_SPP, max(MIN_SPP, k * k)))
+
+
 def density_matched_shape(tex_shape: tuple[int, int], frags) -> tuple[int, int]:
     """The texture shape at which one texel covers about one rendered pixel side: ``tex_shape``
     divided by :func:`texels_per_pixel` (never larger than ``tex_shape``, at least 16 texels)."""

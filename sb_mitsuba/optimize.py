@@ -80,8 +80,8 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
     """The render of ``view`` cropped to ``win`` (default: the whole view): ``(h, w, 3)``."""
     win = win or full_window((data.fragments.resolution,) * 2)
     if cfg.renderer == "mitsuba":
-        rgb, cov = renderer.render_mitsuba(tex, view, spp=cfg.spp, seed=step)
-        return (rgb + (1 - cov)[..., None] * BACKGROUND)[win]
+        rgb, cov = renderer.render_mitsuba(tex, view, spp=data.spp, seed=step, window=win)
+        return rgb + (1 - cov)[..., None] * BACKGROUND
     frags = data.fragments  # on the CPU: render_from_fragments moves them to tex's device
     return render_from_fragments(tex, frags.uv(view)[win], frags.mask(view)[win], BACKGROUND,
                                  **data.sampling)

@@ -29,7 +29,7 @@ from .config import Config, scale_factors
 from .dictionary import build_or_load, estimate_dictionary_bytes
 from .errors import InputError
 from .features import get_extractor
-from .footprint import density_matched_shape, texels_per_pixel, widen_lines
+from .footprint import density_matched_shape, samples_per_pixel, texels_per_pixel, widen_lines
 from .fragments import Fragments, render_fragments
 from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
@@ -172,6 +172,9 @@ class ScaleData:
     # arguments of every render of the texture at this scale (render.py).
     sampling: dict = field(default_factory=lambda: {"filter_type": "bilinear",
                                                     "wrap_mode": "repeat"})
+    # Samples per pixel of the Mitsuba render in the loop at this scale (Config.spp, or from
+    # the views' texel density at tex_shape: footprint.samples_per_pixel).
+    spp: int = 4
 
 
 def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
@@ -347,8 +350,11 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 reg = np.where(used, np.round(reg).astype(np.int64), -1)
                 content = match_colors_regions(content, used, reg, pix)
         done(f"color{tag}", t0)
+        spp = cfg.spp
+        if cfg.renderer == "mitsuba" and not spp:
+            spp = samples_per_pixel(texels_per_pixel(frags, tex_shape))
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
-                             sampling=scene.sampling))
+                             sampling=scene.sampling, spp=spp or 4))
     return out, timings, notices

@@ -93,19 +93,22 @@ class TextureRenderer:
         bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(
             tex, filter_type=filter_type, wrap_mode=wrap_mode)})
 
-        def sensor(sampler, view=0):
+        def sensor(sampler, view=0, window=None):
+            film = {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
+                    "pixel_format": "rgb", "sample_border": False}
+            if window is not None:  # render only the crop (rows, cols) the loss reads
+                (y0, y1), (x0, x1) = window
+                film.update(crop_offset_x=x0, crop_offset_y=y0, crop_width=x1 - x0,
+                            crop_height=y1 - y0)
             return {"type": "perspective", "fov": views.fov, "fov_axis": "x",
                     "to_world": look_at(views.origins[view], views.center, views.ups[view]),
-                    "film": {"type": "hdrfilm", "width": res, "height": res,
-                             "rfilter": {"type": "box"}, "pixel_format": "rgb",
-                             "sample_border": False},
-                    "sampler": sampler}
+                    "film": film, "sampler": sampler}
 
         self._sensor_dict = sensor
         # One sensor object per view for the differentiable render: mi.render's backward pass
         # re-renders with the sensor it was given, so re-posing one shared sensor before the
         # backward pass of an earlier view would send that view's gradients to wrong texels.
-        self._ad_sensors: dict[tuple[int, bool], object] = {}
+        self._ad_sensors: dict[tuple, object] = {}
         self.scene = mi.load_dict({
             "type": "scene",
             "integrator": {"type": "sb_fragments", "background": background},
@@ -125,14 +128,18 @@ class TextureRenderer:
         self.params.update()
         self._view = i
 
-    def ad_sensor(self, i: int, centered: bool = False):
-        """The (cached) sensor of view ``i`` for the differentiable render."""
-        key = (i, centered)
+    def ad_sensor(self, i: int, centered: bool = False, window=None):
+        """The (cached) sensor of view ``i`` for the differentiable render; ``window``
+        ``(rows, cols)`` slices (window.py) crops its film to those pixels."""
+        win = None if window is None else tuple((int(s.start), int(s.stop)) for s in window)
+        if win == ((0, self.views.resolution),) * 2:
+            win = None  # the whole view: the uncropped sensor
+        key = (i, centered, win)
         if key not in self._ad_sensors:
             mi = _mi()
             sampler = ({"type": "stratified", "sample_count": 1, "jitter": False} if centered
                        else {"type": "independent", "sample_count": 4})
-            self._ad_sensors[key] = mi.load_dict(self._sensor_dict(sampler, i))
+            self._ad_sensors[key] = mi.load_dict(self._sensor_dict(sampler, i, win))
         return self._ad_sensors[key]
 
     def fragments(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -147,7 +154,8 @@ class TextureRenderer:
 
     def render_mitsuba(self, texture: torch.Tensor, view: int, spp: int = 4,
                        seed: int = 0, centered: bool = False,
-                       seed_grad: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                       seed_grad: int | None = None,
+                       window=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Differentiable antialiased albedo render through Mitsuba (path (a)).
 
         Args:
@@ -162,9 +170,13 @@ class TextureRenderer:
                 estimate of the gradient of the *expected* (fully antialiased) render, not the
                 gradient of the returned noisy image. The centred render has no randomness:
                 there it is the exact gradient of the returned image.
+            window: ``(rows, cols)`` slices of the view (window.py) to render, or ``None`` for
+                the whole view. Only those pixels are sampled (the film's crop); a centred
+                render of a window equals the window of the whole centred render.
 
         Returns:
-            ``(rgb (R, R, 3), coverage (R, R))``; rgb is premultiplied (background 0), coverage
+            ``(rgb (h, w, 3), coverage (h, w))`` (the window's size, ``R × R`` by default);
+            rgb is premultiplied (background 0), coverage
             in [0, 1] is the antialiased silhouette. Gradients flow to ``texture``.
 
         Call ``backward()`` on a loss of this render before the next ``render_mitsuba`` call:
@@ -175,7 +187,7 @@ class TextureRenderer:
 
         mi = _mi()
         scene, params = self.scene, self.params
-        sensor = self.ad_sensor(view, centered)
+        sensor = self.ad_sensor(view, centered, window)
 
         @dr.wrap(source="torch", target="drjit")
         def _render(tex, spp, seed, seed_grad):

@@ -49,6 +49,42 @@ def test_antialiased_render_has_soft_silhouettes(setup):
     assert (a - rgb).abs()[inner].mean() < 0.03
 
 
+def test_windowed_mitsuba_render_is_the_window_of_the_whole_view(setup):
+    """The loop renders only the loss's window (the film's crop): centred, it equals that window
+    of the whole render, and its gradient reaches the same texels with the same values."""
+    tex, views, renderer, frags = setup
+    view = 1
+    win = ys, xs = slice(8, 40), slice(4, 44)  # not square, off the corner, through the object
+    assert frags.mask(view)[win].any() and not frags.mask(view)[win].all()
+    wts = _loss_weights(1).float()[win]
+    grads = []
+    for w in (None, win):
+        t = torch.tensor(tex, requires_grad=True)
+        rgb, cov = renderer.render_mitsuba(t, view, centered=True, window=w)
+        if w is None:
+            full_rgb, full_cov = rgb.detach(), cov.detach()
+            rgb, cov = rgb[win], cov[win]
+        else:
+            assert rgb.shape == (ys.stop - ys.start, xs.stop - xs.start, 3)
+            assert torch.allclose(rgb.detach(), full_rgb[win], atol=1e-6)
+            assert torch.equal(cov.detach(), full_cov[win])
+        (rgb * wts).sum().backward()
+        grads.append(t.grad.clone())
+    assert grads[0].abs().sum() > 0
+    # the same texels, the same values up to float rounding (gradients up to ~2 here)
+    assert torch.equal(grads[0] != 0, grads[1] != 0)
+    assert torch.allclose(grads[0], grads[1], rtol=1e-5, atol=1e-4)
+
+
+def test_samples_per_pixel_cover_the_footprint():
+    from sb_mitsuba.footprint import MAX_SPP, MIN_SPP, samples_per_pixel
+
+    assert samples_per_pixel(0.5) == MIN_SPP == 4
+    assert samples_per_pixel(2.0) == 4 and samples_per_pixel(2.01) == 9
+    assert samples_per_pixel(3.5) == 16 == MAX_SPP and samples_per_pixel(9.0) == MAX_SPP
+    assert samples_per_pixel(float("nan")) == MIN_SPP
+
+
 def _loss_weights(seed):
     g = torch.Generator().manual_seed(seed)
     return torch.rand(RES, RES, 3, generator=g, dtype=torch.float64)

@@ -37,7 +37,8 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: (issue 11: ``lr_end = 0.1``).
 #: Recorded with torch's default threads on the 2-core CI machine (2): another thread count
 #: changes the order of float reductions, and so the hashes (OMP_NUM_THREADS=1 fails them all).
-GOLDEN = {
+#: This first set is of the Intel CPU with AVX-512 and AMX the project began on.
+GOLDEN_AVX512 = {
     "gram": ("8e2804cd3119e2f8e59f96e46645bacb3bb0afc02f3e7c6513c871c9d244b7ad",
             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
     "nnfm": ("de444ee8e341dbba4ca8de4e650431eb3685f63d9e24cf2741ea8c95ef9a1320",
@@ -47,6 +48,30 @@ GOLDEN = {
     "wu2019": ("cb22cfbbf2090dfde2664b195181fc2d14743482bb475b1c1cf41fed90678fa5",
               "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
 }
+#: The same code on an AVX2 CPU without AVX-512 (AMD EPYC, 2 cores, 2 threads): torch's and
+#: numpy's kernels take other SIMD paths there, so the float sums round differently. Recorded
+#: on the unmodified code of the previous entry (commit 628e3ce); the originals are equal.
+GOLDEN_AVX2 = {
+    "gram": ("bebe1cdd18d278fb3184b3914baea2347482aac74a704642c8faeaff58b8afe7",
+             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "nnfm": ("5a10559a42a64c55d45859cbf374bbc822346527b841578adaca35194c436524",
+             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "stylebrush": ("ece537b4348f1fd6c89a26f28270d0748ad3a83b4ebb759616cf5c268c325f47",
+                   "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "wu2019": ("c495509a3bdee03e489abe5cc1362f866ce69283d8e6539e7a31cde001b1087b",
+               "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+}
+#: CPU family (torch's SIMD capability) → method → hashes.
+GOLDEN_BY_CPU = {"avx512": GOLDEN_AVX512, "avx2": GOLDEN_AVX2}
+GOLDEN = GOLDEN_AVX512  # the method list
+
+
+def cpu_family() -> str:
+    """``avx512`` or ``avx2`` (or another of torch's CPU capabilities, lower-case)."""
+    import torch
+
+    cap = torch.backends.cpu.get_cpu_capability().lower()
+    return "avx512" if cap.startswith("avx512") else cap
 
 
 def sha(a: np.ndarray) -> str:
@@ -69,8 +94,12 @@ CI_METHODS = ("stylebrush", "wu2019")
                                     pytest.param(m, marks=pytest.mark.slow)
                                     for m in sorted(GOLDEN)])
 def test_tiny_run_matches_the_golden_hash(spot, method, tmp_path):
+    family = cpu_family()
+    if family not in GOLDEN_BY_CPU:
+        pytest.skip(f"no golden hashes recorded for a {family} CPU: record them with "
+                    "`python tests/test_reproducible.py` on unmodified code")
     r = golden_run(spot, method, tmp_path)
-    assert (sha(r.texture), sha(r.original)) == GOLDEN[method]
+    assert (sha(r.texture), sha(r.original)) == GOLDEN_BY_CPU[family][method]
 
 
 if __name__ == "__main__":  # print the reference values of the code as it is now
