@@ -11,9 +11,17 @@ not import torch or Mitsuba until one of them is needed.
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
 
 __version__ = "0.1.0"
+
+# Before torch is imported (its OpenMP runtime reads this once, when it loads): OpenMP worker
+# threads that spin after each parallel region steal the cores from Dr.Jit's own thread pool,
+# which renders in the loop (renderer = mitsuba) between torch's kernels. Measured with
+# benchmarks/speed.py (preview, 2-core AVX2 CPU): the Mitsuba step 1.38 s spinning, 0.94 s
+# passive; the fragment step 0.90 s and 0.87 s. A value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 #: Public name → module that defines it.
 _API = {
