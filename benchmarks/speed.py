@@ -11,10 +11,10 @@ breakdown of one default step by kind of work.
 Variants (on the fragment renderer but the last; the same views, the same texture):
   reference   fp32 VGG, fp32 exact search, the whole view rendered (no window)
   window      the reference cropped to the object's window (window.py)
-  all axes    the default with the search in all 1152 channels (search_dims = 0)
-  default     the preset's config as it is (vgg_precision / search_precision = auto, window)
-  mitsuba     the default with Mitsuba's antialiased render in the loop (renderer = mitsuba,
-              spp from the texel density, the film cropped to the same window)
+  all axes    the fragment path with the search in all 1152 channels (search_dims = 0)
+  fragments   the preset's config with the fragment renderer (precision auto, window)
+  mitsuba     the preset's config as it is: Mitsuba's antialiased render in the loop (spp from
+              the texel density, the film cropped to the same window)
 """
 
 from __future__ import annotations
@@ -132,13 +132,14 @@ def main() -> None:
     scales, timings, _ = prepare(scene, [style], base, cache_dir=default_cache_dir())
     print(f"prepare ({a.preset}, cached after the first run): {time.perf_counter() - t0:.1f} s")
 
+    frag = base.replace(renderer="fragments")
     variants = {
-        "reference": (base.replace(vgg_precision="fp32", search_precision="fp32"), False),
-        "window": (base.replace(vgg_precision="fp32", search_precision="fp32"), True),
-        "all axes": (base.replace(search_dims=0), True),
-        "default": (base, True),
-        # the design's render in the loop: Mitsuba through dr.wrap, antialiased, film cropped
-        # to the same window, spp from the texel density (Config.spp = 0)
+        "reference": (frag.replace(vgg_precision="fp32", search_precision="fp32"), False),
+        "window": (frag.replace(vgg_precision="fp32", search_precision="fp32"), True),
+        "all axes": (frag.replace(search_dims=0), True),
+        "fragments": (frag, True),
+        # the default render in the loop: Mitsuba through dr.wrap, antialiased, the film
+        # cropped to the same window, spp from the texel density (Config.spp = 0)
         "mitsuba": (base.replace(renderer="mitsuba"), True),
     }
     for s, data in enumerate(scales):
@@ -188,9 +189,9 @@ def main() -> None:
             print(f"  {name:>10}: {wall:6.3f} s/step wall ({ref[0] / wall:4.2f}× the reference)"
                   f", {cpu:6.3f} s CPU ({ref[1] / cpu:4.2f}×)")
         if s == len(scales) - 1:
-            parts = breakdown(variants["default"][0], scales[s], [int(v) for v in order[1:]])
+            parts = breakdown(variants["fragments"][0], scales[s], [int(v) for v in order[1:]])
             total = sum(parts.values())
-            print("  default step by part (each timed on its own, fwd+bwd, median over the "
+            print("  fragment step by part (each timed on its own, fwd+bwd, median over the "
                   "views; CPU s):")
             for k, v in parts.items():
                 print(f"    {k:>32}: {v:6.3f} s  {100 * v / total:4.1f} %")
@@ -199,7 +200,7 @@ def main() -> None:
 
             with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
                 for v in map(int, order[:3]):
-                    step("default", v)
+                    step("fragments", v)
             print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
             print(prof.key_averages(group_by_input_shape=True).table(
                 sort_by="self_cpu_time_total", row_limit=30, max_name_column_width=28,

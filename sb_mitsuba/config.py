@@ -52,10 +52,10 @@ class Config:
     # --- views and rendering -----------------------------------------------------------
     n_views: int = _f(250, "viewpoints on the Fibonacci sphere")
     render_size: int = _f(0, "render resolution in pixels; 0 = 512, or 1024 for elongated objects")
-    renderer: str = _f("fragments", "how the texture is rendered during optimization: precomputed "
-                       "fragment lookup (bit-reproducible) or Mitsuba's antialiased "
-                       "differentiable render via dr.wrap (see docs/PERFORMANCE.md)",
-                       ("fragments", "mitsuba"))
+    renderer: str = _f("mitsuba", "how the texture is rendered during optimization: Mitsuba's "
+                       "antialiased differentiable render via dr.wrap (the design's path), or "
+                       "the precomputed fragment lookup (bit-reproducible; docs/PERFORMANCE.md)",
+                       ("mitsuba", "fragments"))
     spp: int = _f(0, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba); "
                   "0 = from the texel density: ceil(texels per pixel side)², 4 to 16")
     views_per_iter: int = _f(1, "views rendered per optimization step")
@@ -222,8 +222,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "preview_spp": 32,
         "preview_size": 320,
     },
-    # For tests: seconds, not minutes.
+    # For tests: seconds, not minutes. The fragment renderer: bit-reproducible (golden hashes,
+    # resume equals an uninterrupted run) and no Dr.Jit kernel compile per process; the Mitsuba
+    # render in the loop has its own tests (test_render.py, test_optimize.py).
     "tiny": {
+        "renderer": "fragments",
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,

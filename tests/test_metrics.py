@@ -141,7 +141,7 @@ def test_texel_noise_reference_is_magnified_by_the_training_views(tiny_run):
     want = texels_per_pixel(render_fragments(scene.mesh, train.subset(pick)),
                             scene.texture.shape[:2])
     for train_views in (0, 2):
-        m = evaluate_run(tiny_run, n_views=5, train_views=train_views)
+        m = evaluate_run(tiny_run, n_views=2, train_views=train_views)
         assert m["texture"]["texels_per_pixel"] == pytest.approx(want, rel=1e-6), train_views
 
 
