@@ -57,6 +57,12 @@ class Config:
                        "differentiable render via dr.wrap (see docs/PERFORMANCE.md)",
                        ("fragments", "mitsuba"))
     spp: int = _f(4, "samples per pixel of the Mitsuba differentiable render (renderer=mitsuba)")
+    supersample: int = _f(1, "k: the fragment renderer of the optimization looks the texture "
+                          "up at k x k sub-pixel fragments per pixel and averages them "
+                          "(fractional coverage at the silhouette), the footprint of Mitsuba's "
+                          "render with a k x k stratified sampler, still bit-reproducible; "
+                          "costs k^2 the fragment memory and lookups (docs/DESIGN.md); "
+                          "1 = one tap at the pixel centre (renderer=fragments only)")
     views_per_iter: int = _f(1, "views rendered per optimization step")
     texture_size: int = _f(2048, "texture resolution optimized at the finest scale; 0 = input's")
     texel_density: bool = _f(True, "optimize at the texel density the views resolve (at most "
@@ -155,6 +161,12 @@ class Config:
                      "render_size", "texture_size", "search_dims"):
             if getattr(self, name) < 0:
                 bad(name, "an integer >= 0")
+        if not 1 <= self.supersample <= 8:
+            bad("supersample", "an integer in [1, 8] sub-pixels per pixel side (1 = off)")
+        if self.supersample > 1 and self.renderer != "fragments":
+            raise InputError(f"config: supersample = {self.supersample} applies to "
+                             f"renderer = 'fragments', got renderer = {self.renderer!r}; "
+                             "Mitsuba's render antialiases with spp instead")
         if self.render_size and self.render_size < 32:
             bad("render_size", "0 (auto) or >= 32 pixels")
         if self.texture_size and self.texture_size < 16:

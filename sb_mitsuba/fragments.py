@@ -7,7 +7,10 @@ style-mask textures, and for the used-texel mask.
 Storage: UVs as 16-bit fixed point over [-0.5, 1.5) (3e-5 UV units, 0.06 texel at 2048²;
 float16 would be off by up to a texel near u = 1 at 2048²) plus a bit-packed coverage mask:
 4.1 bytes per pixel, 258 MiB in memory for the paper's 250 views at 512²; the cache file
-is compressed (most pixels are background).
+is compressed (most pixels are background). Supersampled renders (``Config.supersample`` k)
+add the fragments of a k·R film per scale, k² times that: 1.3 GiB more for the paper's two
+scales at k = 2 (250 views, 512² and 1024² films), 83 MiB for ``--preset preview`` (64 views,
+256² and 512²).
 
 Owns the fragments, their cache file and batched lookups through them; it must not
 compute guidance or losses.

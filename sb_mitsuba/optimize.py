@@ -34,12 +34,12 @@ from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
 from .pyramid import cosine_lr, make_optimizer, set_lr, smooth_gradient
-from .render import BACKGROUND, TextureRenderer, render_from_fragments
+from .render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from .scene import SceneInput
 from .style import Style
 from .variant import choose_variant, torch_device
 from .views import Views
-from .window import Window, foreground_window, full_window
+from .window import Window, foreground_window, full_window, subpixel_window
 
 __all__ = ["Callback", "Event", "Result", "Style", "optimize", "stylize"]
 
@@ -83,6 +83,12 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
         rgb, cov = renderer.render_mitsuba(tex, view, spp=cfg.spp, seed=step)
         return (rgb + (1 - cov)[..., None] * BACKGROUND)[win]
     frags = data.fragments  # on the CPU: render_from_fragments moves them to tex's device
+    if data.subpixel is not None:  # k×k sub-pixel taps per pixel (Config.supersample)
+        sub = data.subpixel
+        k = sub.resolution // data.fragments.resolution
+        sw = subpixel_window(win, k)
+        return render_supersampled(tex, sub.uv(view)[sw], sub.mask(view)[sw], k, BACKGROUND,
+                                   **data.sampling)
     return render_from_fragments(tex, frags.uv(view)[win], frags.mask(view)[win], BACKGROUND,
                                  **data.sampling)
 

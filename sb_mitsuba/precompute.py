@@ -172,6 +172,10 @@ class ScaleData:
     # arguments of every render of the texture at this scale (render.py).
     sampling: dict = field(default_factory=lambda: {"filter_type": "bilinear",
                                                     "wrap_mode": "repeat"})
+    # The fragments of a k·R film (k = Config.supersample > 1, else None): the k×k sub-pixel
+    # taps of the render in the loop (render.render_supersampled); everything else per pixel
+    # (contour sets, masks, windows, view weights) reads ``fragments``.
+    subpixel: Fragments | None = None
 
 
 def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
@@ -230,6 +234,14 @@ def _load_contour_cache(path: Path, shape: tuple[int, int, int],
             or sets.size and (int(sets.min()) < -1 or int(sets.max()) >= n_sets)):
         return None
     return sets
+
+
+def _half(progress: Callable[[int, int], None] | None,
+          part: int) -> Callable[[int, int], None] | None:
+    """One of the two equal parts (0, 1) of a phase: ``(i, n)`` → ``progress(part·n + i, 2n)``."""
+    if progress is None:
+        return None
+    return lambda i, n: progress(part * n + i, 2 * n)
 
 
 def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
@@ -305,8 +317,14 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         tex_shape = scaled_size(scene.texture.shape[:2], max(8, int(round(tex_long * f))))
 
         t0 = time.perf_counter()
+        k = cfg.supersample
+        prog = report("fragments" + tag)
         frags = render_fragments(scene.mesh, views, cache_dir=cache,
-                                 progress=report("fragments" + tag))
+                                 progress=_half(prog, 0) if k > 1 else prog)
+        sub = None
+        if k > 1:  # the k·R film's pixel centres are the sub-cell centres (a + 0.5) / k
+            sub = render_fragments(scene.mesh, views.with_resolution(k * res), cache_dir=cache,
+                                   progress=_half(prog, 1))
         done(f"fragments{tag}", t0)
         if cfg.texel_density:  # optimize at the density the views resolve (footprint.py)
             tex_shape = density_matched_shape(tex_shape, frags)
@@ -333,6 +351,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         # Colour matching on the used texels (paper §3.4), per style region if several.
         t0 = time.perf_counter()
         used = frags.used_texels(*tex_shape, **scene.sampling)
+        if sub is not None:  # the sub-pixel taps get gradient: keep them off the gutter fill
+            used |= sub.used_texels(*tex_shape, **scene.sampling)
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":
             # drawn once at the input's size and resized, so every scale sees the same noise
@@ -350,5 +370,5 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
-                             sampling=scene.sampling))
+                             sampling=scene.sampling, subpixel=sub))
     return out, timings, notices

@@ -10,7 +10,10 @@ with respect to the texture:
     gradients flow back through Mitsuba's AD;
 (b) :func:`sample_texture` / :func:`render_from_fragments`: lookup of the texture at the
     precomputed fragments (pixel-centre UVs) in torch. Identical to Mitsuba's bitmap lookup
-    (same texel centres, the scene's ``filter_type`` and ``wrap_mode``), without antialiasing.
+    (same texel centres, the scene's ``filter_type`` and ``wrap_mode``), without antialiasing;
+    (b') :func:`render_supersampled`: the same lookup at k×k sub-pixel fragments per pixel,
+    averaged (config ``supersample``): Mitsuba's render with a stratified, non-jittered k×k
+    sampler, so the same footprint and fractional coverage as (a), still deterministic.
 
 Owns turning a texture into pixels (fragment lookup, Mitsuba AD render, lit previews);
 it must not choose views or compute losses.
@@ -125,12 +128,15 @@ class TextureRenderer:
         self.params.update()
         self._view = i
 
-    def ad_sensor(self, i: int, centered: bool = False):
-        """The (cached) sensor of view ``i`` for the differentiable render."""
-        key = (i, centered)
+    def ad_sensor(self, i: int, centered: bool = False, grid: int = 0):
+        """The (cached) sensor of view ``i`` for the differentiable render; ``grid`` k > 0: a
+        stratified, non-jittered k×k sampler (the sub-cell centres ``(a + 0.5) / k``)."""
+        key = (i, centered, grid)
         if key not in self._ad_sensors:
             mi = _mi()
-            sampler = ({"type": "stratified", "sample_count": 1, "jitter": False} if centered
+            sampler = ({"type": "stratified", "sample_count": grid * grid, "jitter": False}
+                       if grid else
+                       {"type": "stratified", "sample_count": 1, "jitter": False} if centered
                        else {"type": "independent", "sample_count": 4})
             self._ad_sensors[key] = mi.load_dict(self._sensor_dict(sampler, i))
         return self._ad_sensors[key]
@@ -147,7 +153,8 @@ class TextureRenderer:
 
     def render_mitsuba(self, texture: torch.Tensor, view: int, spp: int = 4,
                        seed: int = 0, centered: bool = False,
-                       seed_grad: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                       seed_grad: int | None = None,
+                       grid: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """Differentiable antialiased albedo render through Mitsuba (path (a)).
 
         Args:
@@ -162,6 +169,9 @@ class TextureRenderer:
                 estimate of the gradient of the *expected* (fully antialiased) render, not the
                 gradient of the returned noisy image. The centred render has no randomness:
                 there it is the exact gradient of the returned image.
+            grid: k > 0 renders k×k samples per pixel at the sub-cell centres (stratified,
+                not jittered; ``spp`` is ignored): no randomness either, the reference of
+                :func:`render_supersampled`.
 
         Returns:
             ``(rgb (R, R, 3), coverage (R, R))``; rgb is premultiplied (background 0), coverage
@@ -175,7 +185,7 @@ class TextureRenderer:
 
         mi = _mi()
         scene, params = self.scene, self.params
-        sensor = self.ad_sensor(view, centered)
+        sensor = self.ad_sensor(view, centered, grid)
 
         @dr.wrap(source="torch", target="drjit")
         def _render(tex, spp, seed, seed_grad):
@@ -185,7 +195,8 @@ class TextureRenderer:
                              seed_grad=seed_grad)
 
         # seed_grad 0 = Mitsuba derives a decorrelated backward seed from ``seed``.
-        out = _render(texture.contiguous(), 1 if centered else spp, seed,
+        n = grid * grid if grid else 1 if centered else spp
+        out = _render(texture.contiguous(), n, seed,
                       0 if seed_grad is None else int(seed_grad))
         return out[..., :3], out[..., 5]
 
@@ -294,6 +305,33 @@ def render_from_fragments(texture: torch.Tensor, uv: torch.Tensor, mask: torch.T
     out = torch.empty(*mask.shape, c, dtype=texture.dtype, device=dev)
     out[...] = torch.as_tensor(background, dtype=texture.dtype, device=dev)
     return out.reshape(-1, c).index_put((idx,), vals).reshape(*mask.shape, c)
+
+
+def render_supersampled(texture: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor, k: int,
+                        background: float | torch.Tensor = 0.0, *,
+                        filter_type: str = "bilinear",
+                        wrap_mode: str = "repeat") -> torch.Tensor:
+    """Render a view from k×k sub-pixel fragments per pixel, averaged: ``(h, w, C)``.
+
+    ``uv`` ``(k·h, k·w, 2)`` and ``mask`` ``(k·h, k·w)`` bool are the fragments of a k·R film
+    with the view's camera, whose pixel centres are the sub-cell centres ``(a + 0.5) / k``
+    (a = 0 … k − 1) of the R film's pixels. Each pixel is the mean of its k² lookups with the
+    misses at 0 (premultiplied) plus ``(1 − coverage)·background``, coverage the fraction of
+    its sub-pixels on the mesh: Mitsuba's box-filtered render with a stratified, non-jittered
+    k×k sampler composited over ``background`` (tests/test_render.py). Differentiable w.r.t.
+    ``texture``; deterministic (no sampling).
+    """
+    kh, kw = mask.shape
+    if kh % k or kw % k or tuple(uv.shape[:2]) != (kh, kw):
+        raise ValueError(f"render_supersampled: uv {tuple(uv.shape)} and mask {(kh, kw)} must "
+                         f"share a shape that is a multiple of k = {k}")
+    sub = render_from_fragments(texture, uv, mask, 0.0, filter_type=filter_type,
+                                wrap_mode=wrap_mode)
+    h, w, c = kh // k, kw // k, sub.shape[-1]
+    rgb = sub.reshape(h, k, w, k, c).mean((1, 3))
+    cov = torch.as_tensor(mask).to(rgb.device, rgb.dtype).reshape(h, k, w, k).mean((1, 3))
+    return rgb + (1 - cov)[..., None] * torch.as_tensor(background, dtype=rgb.dtype,
+                                                         device=rgb.device)
 
 
 # --------------------------------------------------------------------------------------

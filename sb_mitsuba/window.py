@@ -74,6 +74,12 @@ def foreground_window(mask: torch.Tensor, downsample: int,
     return span(int(rows[0]), int(rows[-1]), h), span(int(cols[0]), int(cols[-1]), w)
 
 
+def subpixel_window(win: Window, k: int) -> Window:
+    """The same crop on a k·R film (k×k sub-pixels per pixel): ``(ys, xs)`` times ``k``."""
+    ys, xs = win
+    return slice(ys.start * k, ys.stop * k), slice(xs.start * k, xs.stop * k)
+
+
 def window_fraction(win: Window, shape: tuple[int, int]) -> float:
     """Share of the image's pixels inside ``win`` (0–1)."""
     ys, xs = win

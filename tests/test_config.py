@@ -10,10 +10,13 @@ def test_defaults_are_the_papers():
     assert (c.contour_etf_radius, c.contour_etf_iterations, c.feature_downsample) == (5, 5, 4)
     assert (c.lr, c.iterations, c.scales, c.beta, c.tv_weight) == (0.01, 1000, 2, 0.25, 2e-5)
     assert (c.n_views, c.texture_size, c.n_sets) == (250, 2048, 36)
+    assert c.supersample == 1  # one fragment per pixel, the paper's
 
 
 @pytest.mark.parametrize("kw", [{"tau": 7}, {"iterations": -1}, {"lr": 0}, {"beta": 2},
-                                {"method": "magic"}, {"n_views": 0}])
+                                {"method": "magic"}, {"n_views": 0}, {"supersample": 0},
+                                {"supersample": 9},
+                                {"supersample": 2, "renderer": "mitsuba"}])
 def test_out_of_range_is_refused_with_the_field_name(kw):
     with pytest.raises(InputError, match=next(iter(kw))):
         make_config("paper", **kw)

@@ -87,6 +87,55 @@ def test_fixed_seed_reproduces(tiny_run):
     np.testing.assert_array_equal(r1.texture, r2.texture)
 
 
+def test_supersampled_scales_hold_sub_pixel_fragments(spot):
+    """supersample = 2: each scale holds the fragments of a 2R film; the used texels are the
+    union of both films' taps (the sub-pixel taps get gradient); the render in the loop is
+    (h, w, 3) at pixel resolution, and its window is the same crop of the full render."""
+    import torch
+
+    from sb_mitsuba.optimize import _render
+    from sb_mitsuba.window import foreground_window
+
+    cfg = make_config("tiny", iterations=0, supersample=2)
+    events = []
+    scales, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg, callback=events.append)
+    # both films in one progress phase per scale, rising to 2V
+    steps = [(e.done, e.total) for e in events if e.phase == "fragments 2/2"]
+    assert steps == [(i, 2 * cfg.n_views) for i in range(1, 2 * cfg.n_views + 1)]
+    for d in scales:
+        r = d.fragments.resolution
+        assert d.subpixel.resolution == 2 * r and len(d.subpixel) == len(d.views)
+        one = d.fragments.used_texels(*d.tex_shape, **d.sampling)
+        two = d.subpixel.used_texels(*d.tex_shape, **d.sampling)
+        np.testing.assert_array_equal(d.used, one | two)
+        assert (two & ~one).any()
+    d = scales[-1]
+    tex = torch.from_numpy(d.original)
+    for v in range(3):
+        full = _render(cfg, d, tex, v, 0, None)
+        assert full.shape == (d.fragments.resolution,) * 2 + (3,)
+        # pixels whose centre misses the mesh but a sub-pixel hits it: fractional coverage
+        assert (((full - 1).abs().amax(-1) > 0) & ~d.fragments.mask(v)).any()
+        win = foreground_window(d.fragments.mask(v), cfg.feature_downsample)
+        assert torch.equal(_render(cfg, d, tex, v, 0, None, win), full[win]), v
+    plain, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg.replace(supersample=1))
+    assert all(p.subpixel is None for p in plain)
+
+
+def test_supersampled_run_is_bit_reproducible(spot):
+    """Two runs with supersample = 2 (fragments rendered afresh each time) give the same
+    texture bit for bit; it differs from supersample = 1's; only used texels change."""
+    cfg = make_config("tiny", iterations=3, scales=1, supersample=2)
+    style = Style(load_image(STYLE))
+    r1 = stylize(spot, [style], cfg)
+    r2 = stylize(spot, [style], cfg)
+    np.testing.assert_array_equal(r1.texture, r2.texture)
+    r0 = stylize(spot, [style], cfg.replace(supersample=1))
+    assert np.abs(r1.texture - r0.texture).max() > 1e-3
+    diff = np.abs(r1.texture - r1.original).sum(-1)
+    assert diff[~r1.used].max() == 0.0
+
+
 def test_colour_matching_moves_texture_statistics_to_the_style(spot):
     cfg = make_config("tiny", iterations=0)
     style = load_image(STYLE)

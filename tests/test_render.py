@@ -10,6 +10,7 @@ from sb_mitsuba.render import (
     TextureRenderer,
     render_from_fragments,
     render_lit,
+    render_supersampled,
     sample_texture,
     used_texel_mask,
 )
@@ -223,3 +224,72 @@ def test_fragment_render_looks_up_covered_pixels_only_with_the_same_values():
     (ga,) = torch.autograd.grad((out * w).sum(), tex)
     (gb,) = torch.autograd.grad((ref * w).sum(), tex)
     assert torch.allclose(ga, gb, atol=1e-6) and ga.abs().sum() > 0
+
+
+def _composited(rgb, cov, background=1.0):
+    return rgb + (1 - cov)[..., None] * background
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_supersampled_fragments_equal_mitsubas_stratified_render(setup, spot, k):
+    """k×k sub-pixel fragments (a k·R film), averaged and composited, equal Mitsuba's render
+    with a stratified, non-jittered k×k sampler over the white background: the same coverage
+    (fractional on the silhouette) and the same colours, inside and on the silhouette; k = 1
+    is the fragment render and Mitsuba's centred render."""
+    tex, views, renderer, frags = setup
+    t = torch.tensor(tex)
+    sub = frags if k == 1 else render_fragments(spot.mesh, views.with_resolution(k * RES))
+    for i in range(3):
+        ours = render_supersampled(t, sub.uv(i), sub.mask(i), k, 1.0)
+        rgb, cov = renderer.render_mitsuba(t, i, grid=k)
+        ref = _composited(rgb, cov)
+        ours_cov = sub.mask(i).float().reshape(RES, k, RES, k).mean((1, 3))
+        assert torch.equal(ours_cov, cov)  # the same k² rays hit the mesh
+        edge = (cov > 0) & (cov < 1)
+        inner = cov == 1
+        assert (edge.sum() > 40) == (k > 1) and inner.sum() > 200
+        err = (ours - ref).abs().amax(-1)
+        # 16-bit UV storage: 3e-5 UV units, ~0.002 texels; measured ≤ 4e-4.
+        assert err[inner].max() < 2e-3 and err[edge | (cov == 0)].max() < 2e-3, k
+        if k == 1:
+            centred, ccov = renderer.render_mitsuba(t, i, centered=True)
+            assert torch.equal(ccov, cov)
+            assert torch.equal(ours, render_from_fragments(t, frags.uv(i), frags.mask(i), 1.0))
+            assert (ours - _composited(centred, ccov)).abs().max() < 2e-3
+
+
+def test_supersampled_render_gradients(setup, spot, central_difference):
+    """The supersampled render's gradient w.r.t. the texture is the mean of its k² single-tap
+    renders' gradients, equals central differences and Mitsuba's k×k stratified render's."""
+    tex, views, renderer, frags = setup
+    k, view = 2, 2
+    sub = render_fragments(spot.mesh, views.with_resolution(k * RES))
+    uv, mask = sub.uv(view), sub.mask(view)
+    wts = _loss_weights(1).float()
+
+    def loss(t):
+        # background 0: the constant off the mesh would only cost float32 digits in the sum
+        return (render_supersampled(t, uv, mask, k, 0.0) * wts).sum()
+
+    t = torch.tensor(tex, requires_grad=True)
+    loss(t).backward()
+    grad = t.grad.numpy()
+    taps = torch.zeros_like(t)
+    for a in range(k):
+        for b in range(k):
+            s = torch.tensor(tex, requires_grad=True)
+            (render_from_fragments(s, uv[a::k, b::k], mask[a::k, b::k]) * wts).sum().backward()
+            taps += s.grad
+    np.testing.assert_allclose(grad, taps.numpy() / k**2, atol=1e-6)
+    m = torch.tensor(tex, requires_grad=True)
+    rgb, cov = renderer.render_mitsuba(m, view, grid=k)
+    (rgb * wts).sum().backward()  # Mitsuba's rgb is premultiplied (background 0)
+    seen = np.abs(grad).sum(-1) > 1e-3
+    assert seen.sum() > 10
+    np.testing.assert_allclose(m.grad.numpy(), grad, atol=2e-3)
+    rng = np.random.default_rng(0)
+    cells = np.argwhere(seen)
+    for r, c in cells[rng.choice(len(cells), 4, replace=False)]:
+        for ch in range(3):
+            fd = central_difference(loss, tex, r, c, ch, 1e-2)
+            assert abs(fd - grad[r, c, ch]) < 2e-2 * max(1.0, abs(fd)), (r, c, ch, fd)
