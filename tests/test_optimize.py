@@ -116,8 +116,9 @@ def test_supersampled_scales_hold_sub_pixel_fragments(spot):
         assert full.shape == (d.fragments.resolution,) * 2 + (3,)
         # pixels whose centre misses the mesh but a sub-pixel hits it: fractional coverage
         assert (((full - 1).abs().amax(-1) > 0) & ~d.fragments.mask(v)).any()
-        win = foreground_window(d.fragments.mask(v), cfg.feature_downsample)
-        assert torch.equal(_render(cfg, d, tex, v, 0, None, win), full[win]), v
+        for win in (foreground_window(d.fragments.mask(v), cfg.feature_downsample),
+                    (slice(8, 72), slice(20, 84))):  # (one off the image's corner)
+            assert torch.equal(_render(cfg, d, tex, v, 0, None, win), full[win]), (v, win)
     plain, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg.replace(supersample=1))
     assert all(p.subpixel is None for p in plain)
 
