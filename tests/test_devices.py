@@ -30,12 +30,16 @@ def frags(spot):
     return render_fragments(spot.mesh, make_views(spot.mesh.vertices, 2, 32))
 
 
-def test_optimization_render_step_moves_fragments_to_the_textures_device(frags):
+@pytest.mark.parametrize("k", [1, 2])
+def test_optimization_render_step_moves_fragments_to_the_textures_device(spot, frags, k):
     from sb_mitsuba import optimize
 
-    cfg = make_config("tiny")
+    cfg = make_config("tiny", supersample=k)
+    sub = (None if k == 1 else  # the sub-pixel fragments of a k·R film (Config.supersample)
+           render_fragments(spot.mesh, make_views(spot.mesh.vertices, 2, 32 * k)))
     data = SimpleNamespace(fragments=frags,  # the ScaleData fields _render reads
-                           sampling={"filter_type": "nearest", "wrap_mode": "clamp"})
+                           sampling={"filter_type": "nearest", "wrap_mode": "clamp"},
+                           subpixel=sub)
     tex = torch.zeros(64, 64, 3, device="meta")
     for view in range(len(frags)):
         win = (slice(4, 28), slice(0, 32))
