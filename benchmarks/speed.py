@@ -113,11 +113,11 @@ def main() -> None:
     from sb_mitsuba import Style
     from sb_mitsuba.cache import default_cache_dir
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.footprint import samples_per_pixel, texels_per_pixel
+    from sb_mitsuba.footprint import texels_per_pixel
     from sb_mitsuba.imageio import load_image
     from sb_mitsuba.objectives import make_objective
     from sb_mitsuba.optimize import view_loss
-    from sb_mitsuba.precompute import prepare
+    from sb_mitsuba.precompute import loop_spp, prepare
     from sb_mitsuba.render import TextureRenderer
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.window import full_window
@@ -157,8 +157,7 @@ def main() -> None:
                 prepare(scene, [style], cfg, cache_dir=default_cache_dir())[0][s]
             rend = None
             if cfg.renderer == "mitsuba":
-                d = dataclasses.replace(d, spp=samples_per_pixel(
-                    texels_per_pixel(d.fragments, d.tex_shape)))
+                d = dataclasses.replace(d, spp=loop_spp(cfg, d.fragments, d.tex_shape))
                 rend = TextureRenderer(scene.mesh, d.views, d.original, **d.sampling)
             state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
                            make_objective(cfg, d), wins, {}, rend)

@@ -470,15 +470,17 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         pick = np.unique(np.linspace(0, len(train) - 1, min(n, len(train))).round().astype(int))
         return render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
 
+    frags_d = train_fragments(TEXEL_DENSITY_VIEWS)
     if train_views > 0:
-        out["train"] = _summarize(_view_metrics(scene, train_fragments(train_views), textures,
-                                                styles, cfg, extractor, dev), styles)
+        frags_t = frags_d if train_views == TEXEL_DENSITY_VIEWS else train_fragments(train_views)
+        out["train"] = _summarize(_view_metrics(scene, frags_t, textures, styles, cfg, extractor,
+                                                dev), styles)
     # Texel noise of the texture as written, against the painting at its magnification on the
     # texture: the texel density of the *training* views (always; a held-out close-up group's
     # density would magnify the reference 2-4x too little).
     out["texture"] = texture_quality(
         scene.mesh, load_image(run_dir / "texture.png", what="stylized texture"),
-        [st["image"] for st in styles], train_fragments(TEXEL_DENSITY_VIEWS), cfg.style_size)
+        [st["image"] for st in styles], frags_d, cfg.style_size)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
     info["metrics"] = out

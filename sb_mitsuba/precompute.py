@@ -239,6 +239,12 @@ def _load_contour_cache(path: Path, shape: tuple[int, int, int],
     return sets
 
 
+def loop_spp(cfg: Config, frags: Fragments, tex_shape: tuple[int, int]) -> int:
+    """Samples per pixel of the Mitsuba render in the loop at one scale: ``Config.spp``, or
+    (0) from the views' texel density at ``tex_shape`` (:func:`footprint.samples_per_pixel`)."""
+    return cfg.spp or samples_per_pixel(texels_per_pixel(frags, tex_shape))
+
+
 def _half(progress: Callable[[int, int], None] | None,
           part: int) -> Callable[[int, int], None] | None:
     """One of the two equal parts (0, 1) of a phase: ``(i, n)`` → ``progress(part·n + i, 2n)``."""
@@ -370,9 +376,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 reg = np.where(used, np.round(reg).astype(np.int64), -1)
                 content = match_colors_regions(content, used, reg, pix)
         done(f"color{tag}", t0)
-        spp = cfg.spp
-        if cfg.renderer == "mitsuba" and not spp:
-            spp = samples_per_pixel(texels_per_pixel(frags, tex_shape))
+        spp = loop_spp(cfg, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
