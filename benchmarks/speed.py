@@ -118,6 +118,7 @@ def main() -> None:
     from sb_mitsuba.objectives import make_objective
     from sb_mitsuba.optimize import view_loss
     from sb_mitsuba.precompute import loop_spp, prepare
+    from sb_mitsuba.pyramid import smooth_gradient
     from sb_mitsuba.render import TextureRenderer
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.window import full_window
@@ -145,6 +146,7 @@ def main() -> None:
     for s, data in enumerate(scales):
         r = data.fragments.resolution
         tex0 = torch.tensor(np.asarray(data.original, np.float32))
+        used = torch.from_numpy(np.asarray(data.used, np.float32)[..., None])
         rng = np.random.default_rng(s)
         order = rng.choice(len(data.views), size=a.steps + 1, replace=len(data.views) <= a.steps)
         state = {}
@@ -169,7 +171,11 @@ def main() -> None:
             opt.zero_grad(set_to_none=True)
             loss, _ = view_loss(cfg, d, tex, v, 0, rend, obj, wins, weights)
             loss.backward()
+            before = tex.detach().clone() if d.step_sigma > 0 else None
             opt.step()
+            if before is not None:  # the default's blurred step (optimize.py)
+                with torch.no_grad():
+                    tex.copy_(before + smooth_gradient(tex - before, d.step_sigma) * used)
             return time.perf_counter() - t, time.process_time() - c
 
         for i, v in enumerate(map(int, order)):
@@ -181,6 +187,12 @@ def main() -> None:
         print(f"\nscale {s + 1}/{len(scales)}: render {r}², texture {data.tex_shape}, "
               f"{a.steps} steps per variant (median wall and CPU seconds per step)")
         spp = state["mitsuba"][1].spp
+        if data.step_sigma > 0:  # the blurred step's own share, timed alone
+            t = time.perf_counter()
+            for _ in range(20):
+                tex0.copy_(tex0 + smooth_gradient(tex0 - tex0, data.step_sigma) * used)
+            print(f"  (step blur σ = {data.step_sigma:.2f} texels, in every variant: "
+                  f"{(time.perf_counter() - t) / 20 * 1000:.1f} ms per step)")
         print(f"  (mitsuba: {spp} spp from {texels_per_pixel(data.fragments, data.tex_shape):.2f}"
               " texels per pixel side)")
         for name, ts in times.items():

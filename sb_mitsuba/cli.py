@@ -41,6 +41,7 @@ from .imageio import save_image
 from .metrics import evaluate_run
 from .optimize import stylize
 from .outputs import (
+    closeup_sheet,
     contact_sheet,
     final_texture,
     lit_previews,
@@ -382,6 +383,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         save_image(out / "texture_color_matched.png", orig)
         loss_plot(result.history, out / "loss.png")
         contact_sheet(scene, orig, tex, out / "views.png")
+        closeup_sheet(scene, tex, [st.image for st in styles], result.views, cfg.style_size,
+                      out / "closeup.png")
         if not args.no_previews:
             lit_previews(scene, {"before": scene.texture, "after": tex}, out, cfg)
         timings["outputs"] = time.perf_counter() - t1
@@ -404,7 +407,7 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"`stylebrush run --resume {out}`", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"done in {timings['total']:.0f} s: {out / 'texture.png'}, {out / 'stylized.glb'}, "
-          f"previews in {out}")
+          f"{'views and close-ups' if args.no_previews else 'previews'} in {out}")
     return 0
 
 

@@ -110,6 +110,15 @@ class Config:
     grad_sigma: float = _f(0.0, "blur the texture's gradient by a Gaussian of this many texels "
                            "before each Adam step: cleaner texels at the cost of style distance "
                            "(docs/DESIGN.md); 0 = off, the paper's")
+    # Departure from the paper (whose texels take Adam's steps as they are): the speckle the
+    # optimizer leaves is about the same whatever the style, so a smooth painting's result was
+    # several times noisier than the painting (4.3x for The Scream); each step is blurred by a σ
+    # set from the style's own texel noise (pyramid.auto_step_sigma; docs/DESIGN.md).
+    step_sigma: float = _f(-1.0, "blur each Adam step of the texture by a Gaussian of this many "
+                           "texels, against texel speckle (docs/DESIGN.md); -1 = auto, per "
+                           "scale from the style image's own texel noise (0 for a painting as "
+                           "noisy as the speckle, about 0.9 for the smoothest bundled one); "
+                           "0 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
     iterations: int = _f(1000, "Adam iterations per scale")
@@ -185,6 +194,8 @@ class Config:
         for name in ("tv_weight", "content_weight", "direction_weight", "grad_sigma"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")
+        if not (self.step_sigma >= 0 or self.step_sigma == -1):
+            bad("step_sigma", "a blur in texels >= 0 (0 = off) or -1 (auto)")
         return self
 
     @property
@@ -239,6 +250,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # render in the loop has its own tests (test_render.py, test_optimize.py).
     "tiny": {
         "renderer": "fragments",
+        "step_sigma": 0.0,  # the golden hashes and the noise/direction tests' recorded runs
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,

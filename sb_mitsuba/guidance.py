@@ -90,16 +90,20 @@ def _fill_undefined(angle: np.ndarray, defined: np.ndarray, mask: np.ndarray) ->
     return angle
 
 
-def rendered_guides(guide, frags) -> tuple[torch.Tensor, torch.Tensor]:
+def rendered_guides(guide, frags, *, filter_type: str = "bilinear",
+                    wrap_mode: str = "repeat") -> tuple[torch.Tensor, torch.Tensor]:
     """The guidance texture rendered from every view through its fragments.
 
     guide: (H, W) float grey in [0, 1] (UV space). frags: :class:`sb_mitsuba.fragments.Fragments`.
-    Returns (guides (V, R, R) float32, white (1.0) off the mesh; masks (V, R, R) bool), the
-    inputs of :func:`contour_fields`.
+    filter_type, wrap_mode: the scene's bitmap lookup (``SceneInput.sampling``), the same as
+    the texture's renders. Returns (guides (V, R, R) float32, white (1.0) off the mesh; masks
+    (V, R, R) bool), the inputs of :func:`contour_fields`.
     """
     g = torch.from_numpy(np.asarray(guide, np.float32))[..., None]
     masks = frags.masks()
-    guides = torch.stack([sample_texture(g, frags.uv(i))[..., 0] for i in range(len(frags))])
+    guides = torch.stack([sample_texture(g, frags.uv(i), filter_type=filter_type,
+                                         wrap_mode=wrap_mode)[..., 0]
+                          for i in range(len(frags))])
     return torch.where(masks, guides, torch.ones(())), masks
 
 
@@ -404,7 +408,7 @@ def guidance_preview(scene, frags, tau_deg: float = 5.0) -> np.ndarray:
     scene: a :class:`~sb_mitsuba.scene.SceneInput` with a guide. Returns ``(V·R, 3·R, 3)``
     float32 in [0, 1].
     """
-    guides, masks = rendered_guides(scene.guide, frags)
+    guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
     angle, sets = contour_fields(guides, masks, tau_deg=tau_deg)
     renders = frags.render(scene.texture, 1.0).numpy()
     rows = []

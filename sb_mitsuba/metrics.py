@@ -246,7 +246,7 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
     v = len(frags)
     angle = sets = guides = masks = None
     if scene.guide is not None:
-        guides, masks = rendered_guides(scene.guide, frags)
+        guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
         angle, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                                      iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau)
     sigma = 2.0 * cfg.feature_downsample

@@ -170,7 +170,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
         objective = make_objective(cfg, data, device)
         used = (torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
-                if cfg.grad_sigma > 0 else None)  # the blur's mask (below)
+                if cfg.grad_sigma > 0 or data.step_sigma > 0 else None)  # the blurs' mask
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
         # references to the live Adam moments, so the snapshot must be a deep copy.
         good = tex.detach().clone()
@@ -212,8 +212,11 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if cfg.grad_sigma > 0 and tex.grad is not None:
                 # blurred, but kept off the texels no view sees (they stay the original's)
                 tex.grad = smooth_gradient(tex.grad, cfg.grad_sigma) * used
+            before = tex.detach().clone() if data.step_sigma > 0 else None
             opt.step()
             with torch.no_grad():
+                if before is not None:  # the step blurred, after Adam's per-texel scaling
+                    tex.copy_(before + smooth_gradient(tex - before, data.step_sigma) * used)
                 tex.clamp_(0.0, 1.0)
             history.append({"scale": s, "iteration": it, **terms_sum})
             if (it + 1) % cfg.checkpoint_every == 0:

@@ -10,6 +10,7 @@ or print.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
@@ -28,7 +29,7 @@ from .imageio import resize_image, save_image
 from .memory import take_peak
 from .render import render_lit
 from .scene import SceneInput
-from .views import make_views, turntable_views
+from .views import Views, heldout_view_groups, make_views, turntable_views
 
 
 def final_texture(result_texture: np.ndarray, used: np.ndarray,
@@ -103,6 +104,49 @@ def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path
     rows = [np.concatenate(list(frags.render(tex, 1.0, **scene.sampling).numpy()), axis=1)
             for tex in (before, after)]
     save_image(path, np.concatenate(rows, axis=0))
+
+
+#: The close-up sheet's held-out group (views.HELDOUT_GROUPS) and its film, in training films.
+CLOSEUP_GROUP, CLOSEUP_FILM = "close-up 3x", 2
+
+
+def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
+    """The close-up sheet's cameras (the held-out CLOSEUP_GROUP at CLOSEUP_FILM × the training
+    resolution) and their magnification over a training camera's pixels."""
+    group = {g.name: g for g in heldout_view_groups(vertices, train)}[CLOSEUP_GROUP]
+    return (group.views.with_resolution(CLOSEUP_FILM * train.resolution),
+            group.magnification * CLOSEUP_FILM)
+
+
+def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarray],
+                  train: Views, style_size: int, path: Path, n: int = 2) -> None:
+    """``closeup.png``: what an artist sees close to the surface, beside the painting at the
+    same scale (issue 11, item 6). Left: the ``n`` best-covered cameras of the held-out
+    ``close-up 3x`` group (3× the training magnification, rolled up vectors, none a training
+    camera), unlit, at CLOSEUP_FILM × the training resolution; right: the centre of each style
+    image (H, W, 3) as the loss sees it (``style_size``), magnified by the same 3 × 2 = 6, since
+    the loss matches one style pixel to one training pixel."""
+    from .texture_metrics import style_as_seen  # the metrics' own reference, not a copy
+
+    views, mag = closeup_views(scene.mesh.vertices, train)
+    res = views.resolution
+    frags = render_fragments(scene.mesh, views)
+    best = np.argsort([-int(frags.mask(i).sum()) for i in range(len(frags))])[:n]
+    tiles = list(frags.render(texture, 1.0, best, **scene.sampling).numpy())
+    side = max(1, math.ceil(res / mag))
+    for style in styles:
+        img = style_as_seen(style, style_size)
+        h, w = img.shape[:2]
+        y, x = max(0, (h - side) // 2), max(0, (w - side) // 2)
+        crop = img[y:y + side, x:x + side]
+        tiles.append(resize_image(crop, (round(crop.shape[0] * mag), round(crop.shape[1] * mag)),
+                                  nearest=True)[:res, :res])
+    sheet = np.ones((res, sum(t.shape[1] for t in tiles) + 8 * (len(tiles) - 1), 3), np.float32)
+    x = 0
+    for t in tiles:
+        sheet[: t.shape[0], x:x + t.shape[1]] = t
+        x += t.shape[1] + 8
+    save_image(path, sheet)
 
 
 def scene_views(scene: SceneInput, out: Path, n_views: int = 8, size: int = 256,

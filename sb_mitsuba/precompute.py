@@ -35,10 +35,12 @@ from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
 from .memory import take_peak
 from .precision import vgg_dtype
+from .pyramid import auto_step_sigma
 from .progress import Callback, Event
 from .render import wrap_index
 from .scene import SceneInput
 from .style import Style, prepare_style
+from .texture_metrics import texel_noise
 from .views import Views, make_views
 
 #: Refuse dictionaries above this size (bytes) before building them.
@@ -179,6 +181,9 @@ class ScaleData:
     # taps of the render in the loop (render.render_supersampled); everything else per pixel
     # (contour sets, masks, windows, view weights) reads ``fragments``.
     subpixel: Fragments | None = None
+    # The blur of each Adam step at this scale in texels (Config.step_sigma, or its automatic
+    # value: :func:`step_blur`); 0 = none.
+    step_sigma: float = 0.0
 
 
 def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
@@ -199,7 +204,7 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
         h.update(f"{guide_np.shape}".encode())
         h.update(guide_np.tobytes())
         h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
-                 f"v{_CONTOURS_FORMAT}".encode())
+                 f"{sorted(scene.sampling.items())}/v{_CONTOURS_FORMAT}".encode())
         path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
 
     def load(p: Path) -> torch.Tensor:
@@ -211,7 +216,7 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
         return torch.from_numpy(sets_np)
 
     def build() -> torch.Tensor:
-        guides, masks = rendered_guides(scene.guide, frags)
+        guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
         _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                                  iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
                                  progress=progress)
@@ -243,6 +248,16 @@ def loop_spp(cfg: Config, frags: Fragments, tex_shape: tuple[int, int]) -> int:
     """Samples per pixel of the Mitsuba render in the loop at one scale: ``Config.spp``, or
     (0) from the views' texel density at ``tex_shape`` (:func:`footprint.samples_per_pixel`)."""
     return cfg.spp or samples_per_pixel(texels_per_pixel(frags, tex_shape))
+
+
+def step_blur(cfg: Config, style_images: list, style_masks: list) -> float:
+    """The step blur σ (texels) of one scale: ``Config.step_sigma``, or (−1) the largest
+    :func:`pyramid.auto_step_sigma` of the scale's style images (H, W, 3) float32 [0, 1], each
+    measured over its partial-style mask (H, W) bool or None: the smoothest style sets it."""
+    if cfg.step_sigma >= 0:
+        return float(cfg.step_sigma)
+    return max(auto_step_sigma(max(texel_noise(img, mask), 1e-6))
+               for img, mask in zip(style_images, style_masks))
 
 
 def _half(progress: Callable[[int, int], None] | None,
@@ -380,5 +395,10 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
-                             sampling=scene.sampling, spp=spp or 4, subpixel=sub))
+                             sampling=scene.sampling, spp=spp or 4, subpixel=sub,
+                             step_sigma=step_blur(cfg, style_images, style_masks)))
+    if cfg.step_sigma < 0:
+        notices.append("step blur (step_sigma = -1, auto from the style's texel noise): σ = "
+                       + " / ".join(f"{d.step_sigma:.2f}" for d in out)
+                       + " texels at scale " + " / ".join(str(i + 1) for i in range(len(out))))
     return out, timings, notices

@@ -129,6 +129,8 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     """(H, W, C) texture gradient blurred by a separable Gaussian of ``sigma`` texels (radius
     ⌈2σ⌉, edges replicated); ``sigma = 0`` returns it unchanged.
 
+    Blurs a gradient (``grad_sigma``) or an Adam step (``step_sigma``) alike.
+
     Why (docs/DESIGN.md, "Clean textures"): bilinear renders barely see texel-scale
     (Nyquist) patterns, so the loss hardly constrains them and Adam's per-texel normalisation
     lets them random-walk into speckle; a blurred gradient (a preconditioner) leaves them
@@ -144,6 +146,33 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     g = F.conv2d(F.pad(g, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
     g = F.conv2d(F.pad(g, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
     return g[:, 0].permute(1, 2, 0)
+
+
+#: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with
+#: unblurred steps, in units of the style image's own pixels: the product of the result's noise
+#: ratio and the painting's texel noise at ``style_size`` was 0.039, 0.036 and 0.038 for The
+#: Starry Night, The Great Wave and The Scream on spot (``--preset preview``, Mitsuba render in
+#: the loop, AMD EPYC AVX2; docs/DESIGN.md, "Clean textures").
+SPECKLE_NOISE = 0.038
+#: How a blurred step damps that speckle's texel noise: × exp(−STEP_DAMPING·σ²), fitted to
+#: The Scream on spot under the same set-up at σ = 0.9 (noise ratio 4.33 unblurred, 2.69 at
+#: σ = 0.5, 1.47 at 0.7, 1.00 at 0.9: locally 1.9, 2.2, 1.8).
+STEP_DAMPING = 1.8
+
+
+def auto_step_sigma(style_noise: float, target: float = 1.0) -> float:
+    """The step blur σ (texels, ≥ 0) that brings the optimizer's speckle down to ``target`` ×
+    the style image's own texel noise ``style_noise`` (mean |I − median3×3 I| of the image at
+    the scale's style size, RGB in [0, 1]): √(ln(SPECKLE_NOISE / (target·noise)) /
+    STEP_DAMPING), 0 when the painting is already as noisy as the speckle.
+
+    A calibrated rule, not a law: the constants were measured at ``--preset preview``;
+    longer runs walk further, so the ratio there may stay above ``target``.
+    """
+    if not style_noise > 0:
+        raise ValueError(f"style_noise must be > 0, got {style_noise!r}")
+    r = SPECKLE_NOISE / (target * style_noise)
+    return math.sqrt(max(0.0, math.log(r)) / STEP_DAMPING)
 
 
 def cosine_lr(lr: float, lr_end: float, it: int, iterations: int) -> float:

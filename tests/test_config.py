@@ -11,11 +11,14 @@ def test_defaults_are_the_papers():
     assert (c.lr, c.iterations, c.scales, c.beta, c.tv_weight) == (0.01, 1000, 2, 0.25, 2e-5)
     assert (c.n_views, c.texture_size, c.n_sets) == (250, 2048, 36)
     assert c.supersample == 1  # one fragment per pixel, the paper's
+    # departures, each documented (docs/DESIGN.md): the automatic step blur; tiny pins none
+    assert (c.step_sigma, c.grad_sigma, make_config("tiny").step_sigma) == (-1, 0, 0)
 
 
 @pytest.mark.parametrize("kw", [{"tau": 7}, {"iterations": -1}, {"lr": 0}, {"beta": 2},
                                 {"method": "magic"}, {"n_views": 0}, {"supersample": 0},
-                                {"supersample": 9},
+                                {"supersample": 9}, {"grad_sigma": -1},
+                                {"step_sigma": -0.5},
                                 {"supersample": 2, "renderer": "mitsuba"}])
 def test_out_of_range_is_refused_with_the_field_name(kw):
     with pytest.raises(InputError, match=next(iter(kw))):

@@ -235,3 +235,36 @@ def test_direction_overlay_strokes_follow_angle():
     assert set(np.flatnonzero(drawn_v.any(axis=0))) == {6, 18, 30, 42}  # vertical strokes
     none = direction_overlay(rgb, np.zeros((h, w)), np.zeros((h, w), bool))
     assert np.array_equal(none, rgb)
+
+
+def test_the_guide_is_rendered_with_the_scenes_bitmap_lookup(spot, monkeypatch):
+    """The guidance texture is looked up like the texture (the scene XML's ``filter_type`` and
+    ``wrap_mode``): nearest differs from bilinear on the guide's lines, and prepare passes the
+    scene's settings (issue 11, item 5)."""
+    import dataclasses
+
+    from sb_mitsuba import precompute
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.guidance import rendered_guides
+    from sb_mitsuba.imageio import load_image
+    from sb_mitsuba.render import sample_texture
+    from sb_mitsuba.style import Style
+    from sb_mitsuba.views import make_views
+
+    frags = render_fragments(spot.mesh, make_views(spot.mesh.vertices, 2, 64))
+    near, masks = rendered_guides(spot.guide, frags, filter_type="nearest", wrap_mode="clamp")
+    bil, _ = rendered_guides(spot.guide, frags)
+    g = torch.from_numpy(np.asarray(spot.guide, np.float32))[..., None]
+    want = sample_texture(g, frags.uv(1), filter_type="nearest", wrap_mode="clamp")[..., 0]
+    torch.testing.assert_close(near[1][masks[1]], want[masks[1]])
+    assert (near - bil)[masks].abs().max() > 0.1
+
+    seen = []
+    real = precompute.rendered_guides
+    monkeypatch.setattr(precompute, "rendered_guides",
+                        lambda *a, **k: seen.append(k) or real(*a, **k))
+    scene = dataclasses.replace(spot, filter_type="nearest", wrap_mode="mirror")
+    precompute.prepare(scene, [Style(load_image(ROOT / "scenes/styles/starry_night.jpg"))],
+                       make_config("tiny", iterations=0, scales=1), cache_dir=None)
+    assert seen == [{"filter_type": "nearest", "wrap_mode": "mirror"}]

@@ -72,10 +72,12 @@ def test_only_used_texels_change(tiny_run):
     assert (diff[r.used] > 1e-4).mean() > 0.3
 
 
-def test_the_blurred_gradient_keeps_unseen_texels_unchanged(spot):
-    """``grad_sigma`` blurs the gradient over the texture, but never onto a texel no view sees
-    (they must stay the colour-matched original's); seen texels still move."""
-    cfg = make_config("tiny", iterations=3, scales=1, grad_sigma=1.5)
+@pytest.mark.parametrize("blur", ["grad_sigma", "step_sigma"])
+def test_the_blurs_keep_unseen_texels_unchanged(spot, blur):
+    """``grad_sigma`` blurs the gradient over the texture, ``step_sigma`` each step, but never
+    onto a texel no view sees (they must stay the colour-matched original's); seen texels
+    still move."""
+    cfg = make_config("tiny", iterations=3, scales=1, **{blur: 1.5})
     r = stylize(spot, [Style(load_image(STYLE))], cfg)
     diff = np.abs(r.texture - r.original).sum(-1)
     assert diff[~r.used].max() == 0.0
@@ -271,3 +273,49 @@ def test_release_frees_finished_scales_and_changes_nothing(spot):
     released = optimize(cfg, scales, release=True)
     assert scales[0] is None and scales[1] is not None
     np.testing.assert_array_equal(released.texture, kept.texture)
+
+
+def test_automatic_step_blur_follows_the_paintings_noise(spot, monkeypatch):
+    """step_sigma = -1: each scale's blur comes from its style images' texel noise (the smoothest
+    style sets it, over its partial-style mask), is what the optimizer applies to every step
+    (the change of the texture, not its gradient), and is reported; an explicit σ is taken as
+    given."""
+    from sb_mitsuba import optimize
+    from sb_mitsuba.precompute import step_blur
+    from sb_mitsuba.texture_metrics import style_as_seen
+
+    cfg = make_config("preview", step_sigma=-1)
+    imgs = {n: style_as_seen(load_image(f"scenes/styles/{n}.jpg"), cfg.style_size)
+            for n in ("starry_night", "great_wave", "the_scream")}
+    sig = {n: step_blur(cfg, [im], [None]) for n, im in imgs.items()}
+    # the smoothest painting gets the widest blur (The Scream's texel noise is 0.28x Starry Night's)
+    assert sig["the_scream"] > sig["great_wave"] > sig["starry_night"] >= 0
+    assert step_blur(cfg, [imgs["starry_night"], imgs["the_scream"]], [None, None]) \
+        == sig["the_scream"]
+    half = imgs["starry_night"].copy()
+    w = half.shape[1]
+    half[:, : w // 2] = 0.5  # a flat left half; the mask takes it and a strip of the painting
+    mask = np.zeros(half.shape[:2], bool)
+    mask[:, : 6 * w // 10] = True
+    assert step_blur(cfg, [half], [mask]) > step_blur(cfg, [half], [None]) > 0
+    assert step_blur(cfg.replace(step_sigma=0.4), [imgs["the_scream"]], [None]) == 0.4
+
+    tiny = make_config("tiny", iterations=2, step_sigma=-1)
+    styles = [Style(load_image("scenes/styles/the_scream.jpg"))]
+    scales, _, notices = prepare(spot, styles, tiny)
+    want = [step_blur(tiny, d.style_images, d.style_masks) for d in scales]
+    assert [d.step_sigma for d in scales] == want and min(want) > 0
+    assert any("step blur" in n and f"{want[-1]:.2f}" in n for n in notices)
+    seen = []
+    real = optimize.smooth_gradient
+    monkeypatch.setattr(optimize, "smooth_gradient",
+                        lambda g, s: seen.append((s, float(g.abs().max()))) or real(g, s))
+    res = stylize(spot, styles, tiny)
+    assert [s for s, _ in seen] == [want[0]] * tiny.iterations + [want[1]] * tiny.iterations
+    # what is blurred is a step, not a gradient: Adam's first step is lr·sign(g) on every
+    # texel with a gradient, later ones at most about lr
+    assert seen[0][1] == pytest.approx(tiny.lr, rel=1e-3)
+    assert all(0 < g <= 1.01 * tiny.lr for _, g in seen)
+    # and blurring it changes the result
+    plain = stylize(spot, styles, tiny.replace(step_sigma=0.0))
+    assert np.abs(res.texture - plain.texture).max() > 1e-3

@@ -5,6 +5,8 @@ files are atomic.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -131,3 +133,35 @@ def test_loss_plot_leaves_no_partial_file(tmp_path, monkeypatch):
         outputs.loss_plot([{"scale": 0, "iteration": 0, "style": 2.0, "total": 2.0}], path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["loss.png"]
+
+
+def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_path):
+    """closeup.png: the close-up cameras see the texture magnified by the factor the painting's
+    tile is magnified by (texels per pixel = the training views' / that factor, measured from
+    the fragments), none of them is a training camera, and the painting's tile is its centre
+    magnified by that factor."""
+    from sb_mitsuba.footprint import texels_per_pixel
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.imageio import load_image, resize_image
+    from sb_mitsuba.texture_metrics import style_as_seen
+    from sb_mitsuba.views import make_views, nearest_angle_deg, view_directions
+
+    train = make_views(spot.mesh.vertices, 16, 64)
+    views, mag = outputs.closeup_views(spot.mesh.vertices, train)
+    assert mag == pytest.approx(6.0) and views.resolution == 128
+    assert nearest_angle_deg(view_directions(views), view_directions(train)).min() > 5
+    shape = (512, 512)
+    m_train = texels_per_pixel(render_fragments(spot.mesh, train), shape)
+    m_close = texels_per_pixel(render_fragments(spot.mesh, views), shape)
+    assert m_close == pytest.approx(m_train / mag, rel=0.15)
+
+    style = load_image("scenes/styles/the_scream.jpg")
+    outputs.closeup_sheet(spot, spot.texture, [style], train, 96, tmp_path / "c.png")
+    sheet = load_image(tmp_path / "c.png")
+    assert sheet.shape == (128, 3 * 128 + 2 * 8, 3)
+    seen = style_as_seen(style, 96)
+    side = math.ceil(128 / mag)
+    y, x = (seen.shape[0] - side) // 2, (seen.shape[1] - side) // 2
+    want = resize_image(seen[y:y + side, x:x + side], (round(side * mag),) * 2, nearest=True)
+    got = sheet[:, 2 * 136:2 * 136 + want.shape[1]][: want.shape[0]]
+    np.testing.assert_allclose(got, want[:128, :128], atol=1.5 / 255)

@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from sb_mitsuba.pyramid import PyramidAdam, decompose, default_levels, reconstruct
@@ -92,3 +93,20 @@ def test_smooth_gradient_is_a_normalised_gaussian_blur():
     flat = torch.full((8, 9, 3), 0.25)
     assert torch.allclose(smooth_gradient(flat, 1.5), flat)  # edges replicated: constant kept
     assert smooth_gradient(g, 0.0) is g
+
+
+def test_auto_step_sigma_damps_the_speckle_to_its_target():
+    """The calibrated rule: the unblurred speckle SPECKLE_NOISE, damped by
+    exp(−STEP_DAMPING·σ²), lands on target × the painting's noise; no blur for a painting as
+    noisy as the speckle; a smoother painting gets a wider blur."""
+    from sb_mitsuba.pyramid import STEP_DAMPING, SPECKLE_NOISE, auto_step_sigma
+
+    for noise in (0.005, 0.009, 0.02, 0.03):
+        for target in (1.0, 1.5):
+            s = auto_step_sigma(noise, target)
+            ratio = SPECKLE_NOISE / noise * math.exp(-STEP_DAMPING * s * s)
+            assert ratio == pytest.approx(min(target, SPECKLE_NOISE / noise), rel=1e-9)
+    assert auto_step_sigma(SPECKLE_NOISE) == 0.0 and auto_step_sigma(0.1) == 0.0
+    assert auto_step_sigma(0.005) > auto_step_sigma(0.01) > auto_step_sigma(0.02) > 0
+    with pytest.raises(ValueError, match="style_noise"):
+        auto_step_sigma(0.0)

@@ -19,7 +19,7 @@ RUN = dict(texture_size=384, iterations=30, scales=1, n_views=8, render_size=96)
 BOUND = 0.85
 
 
-def noise_run(spot, cache, **over) -> dict:
+def noise_run(spot, cache, style_path: str = STYLE, **over) -> dict:
     from sb_mitsuba.config import make_config
     from sb_mitsuba.fragments import render_fragments
     from sb_mitsuba.imageio import load_image, resize_image
@@ -27,7 +27,7 @@ def noise_run(spot, cache, **over) -> dict:
     from sb_mitsuba.outputs import final_texture
 
     cfg = make_config("tiny", **{**RUN, **over})
-    style = load_image(STYLE)
+    style = load_image(style_path)
     res = stylize(spot, [Style(style)], cfg, cache_dir=cache)
     shape = (RUN["texture_size"],) * 2
     tex = final_texture(res.texture, res.used, shape)
@@ -47,3 +47,14 @@ def test_texel_noise_ratio_stays_under_the_bound(report):
     assert report["m"] > 2  # the set-up this test is about: a texture denser than the views
     assert report["noise_ratio"] < BOUND, report
     assert report["structure_ratio"] > 0.8, report
+
+
+def test_a_smooth_painting_gets_the_blur_it_needs(spot, tmp_path):
+    """*The Scream* is 3.6x smoother than *The Starry Night* at the texels (0.0089 against 0.0318
+    at 384 px), while the optimizer's speckle is about the same for every style: this run gives
+    1.07 with unblurred steps (``step_sigma = 0``, the code before the automatic blur), 0.54 with
+    the automatic σ (``step_sigma = -1``, the default outside the tiny preset) from the
+    painting's own texel noise (pyramid.auto_step_sigma)."""
+    r = noise_run(spot, tmp_path, "scenes/styles/the_scream.jpg", step_sigma=-1)
+    assert r["noise_ratio"] < BOUND, r
+    assert r["structure_ratio"] > 0.8, r
