@@ -24,7 +24,7 @@ MICRO = ["--preset", "tiny", "--no-previews", "--iterations", "2", "--scales", "
          "--n-views", "4", "--render-size", "48", "--style-size", "64", "--texture-size", "32"]
 RUN_OUTPUTS = ("texture.png", "texture_color_matched.png", "stylized.obj", "stylized.mtl",
                "stylized_texture.png", "stylized.glb", "views.png", "loss.png", "run.json",
-               "config.toml", "checkpoint.pt")
+               "config.toml", "checkpoint.pt", "closeup.png")
 
 
 def rgb(path: Path) -> np.ndarray:

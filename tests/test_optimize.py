@@ -165,7 +165,7 @@ def test_cli_run_writes_all_outputs(tmp_path):
     assert rc == 0
     for name in ("texture.png", "stylized.obj", "stylized.mtl", "stylized.glb",
                  "preview_before.png", "preview_after.png", "views.png", "loss.png",
-                 "run.json", "config.toml", "texture_color_matched.png"):
+                 "run.json", "config.toml", "texture_color_matched.png", "closeup.png"):
         assert (out / name).exists(), name
     run = json.loads((out / "run.json").read_text())
     assert run["status"] == "done" and run["config"]["iterations"] == 4
