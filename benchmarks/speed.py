@@ -165,7 +165,7 @@ def main() -> None:
                            make_objective(cfg, d), wins, {}, rend)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
 
-        def step(name: str, v: int, state=state) -> tuple[float, float]:
+        def step(name: str, v: int, state=state, used=used) -> tuple[float, float]:
             cfg, d, tex, opt, obj, wins, weights, rend = state[name]
             t, c = time.perf_counter(), time.process_time()
             opt.zero_grad(set_to_none=True)

@@ -383,8 +383,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         save_image(out / "texture_color_matched.png", orig)
         loss_plot(result.history, out / "loss.png")
         contact_sheet(scene, orig, tex, out / "views.png")
-        closeup_sheet(scene, tex, [st.image for st in styles], result.views, cfg.style_size,
-                      out / "closeup.png")
+        closeup_sheet(scene, tex, [s.image for s in styles], result.views, cfg.style_size, out)
         if not args.no_previews:
             lit_previews(scene, {"before": scene.texture, "after": tex}, out, cfg)
         timings["outputs"] = time.perf_counter() - t1

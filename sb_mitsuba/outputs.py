@@ -119,8 +119,8 @@ def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
 
 
 def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarray],
-                  train: Views, style_size: int, path: Path, n: int = 2) -> None:
-    """``closeup.png``: what an artist sees close to the surface, beside the painting at the
+                  train: Views, style_size: int, out: Path, n: int = 2) -> Path:
+    """``out/closeup.png``: what an artist sees close to the surface, beside the painting at the
     same scale (issue 11, item 6). Left: the ``n`` best-covered cameras of the held-out
     ``close-up 3x`` group (3× the training magnification, rolled up vectors, none a training
     camera), unlit, at CLOSEUP_FILM × the training resolution; right: the centre of each style
@@ -146,7 +146,8 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
     for t in tiles:
         sheet[: t.shape[0], x:x + t.shape[1]] = t
         x += t.shape[1] + 8
-    save_image(path, sheet)
+    save_image(out / "closeup.png", sheet)
+    return out / "closeup.png"
 
 
 def scene_views(scene: SceneInput, out: Path, n_views: int = 8, size: int = 256,

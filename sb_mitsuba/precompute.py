@@ -35,8 +35,8 @@ from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
 from .imageio import resize_image, scaled_size
 from .memory import take_peak
 from .precision import vgg_dtype
-from .pyramid import auto_step_sigma
 from .progress import Callback, Event
+from .pyramid import auto_step_sigma
 from .render import wrap_index
 from .scene import SceneInput
 from .style import Style, prepare_style
@@ -257,7 +257,7 @@ def step_blur(cfg: Config, style_images: list, style_masks: list) -> float:
     if cfg.step_sigma >= 0:
         return float(cfg.step_sigma)
     return max(auto_step_sigma(max(texel_noise(img, mask), 1e-6))
-               for img, mask in zip(style_images, style_masks))
+               for img, mask in zip(style_images, style_masks, strict=True))
 
 
 def _half(progress: Callable[[int, int], None] | None,

@@ -156,8 +156,7 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     assert m_close == pytest.approx(m_train / mag, rel=0.15)
 
     style = load_image("scenes/styles/the_scream.jpg")
-    outputs.closeup_sheet(spot, spot.texture, [style], train, 96, tmp_path / "c.png")
-    sheet = load_image(tmp_path / "c.png")
+    sheet = load_image(outputs.closeup_sheet(spot, spot.texture, [style], train, 96, tmp_path))
     assert sheet.shape == (128, 3 * 128 + 2 * 8, 3)
     seen = style_as_seen(style, 96)
     side = math.ceil(128 / mag)

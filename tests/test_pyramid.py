@@ -99,7 +99,7 @@ def test_auto_step_sigma_damps_the_speckle_to_its_target():
     """The calibrated rule: the unblurred speckle SPECKLE_NOISE, damped by
     exp(−STEP_DAMPING·σ²), lands on target × the painting's noise; no blur for a painting as
     noisy as the speckle; a smoother painting gets a wider blur."""
-    from sb_mitsuba.pyramid import STEP_DAMPING, SPECKLE_NOISE, auto_step_sigma
+    from sb_mitsuba.pyramid import SPECKLE_NOISE, STEP_DAMPING, auto_step_sigma
 
     for noise in (0.005, 0.009, 0.02, 0.03):
         for target in (1.0, 1.5):
