@@ -41,6 +41,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--samples", type=int, default=32)
     p.add_argument("--azimuth", type=float, default=35.0, help="camera azimuth, degrees")
     p.add_argument("--turn", type=float, default=180.0, help="object turn about Z, degrees")
+    p.add_argument("--zoom", type=float, default=1.0, help="> 1: a close-up of the stylized "
+                   "mesh alone (e.g. 4 for seams between UV islands), the camera this many "
+                   "times closer, aimed at its centre")
     a = p.parse_args(argv)
     glb = a.run_dir / "stylized.glb"
     if not glb.is_file():
@@ -73,10 +76,14 @@ def main(argv: list[str]) -> int:
     cam = bpy.data.objects.new("camera", cam_data)
     scene.collection.objects.link(cam)
     az = math.radians(a.azimuth)
-    dist = 1.9 * (gap + max(size.x, size.y))
-    cam.location = center + Vector((dist * math.sin(az) * 0.35, -dist * math.cos(az),
+    dist = 1.9 * (gap + max(size.x, size.y)) / a.zoom
+    target = center
+    if a.zoom > 1:  # the stylized mesh alone, seen up close
+        bpy.data.objects.remove(before)
+        target = center + Vector((gap / 2, 0, 0))
+    cam.location = target + Vector((dist * math.sin(az) * 0.35, -dist * math.cos(az),
                                     0.35 * dist))
-    direction = center - cam.location
+    direction = target - cam.location
     cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
     scene.camera = cam
 
