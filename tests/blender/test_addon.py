@@ -408,3 +408,20 @@ def test_import_run_glb(spot, original):
     imgs = [n.image for n in mat.node_tree.nodes if n.type == "TEX_IMAGE" and n.image]
     assert imgs and tuple(imgs[0].size) == tuple(bpy.data.images[original["image"]].size)
     assert pixels(imgs[0])[..., :3].std() > 0.05
+
+
+def test_render_example_zoom_is_a_close_up(tmp_path):
+    """``blender/render_example.py`` on the add-on's finished run: ``--zoom 3`` drops the
+    original and brings the camera 3x closer, so the stylized mesh covers more of the frame
+    than in the side-by-side picture (its own process: the script resets Blender's state)."""
+    run = Path(bpy.context.scene.stylebrush.last_run)
+    cover = {}
+    for zoom in (1, 3):
+        out = tmp_path / f"z{zoom}.png"
+        subprocess.run([sys.executable, str(ROOT / "blender" / "render_example.py"), str(run),
+                        str(out), "--size", "48", "--samples", "1", "--zoom", str(zoom)],
+                       capture_output=True, text=True, check=True)
+        img = bpy.data.images.load(str(out))
+        px = pixels(img)[..., :3]
+        cover[zoom] = float((np.abs(px - px[0, 0]).max(-1) > 0.02).mean())
+    assert cover[3] > 2 * cover[1] > 0, cover
