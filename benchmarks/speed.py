@@ -118,7 +118,7 @@ def main() -> None:
     from sb_mitsuba.objectives import make_objective
     from sb_mitsuba.optimize import view_loss
     from sb_mitsuba.precompute import loop_spp, prepare
-    from sb_mitsuba.pyramid import smooth_gradient
+    from sb_mitsuba.pyramid import blur_step
     from sb_mitsuba.render import TextureRenderer
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.window import full_window
@@ -174,8 +174,7 @@ def main() -> None:
             before = tex.detach().clone() if d.step_sigma > 0 else None
             opt.step()
             if before is not None:  # the default's blurred step (optimize.py)
-                with torch.no_grad():
-                    tex.copy_(before + smooth_gradient(tex - before, d.step_sigma) * used)
+                blur_step(tex, before, d.step_sigma, used)
             return time.perf_counter() - t, time.process_time() - c
 
         for i, v in enumerate(map(int, order)):
@@ -188,9 +187,10 @@ def main() -> None:
               f"{a.steps} steps per variant (median wall and CPU seconds per step)")
         spp = state["mitsuba"][1].spp
         if data.step_sigma > 0:  # the blurred step's own share, timed alone
+            tex, before = tex0.clone(), tex0.clone()
             t = time.perf_counter()
             for _ in range(20):
-                tex0.copy_(tex0 + smooth_gradient(tex0 - tex0, data.step_sigma) * used)
+                blur_step(tex, before, data.step_sigma, used)
             print(f"  (step blur σ = {data.step_sigma:.2f} texels, in every variant: "
                   f"{(time.perf_counter() - t) / 20 * 1000:.1f} ms per step)")
         print(f"  (mitsuba: {spp} spp from {texels_per_pixel(data.fragments, data.tex_shape):.2f}"

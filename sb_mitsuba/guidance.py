@@ -410,7 +410,7 @@ def guidance_preview(scene, frags, tau_deg: float = 5.0) -> np.ndarray:
     """
     guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
     angle, sets = contour_fields(guides, masks, tau_deg=tau_deg)
-    renders = frags.render(scene.texture, 1.0).numpy()
+    renders = frags.render(scene.texture, 1.0, **scene.sampling).numpy()
     rows = []
     for i in range(len(frags)):
         g = np.repeat(guides[i].numpy()[..., None], 3, -1)

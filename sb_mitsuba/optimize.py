@@ -33,7 +33,7 @@ from .memory import release_free_memory, take_peak
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
-from .pyramid import cosine_lr, make_optimizer, set_lr, smooth_gradient
+from .pyramid import blur_step, cosine_lr, make_optimizer, set_lr, smooth_gradient
 from .render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from .scene import SceneInput
 from .style import Style
@@ -214,9 +214,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 tex.grad = smooth_gradient(tex.grad, cfg.grad_sigma) * used
             before = tex.detach().clone() if data.step_sigma > 0 else None
             opt.step()
+            if before is not None:  # the step blurred, after Adam's per-texel scaling
+                blur_step(tex, before, data.step_sigma, used)
             with torch.no_grad():
-                if before is not None:  # the step blurred, after Adam's per-texel scaling
-                    tex.copy_(before + smooth_gradient(tex - before, data.step_sigma) * used)
                 tex.clamp_(0.0, 1.0)
             history.append({"scale": s, "iteration": it, **terms_sum})
             if (it + 1) % cfg.checkpoint_every == 0:

@@ -148,6 +148,15 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     return g[:, 0].permute(1, 2, 0)
 
 
+def blur_step(tex: torch.Tensor, before: torch.Tensor, sigma: float,
+              mask: torch.Tensor) -> None:
+    """Replace the step ``tex − before`` just taken on the (H, W, C) texture ``tex`` by that step
+    blurred (:func:`smooth_gradient`, σ texels) and multiplied by ``mask`` (H, W, 1) float, in
+    place: the texels off the mask keep ``before`` (``step_sigma``; docs/DESIGN.md)."""
+    with torch.no_grad():
+        tex.copy_(before + smooth_gradient(tex - before, sigma) * mask)
+
+
 #: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with
 #: unblurred steps, in units of the style image's own pixels: the product of the result's noise
 #: ratio and the painting's texel noise at ``style_size`` was 0.039, 0.036 and 0.038 for The

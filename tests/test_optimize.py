@@ -280,7 +280,7 @@ def test_automatic_step_blur_follows_the_paintings_noise(spot, monkeypatch):
     style sets it, over its partial-style mask), is what the optimizer applies to every step
     (the change of the texture, not its gradient), and is reported; an explicit σ is taken as
     given."""
-    from sb_mitsuba import optimize
+    from sb_mitsuba import pyramid
     from sb_mitsuba.precompute import step_blur
     from sb_mitsuba.texture_metrics import style_as_seen
 
@@ -307,8 +307,8 @@ def test_automatic_step_blur_follows_the_paintings_noise(spot, monkeypatch):
     assert [d.step_sigma for d in scales] == want and min(want) > 0
     assert any("step blur" in n and f"{want[-1]:.2f}" in n for n in notices)
     seen = []
-    real = optimize.smooth_gradient
-    monkeypatch.setattr(optimize, "smooth_gradient",
+    real = pyramid.smooth_gradient  # what pyramid.blur_step calls
+    monkeypatch.setattr(pyramid, "smooth_gradient",
                         lambda g, s: seen.append((s, float(g.abs().max()))) or real(g, s))
     res = stylize(spot, styles, tiny)
     assert [s for s, _ in seen] == [want[0]] * tiny.iterations + [want[1]] * tiny.iterations
