@@ -19,6 +19,7 @@ Usage (each run is a full stylization; keep them small on a CPU):
     python benchmarks/plane.py --style scenes/styles/starry_night.jpg --angles 30 \\
         --methods stylebrush nnfm --preset preview [--set key=value ...] --out out/plane
     python benchmarks/plane.py --style synthetic:0 ...   # synthetic strokes at 0°
+    python benchmarks/plane.py --content flat ...        # a uniform grey plane: no content edges
 """
 
 from __future__ import annotations
@@ -84,8 +85,18 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
     return out, ref
 
 
+#: Content textures of the plane: ``blobs`` (the default, ``synthetic.plane_scene``'s smooth
+#: colour blobs, whose borders the result keeps as colour edges) or ``flat`` (uniform grey: no
+#: content edges, so every oriented texel of the result is a stroke).
+CONTENTS = ("blobs", "flat")
+
+
 def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
-            cache: Path, guide_size: int) -> dict:
+            cache: Path, guide_size: int, content: str = "blobs",
+            undirected: dict | None = None) -> dict:
+    """One run (or, for ``nnfm`` when ``undirected`` holds an earlier nnfm run of this
+    invocation, that run's texture measured against this angle: nnfm ignores the guide, so its
+    texture is the same at every angle; ``undirected`` is filled on the first nnfm run)."""
     from sb_mitsuba.fragments import render_fragments
     from sb_mitsuba.optimize import Style, stylize
     from sb_mitsuba.outputs import final_texture
@@ -94,13 +105,19 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
         guide, gangle = synthetic.circle_guide(guide_size), synthetic.circle_angles(guide_size)
     else:
         guide, gangle = synthetic.line_guide(guide_size, angle), math.radians(angle)
-    scene = synthetic.plane_scene(guide)
+    flat = np.full((*guide.shape, 3), 0.5, np.float32) if content == "flat" else None
+    scene = synthetic.plane_scene(guide, flat)
     c = cfg.replace(method=method)
-    t0 = time.perf_counter()
-    res = stylize(scene, [Style(style)], c, cache_dir=cache)
-    seconds = time.perf_counter() - t0
-    tex = final_texture(res.texture, res.used, scene.texture.shape[:2])
-    frags = render_fragments(scene.mesh, res.views, cache_dir=cache)
+    if method == "nnfm" and undirected:
+        tex, frags, seconds = undirected["tex"], undirected["frags"], 0.0
+    else:
+        t0 = time.perf_counter()
+        res = stylize(scene, [Style(style)], c, cache_dir=cache)
+        seconds = time.perf_counter() - t0
+        tex = final_texture(res.texture, res.used, scene.texture.shape[:2])
+        frags = render_fragments(scene.mesh, res.views, cache_dir=cache)
+        if method == "nnfm" and undirected is not None:
+            undirected.update(tex=tex, frags=frags)
     fig, ref = measure(scene, tex, style, c, frags, gangle)
     fig["seconds"] = seconds
     out.mkdir(parents=True, exist_ok=True)
@@ -205,6 +222,8 @@ def main(argv=None) -> int:
     p.add_argument("--variant", nargs="*", default=[], choices=VARIANTS)
     p.add_argument("--legacy", action="store_true", help="turn the clean-texture fixes off "
                    f"({', '.join(f'{k}={v}' for k, v in LEGACY.items())}), before --set")
+    p.add_argument("--content", default="blobs", choices=CONTENTS,
+                   help="the plane's content texture (default: smooth colour blobs)")
     p.add_argument("--out", default="out/plane")
     p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
     a = p.parse_args(argv)
@@ -215,12 +234,15 @@ def main(argv=None) -> int:
     holder = {"mesh": synthetic.plane_mesh(), "cache": Path(a.cache)}
     apply_variants(a.variant, holder)
     rows = []
+    undirected: dict = {}  # the one nnfm run, measured at every angle
     for ang in a.angles:
         angle = None if ang == "circles" else float(ang)
         for meth in a.methods:
             tag = (f"{sname}_{ang}_{meth}" + "".join(f"+{v}" for v in a.variant)
-                   + ("+legacy" if a.legacy else ""))
-            fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size)
+                   + ("+legacy" if a.legacy else "")
+                   + ("" if a.content == "blobs" else f"+{a.content}"))
+            fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size,
+                          a.content, undirected)
             rows.append((tag, fig))
             print(f"{tag:40s} noise {fig['noise']:.4f} (painting {fig['ref_noise']:.4f}, ratio "
                   f"{fig['noise_ratio']:.2f})  structure {fig['structure']:.2f} (painting "

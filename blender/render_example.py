@@ -26,11 +26,16 @@ def import_glb(path: Path):
 
 
 def swap_texture(obj, png: Path) -> None:
-    """Give ``obj`` its own material copy whose image texture is ``png``."""
+    """Give ``obj`` its own material copy whose image texture is ``png`` (``grey``: a uniform
+    mid-grey image, to tell shading and shadows from the texture)."""
     mat = obj.active_material.copy()
     obj.active_material = mat
     node = next(n for n in mat.node_tree.nodes if n.type == "TEX_IMAGE")
-    node.image = bpy.data.images.load(str(png))
+    if str(png) == "grey":
+        node.image = bpy.data.images.new("grey", 4, 4)
+        node.image.pixels[:] = [0.5, 0.5, 0.5, 1.0] * 16
+    else:
+        node.image = bpy.data.images.load(str(png))
 
 
 def main(argv: list[str]) -> int:
@@ -44,6 +49,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--zoom", type=float, default=1.0, help="> 1: a close-up of the stylized "
                    "mesh alone (e.g. 4 for seams between UV islands), the camera this many "
                    "times closer, aimed at its centre")
+    p.add_argument("--texture", type=Path, default=None, help="show the stylized mesh with "
+                   "this image instead of its own texture (e.g. the seam overlay of "
+                   "benchmarks/seams.py --overlay), or 'grey' for a uniform grey")
     a = p.parse_args(argv)
     glb = a.run_dir / "stylized.glb"
     if not glb.is_file():
@@ -57,6 +65,8 @@ def main(argv: list[str]) -> int:
     after = import_glb(glb)
     before = import_glb(glb)
     swap_texture(before, original)
+    if a.texture is not None:
+        swap_texture(after, a.texture)
     # Side by side, same pose: before on the left, after on the right.
     corners = [after.matrix_world @ Vector(c) for c in after.bound_box]
     lo = Vector([min(c[i] for c in corners) for i in range(3)])

@@ -125,6 +125,11 @@ class Config:
     scales: int = _f(2, "multiscale steps (each halves the resolution of the one after it)")
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
     tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
+    # Departure from the paper: nothing there ties the two copies of an island border, and the
+    # result showed them as a line where the strokes stop (seams.py; docs/DESIGN.md "Seams").
+    seam_weight: float = _f(1.0, "weight of the seam term: the squared colour difference of "
+                            "the texture's two sides of every UV seam, so that a seam does "
+                            "not show as a line (docs/DESIGN.md); 0 = off, the paper's")
     content_weight: float = _f(1.0, "content-loss weight (gram and wu2019 only)")
     direction_weight: float = _f(1.0, "directional-loss weight (wu2019 only)")
     init: str = _f("content", "initial texture", ("content", "random"))
@@ -191,7 +196,8 @@ class Config:
             bad("style_stroke_check", "an angle in degrees in [0, 90] (0 = off)")
         if not 0 <= self.view_weight_cos < 1:
             bad("view_weight_cos", "a cosine in [0, 1) (0 = off)")
-        for name in ("tv_weight", "content_weight", "direction_weight", "grad_sigma"):
+        for name in ("tv_weight", "seam_weight", "content_weight", "direction_weight",
+                     "grad_sigma"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")
         if not (self.step_sigma >= 0 or self.step_sigma == -1):
@@ -251,6 +257,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "tiny": {
         "renderer": "fragments",
         "step_sigma": 0.0,  # the golden hashes and the noise/direction tests' recorded runs
+        "seam_weight": 0.0,  # (as step_sigma)
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,

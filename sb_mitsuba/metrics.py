@@ -33,6 +33,10 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   (``content_cm``, relu3_3; ``content_cm_relu4_1``), over the foreground cells; VGG features are
   non-negative, so it lies in [0, 1].
 
+* **Seams.** ``texture.seam_rms``: the RMS colour difference of ``texture.png`` across the
+  mesh's UV seams, one texel into each island (:func:`sb_mitsuba.seams.seam_difference`;
+  ``seam_rms_start``: of the colour-matched start). The seam term optimizes it (seam_weight).
+
 :func:`direction_alignment` is pure; the orientation estimate it reads
 (:func:`sb_mitsuba.orientation.orientation_field`) also drives the ``wu2019`` directional loss.
 
@@ -74,6 +78,7 @@ from .loss import (
 from .orientation import axial_difference, orientation_field
 from .render import BACKGROUND, render_from_fragments
 from .scene import load_scene
+from .seams import seam_difference
 from .style import load_style, prepare_style
 from .texture_metrics import texture_quality
 from .variant import choose_variant, torch_device
@@ -104,6 +109,7 @@ OPTIMIZED_BY = {
     "content": "none exactly (gram, wu2019: relu3_2 against the colour-matched original)",
     "content_cm": "near gram's and wu2019's content term (relu3_2, colour-matched original)",
     "content_cm_relu4_1": "none",
+    "seam_rms": "every method with seam_weight > 0 (the default), at the optimized scale",
 }
 
 
@@ -478,9 +484,14 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     # Texel noise of the texture as written, against the painting at its magnification on the
     # texture: the texel density of the *training* views (always; a held-out close-up group's
     # density would magnify the reference 2-4x too little).
-    out["texture"] = texture_quality(
-        scene.mesh, load_image(run_dir / "texture.png", what="stylized texture"),
-        [st["image"] for st in styles], frags_d, cfg.style_size)
+    written = load_image(run_dir / "texture.png", what="stylized texture")
+    out["texture"] = texture_quality(scene.mesh, written, [st["image"] for st in styles],
+                                     frags_d, cfg.style_size)
+    # The two sides of the UV seams, one texel in (seams.py), beside the colour-matched start's.
+    out["texture"]["seam_rms"] = seam_difference(written, scene.mesh, **scene.sampling)
+    if (run_dir / "texture_color_matched.png").is_file():
+        out["texture"]["seam_rms_start"] = seam_difference(
+            load_image(run_dir / "texture_color_matched.png"), scene.mesh, **scene.sampling)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
     info["metrics"] = out

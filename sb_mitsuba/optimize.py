@@ -36,6 +36,7 @@ from .progress import Callback, Event
 from .pyramid import blur_step, cosine_lr, make_optimizer, set_lr, smooth_gradient
 from .render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from .scene import SceneInput
+from .seams import seam_loss
 from .style import Style
 from .variant import choose_variant, torch_device
 from .views import Views
@@ -199,6 +200,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 (loss / len(views)).backward()
                 for k, val in terms.items():
                     terms_sum[k] = terms_sum.get(k, 0.0) + val / len(views)
+            if finite and data.seams is not None:  # the UV seams' two sides (seams.py)
+                seam = cfg.seam_weight * seam_loss(tex, *data.seams, **data.sampling)
+                seam.backward()
+                terms_sum["seam"] = float(seam.detach())
             if not finite or (tex.grad is not None and not torch.isfinite(tex.grad).all()):
                 with torch.no_grad():
                     tex.copy_(good)

@@ -39,6 +39,7 @@ from .progress import Callback, Event
 from .pyramid import auto_step_sigma
 from .render import wrap_index
 from .scene import SceneInput
+from .seams import seam_samples
 from .style import Style, prepare_style
 from .texture_metrics import texel_noise
 from .views import Views, make_views
@@ -184,6 +185,9 @@ class ScaleData:
     # The blur of each Adam step at this scale in texels (Config.step_sigma, or its automatic
     # value: :func:`step_blur`); 0 = none.
     step_sigma: float = 0.0
+    # Points along the UV seams at tex_shape, (uv_a, uv_b) float32 tensors (K, 2) of the same
+    # surface points in the two islands (seams.seam_samples), when Config.seam_weight > 0.
+    seams: tuple | None = None
 
 
 def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
@@ -248,6 +252,20 @@ def loop_spp(cfg: Config, frags: Fragments, tex_shape: tuple[int, int]) -> int:
     """Samples per pixel of the Mitsuba render in the loop at one scale: ``Config.spp``, or
     (0) from the views' texel density at ``tex_shape`` (:func:`footprint.samples_per_pixel`)."""
     return cfg.spp or samples_per_pixel(texels_per_pixel(frags, tex_shape))
+
+
+#: How far into each island the seam term ties the two sides, in texels of the scale: a band
+#: two texels wide, the texels a bilinear lookup near the border reads (docs/DESIGN.md, "Seams").
+SEAM_INSETS = (0.5, 1.5)
+
+
+def seam_points(mesh, tex_shape: tuple[int, int], weight: float) -> tuple | None:
+    """The seam term's points at this scale (``ScaleData.seams``), or None when it is off."""
+    if weight <= 0:
+        return None
+    pairs = [seam_samples(mesh, tex_shape, inset=i) for i in SEAM_INSETS]
+    ua, ub = np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs])
+    return (torch.from_numpy(ua), torch.from_numpy(ub)) if len(ua) else None
 
 
 def step_blur(cfg: Config, style_images: list, style_masks: list) -> float:
@@ -396,7 +414,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
                              sampling=scene.sampling, spp=spp or 4, subpixel=sub,
-                             step_sigma=step_blur(cfg, style_images, style_masks)))
+                             step_sigma=step_blur(cfg, style_images, style_masks),
+                             seams=seam_points(scene.mesh, tex_shape, cfg.seam_weight)))
     if cfg.step_sigma < 0:
         notices.append("step blur (step_sigma = -1, auto from the style's texel noise): σ = "
                        + " / ".join(f"{d.step_sigma:.2f}" for d in out)

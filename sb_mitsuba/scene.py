@@ -163,7 +163,8 @@ def _load_mesh_file(path: Path, unwrap: bool = False) -> tuple[MeshData, Path | 
             raise InputError(f"mesh {path}: Mitsuba cannot load it: {_short(e)}") from None
         mesh = _mesh_from_mitsuba(shape)
         if suffix == ".obj":
-            _check_obj_faces(path)
+            if not _check_obj_faces(path):  # Mitsuba's normals crease at the UV seams
+                mesh = _weld(mesh)
             tex_path = _obj_texture(path)
     else:
         mesh, tex_path = _load_with_trimesh(path)
@@ -172,16 +173,50 @@ def _load_mesh_file(path: Path, unwrap: bool = False) -> tuple[MeshData, Path | 
     return _check_mesh(mesh, path), tex_path
 
 
-def _check_obj_faces(path: Path) -> None:
-    """Mitsuba triangulates polygons silently; we refuse them (UV seams of quads split badly)."""
+def welded_normals(vertices: np.ndarray, faces: np.ndarray, decimals: int = 6) -> np.ndarray:
+    """``(N, 3)`` float32 unit vertex normals, one per *position*: the area-weighted normals of
+    every face around it, whichever copy of a split vertex (UV seam) each face uses.
+
+    Why: Mitsuba computes an OBJ's missing normals per vertex *as split at UV seams*, so the
+    two copies of a seam vertex get different normals (on spot up to 67°, median 13°) and a
+    lit render shows every seam as a crease: the line along spot's neck in a Blender close-up
+    of the GLB (issue 11; docs/DESIGN.md, "Seams").
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    _, point = np.unique(np.round(v, decimals), axis=0, return_inverse=True)
+    point = point.reshape(-1)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 · area
+    acc = np.zeros((int(point.max()) + 1, 3))
+    for k in range(3):
+        np.add.at(acc, point[f[:, k]], fn)
+    n = acc[point]
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 0, n / np.maximum(length, 1e-30), [0.0, 0.0, 1.0]).astype(np.float32)
+
+
+def _weld(mesh: MeshData) -> MeshData:
+    """``mesh`` with :func:`welded_normals` (unchanged when it has no vertex normals)."""
+    if mesh.normals is None:
+        return mesh
+    return MeshData(mesh.vertices, mesh.faces, mesh.uvs,
+                    welded_normals(mesh.vertices, mesh.faces))
+
+
+def _check_obj_faces(path: Path) -> bool:
+    """Mitsuba triangulates polygons silently; we refuse them (UV seams of quads split badly).
+    Returns whether the OBJ has normals of its own (``vn`` lines)."""
+    has_normals = False
     with open(path, encoding="utf-8", errors="replace") as fh:
         for lineno, line in enumerate(fh, 1):
+            has_normals = has_normals or line.startswith("vn ")
             if line.startswith("f ") and len(line.split()) > 4:
                 raise InputError(
                     f"mesh {path}:{lineno} has a face with {len(line.split()) - 1} vertices; "
                     "only triangles are supported. Triangulate it first (Blender: Triangulate "
                     "Faces; trimesh: load and re-export)"
                 )
+    return has_normals
 
 
 def _obj_texture(path: Path) -> Path | None:
@@ -302,11 +337,12 @@ def _load_xml(path: Path, unwrap: bool
     except ET.ParseError as e:
         raise InputError(f"scene {path} is not valid XML: {e}") from None
     # Mitsuba triangulates OBJ polygons silently; refuse them as for a bare OBJ.
+    authored = True  # normals as Mitsuba gives them, unless an OBJ had none of its own
     for shape in ET.parse(path).getroot().iter("shape"):
         if shape.get("type") == "obj":
             for s in shape.findall("string"):  # the shape's own, not its textures'
                 if s.get("name") == "filename" and (path.parent / s.get("value", "")).is_file():
-                    _check_obj_faces(path.parent / s.get("value", ""))
+                    authored = _check_obj_faces(path.parent / s.get("value", ""))
     meshes = [s for s in scene.shapes() if isinstance(s, mi.Mesh)]
     if not meshes:
         raise InputError(f"scene {path} has no mesh shape; expected one obj/ply shape with a "
@@ -318,6 +354,8 @@ def _load_xml(path: Path, unwrap: bool
             "to stylize. Remove the others (or merge them into one mesh with one UV atlas)"
         )
     mesh = _mesh_from_mitsuba(meshes[0])
+    if not authored:  # Mitsuba's normals crease at the UV seams
+        mesh = _weld(mesh)
     if mesh.uvs is None and unwrap:
         mesh = unwrap_mesh(mesh)
     return _check_mesh(mesh, path), reflectance, named, sampling

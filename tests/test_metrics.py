@@ -109,6 +109,8 @@ def test_evaluate_run_writes_metrics(tiny_run):
     assert {g["name"] for g in m["groups"]} <= {"far", "wide", "close-up 2x", "close-up 3x",
                                                  "close-up 4x"}
     assert all(k in m["optimized_by"] for k in ("swd_relu4_1", "nnfm", "align_dt_mean_deg"))
+    # The UV seams of the texture as written and of the colour-matched start (0 = continuous).
+    assert 0 <= m["texture"]["seam_rms_start"] < m["texture"]["seam_rms"] <= 3 ** 0.5
 
 
 def test_cli_eval_prints_and_stores(tiny_run, capsys):

@@ -135,3 +135,58 @@ def test_bitmap_filter_and_wrap_are_read_and_checked(assets, variant):
     with pytest.raises(InputError, match="wrap_mode is 'clamp_to_edge'; expected one of "
                                          "'repeat', 'mirror', 'clamp'"):
         scene(shape_xml(reflectance=bitmap("wrap_mode", "clamp_to_edge")))
+
+
+# --- normals: one per position where Mitsuba computed them (welded_normals) ------------------
+
+#: Two triangles folded 90° about their shared edge on the y axis (one in z = 0, one in x = 0),
+#: each with its own UVs for the shared corners: the edge is a UV seam, as on an island border.
+FOLD_OBJ = """v 0 0 0
+v 0 1 0
+v 1 0 0
+v 0 0 1
+vt 0 0
+vt 0 0.5
+vt 0.4 0
+vt 0.6 0
+vt 0.6 0.5
+vt 1 0
+{vn}f 1/1{n1} 3/3{n1} 2/2{n1}
+f 1/4{n2} 2/5{n2} 4/6{n2}
+"""
+
+
+def test_normals_mitsuba_computes_are_welded_across_uv_seams(tmp_path, variant):
+    """Without ``vn`` the two copies of each seam vertex share one normal, the mean of the two
+    faces' (Mitsuba alone gives each copy its own face's normal: a crease in a lit render)."""
+    (tmp_path / "fold.obj").write_text(FOLD_OBJ.format(vn="", n1="", n2=""))
+    write_png(tmp_path / "tex.png", (255, 0, 0))
+    mesh = load_scene(tmp_path / "fold.obj", texture=tmp_path / "tex.png").mesh
+    assert len(mesh.vertices) == 6  # the shared corners are split by their UVs
+    origin = np.flatnonzero(np.all(mesh.vertices == [0, 0, 0], axis=1))
+    assert len(origin) == 2
+    n = mesh.normals[origin]
+    assert np.allclose(n[0], n[1], atol=1e-6)
+    assert np.allclose(np.abs(n[0]), [1 / np.sqrt(2), 0, 1 / np.sqrt(2)], atol=1e-6)
+
+
+def test_normals_the_obj_gives_are_kept(tmp_path, variant):
+    """Authored normals (a hard edge on purpose) are not welded."""
+    obj = FOLD_OBJ.format(vn="vn 0 0 1\nvn 0 -1 0\n", n1="/1", n2="/2")
+    (tmp_path / "fold.obj").write_text(obj)
+    write_png(tmp_path / "tex.png", (255, 0, 0))
+    mesh = load_scene(tmp_path / "fold.obj", texture=tmp_path / "tex.png").mesh
+    origin = np.flatnonzero(np.all(mesh.vertices == [0, 0, 0], axis=1))
+    got = sorted(np.round(np.abs(mesh.normals[origin]), 6).tolist())
+    assert got == [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
+
+
+def test_spots_seam_vertices_share_their_normals(spot):
+    pos = np.round(spot.mesh.vertices, 6)
+    _, point = np.unique(pos, axis=0, return_inverse=True)
+    point = point.reshape(-1)
+    order = np.argsort(point, kind="stable")
+    twin = np.flatnonzero(point[order][1:] == point[order][:-1])
+    assert len(twin) > 100  # spot's UV seams
+    a, b = order[twin], order[twin + 1]
+    assert np.abs(spot.mesh.normals[a] - spot.mesh.normals[b]).max() < 1e-6

@@ -1,0 +1,122 @@
+"""UV seams: surface edges that have two places in the texture, and a term that ties them.
+
+A mesh unwrapped into several UV islands stores each island border twice: a surface edge shared
+by two triangles whose UVs differ at either end (the vertex is split there). Nothing in the
+paper's loss makes the two copies agree: the renders do see both sides next to each other, but
+a break in colour or strokes along a line is a feature the nearest-neighbour search can still
+match, so the result shows the border as a line where the strokes stop (issue 11: spot's neck,
+in a Blender close-up of the GLB, docs/DESIGN.md "Seams").
+
+:func:`seam_samples` lists points along every seam edge as pairs of UVs (the same surface
+point in each island); :func:`seam_loss` is the mean squared RGB difference of the texture
+looked up at both, as Mitsuba's bitmap does (``render.sample_texture``). Added to the
+optimized loss with weight ``seam_weight`` (config; a departure from the paper), it makes the
+two sides of each seam one colour, and so lets the render loss continue strokes across it.
+
+Owns the seam geometry and the seam term; it must not render or step the optimizer.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from .render import sample_texture
+from .scene import MeshData
+
+
+def seam_edges(mesh: MeshData, decimals: int = 6) -> tuple[np.ndarray, ...]:
+    """The seam edges of ``mesh``: ``(uv_a, uv_b, in_a, in_b)``. ``uv_a``, ``uv_b`` are
+    ``(E, 2, 2)`` float64, the two UV copies of each surface edge whose triangles disagree on
+    its UVs, endpoints in the same surface order (``uv_a[e, k]`` and ``uv_b[e, k]`` are the
+    same surface vertex); ``in_a``, ``in_b`` ``(E, 2)`` the UV of the third corner of the
+    edge's triangle on each side (where that island lies).
+
+    Surface vertices are matched by position rounded to ``decimals``; an edge with more than
+    two triangles (non-manifold) is skipped, as is a boundary edge (one triangle).
+    """
+    pos = np.round(np.asarray(mesh.vertices, np.float64), decimals)
+    _, point = np.unique(pos, axis=0, return_inverse=True)
+    point = point.reshape(-1)
+    uv = np.asarray(mesh.uvs, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    a = f.reshape(-1)  # corner k of face i, the next corner and the third: the face's edges
+    b = np.roll(f, -1, axis=1).reshape(-1)
+    c = np.roll(f, -2, axis=1).reshape(-1)
+    pa, pb = point[a], point[b]
+    flip = pa > pb  # orient every edge from its lower surface point to its higher
+    lo, hi = np.where(flip, b, a), np.where(flip, a, b)
+    key = np.minimum(pa, pb) * (int(point.max()) + 1) + np.maximum(pa, pb)
+    order = np.argsort(key, kind="stable")
+    key, lo, hi, c = key[order], lo[order], hi[order], c[order]
+    first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    count = np.diff(np.r_[first, len(key)])
+    i = first[count == 2]
+    j = i + 1
+    ua = np.stack([uv[lo[i]], uv[hi[i]]], axis=1)
+    ub = np.stack([uv[lo[j]], uv[hi[j]]], axis=1)
+    differ = np.abs(ua - ub).max(axis=(1, 2)) > 1e-7
+    return ua[differ], ub[differ], uv[c[i]][differ], uv[c[j]][differ]
+
+
+def _inset(p: np.ndarray, e0: np.ndarray, e1: np.ndarray, inner: np.ndarray, scale: np.ndarray,
+           texels: float) -> np.ndarray:
+    """Points ``p`` on the UV edges e0–e1 moved ``texels`` texels (on a texture of ``scale``
+    = (W, H)) perpendicular to the edge, towards the triangle's third corner ``inner``."""
+    if texels <= 0:
+        return p
+    d = (e1 - e0) * scale
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    side = np.sign(np.sum(n * (inner - e0) * scale, axis=1, keepdims=True))
+    return p + side * n * texels / scale
+
+
+def seam_samples(mesh: MeshData, shape: tuple[int, int], per_texel: float = 2.0,
+                 inset: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Points along every seam edge, ``(uv_a, uv_b)`` each ``(K, 2)`` float32 in Mitsuba's UV
+    convention (v down the image): ``per_texel`` points per texel of the longer of the edge's
+    two copies on a texture of ``shape`` (H, W), at the centres of equal segments (so no
+    point is a corner, where a third island may meet), each moved ``inset`` texels into its
+    own island: a lookup exactly on the border reads the gutter's texels half the time, which
+    the export overwrites (``export.pad_texture``), so the term ties the islands' own texels.
+    """
+    ua, ub, ia, ib = seam_edges(mesh)
+    if len(ua) == 0:
+        return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
+    scale = np.array([shape[1], shape[0]], np.float64)
+    length = np.maximum(np.linalg.norm((ua[:, 1] - ua[:, 0]) * scale, axis=1),
+                        np.linalg.norm((ub[:, 1] - ub[:, 0]) * scale, axis=1))
+    n = np.maximum(1, np.ceil(length * per_texel)).astype(np.int64)
+    edge = np.repeat(np.arange(len(ua)), n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    t = ((np.arange(int(n.sum())) - start + 0.5) / n[edge])[:, None]
+    out = []
+    for u, inner in ((ua, ia), (ub, ib)):
+        e0, e1 = u[edge, 0], u[edge, 1]
+        out.append(_inset(e0 + t * (e1 - e0), e0, e1, inner[edge], scale, inset)
+                   .astype(np.float32))
+    return out[0], out[1]
+
+
+def seam_loss(texture: torch.Tensor, uv_a: torch.Tensor, uv_b: torch.Tensor, *,
+              filter_type: str = "bilinear", wrap_mode: str = "repeat") -> torch.Tensor:
+    """Mean over the K seam points of ‖T(uv_a) − T(uv_b)‖² (RGB summed): 0 when both sides
+    agree; for a (H, W, 3) texture in [0, 1] at most 3. Differentiable w.r.t. ``texture``."""
+    if len(uv_a) == 0:
+        return texture.sum() * 0
+    kw = {"filter_type": filter_type, "wrap_mode": wrap_mode}
+    d = (sample_texture(texture, uv_a.to(texture.device), **kw)
+         - sample_texture(texture, uv_b.to(texture.device), **kw))
+    return d.square().sum(-1).mean()
+
+
+def seam_difference(texture: np.ndarray, mesh: MeshData, inset: float = 1.0, **kw) -> float:
+    """RMS RGB difference across the seams of ``texture`` (H, W, 3) in [0, 1]: √ of
+    :func:`seam_loss` at 2 points per texel, ``inset`` texels into each island (0 = the two
+    sides agree everywhere; on the border itself with ``inset = 0``)."""
+    ua, ub = seam_samples(mesh, texture.shape[:2], inset=inset)
+    t = torch.from_numpy(np.asarray(texture, np.float32)[..., :3])
+    return math.sqrt(float(seam_loss(t, torch.from_numpy(ua), torch.from_numpy(ub), **kw)))
