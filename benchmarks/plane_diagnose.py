@@ -5,6 +5,8 @@ neighbours' own stroke angles (issue 12; docs/DESIGN.md, "Local alignment").
     python benchmarks/plane_diagnose.py neighbours \\
         out/plane/starry_night_30_stylebrush/texture.png --angle 30 \\
         --style scenes/styles/starry_night.jpg --preset preview [--set key=value ...]
+    python benchmarks/plane_diagnose.py regions \
+        out/plane/starry_night_30_stylebrush/texture.png --angle 30 [--sigma 14.4]
 
 ``ceiling``: per style (at ``style_size``), the per-pixel disagreement between the ETF the
 dictionary's labels come from and the structure-tensor orientation at σ px (the UV metric's
@@ -18,6 +20,11 @@ restricted search chooses (structure tensor σ = 2 px of the style at the featur
 rotated with it: the dictionary's bookkeeping replayed) against the query's set, and the set
 the render's features would fall in without the restriction. Views with a footprint cosine
 under 0.3 are left out, as the optimizer weights them out.
+
+``regions``: the UV metric's per-texel error of a result texture split by the texture's colour
+(blue: B − R > 0.15; yellow: R > 0.5 and B < 0.5; dark: mean < 0.25), each class's share of
+the chart (the plane without its 20-texel border) and its mean error (σ: 2 m texels, 14.4 at
+``--preset preview``).
 """
 
 from __future__ import annotations
@@ -161,6 +168,22 @@ def neighbours(texture: str, angle: float, style_path: str, preset: str, over: d
           f"unrestricted sets {m[2]:.1f}°")
 
 
+def regions(texture: str, angle: float, sigma: float) -> None:
+    from sb_mitsuba.imageio import load_image
+
+    t = load_image(texture)[..., :3]
+    m = np.zeros(t.shape[:2], bool)
+    m[20:-20, 20:-20] = True
+    theta, _ = tm.uv_orientation(t, m, sigma)
+    err = tm.axial_difference_deg(theta, np.full(m.shape, math.radians(angle)))
+    lum = t.mean(-1)
+    print(f"all: {err[m].mean():.1f}°")
+    for name, sel in (("blue", t[..., 2] - t[..., 0] > 0.15),
+                      ("yellow", (t[..., 0] > 0.5) & (t[..., 2] < 0.5)), ("dark", lum < 0.25)):
+        sel = sel & m
+        print(f"{name}: {sel.sum() / m.sum():.0%} of the texels, error {err[sel].mean():.1f}°")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -173,9 +196,15 @@ def main(argv=None) -> int:
     n.add_argument("--style", required=True)
     n.add_argument("--preset", default="preview")
     n.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    r = sub.add_parser("regions")
+    r.add_argument("texture")
+    r.add_argument("--angle", type=float, required=True)
+    r.add_argument("--sigma", type=float, default=14.4)
     a = p.parse_args(argv)
     if a.cmd == "ceiling":
         ceiling(a.styles, a.style_size)
+    elif a.cmd == "regions":
+        regions(a.texture, a.angle, a.sigma)
     else:
         from plane import parse_overrides  # benchmarks/plane.py
 
