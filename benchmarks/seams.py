@@ -44,8 +44,8 @@ def overlay(run: Path, scene_path: str | None, out: Path) -> int:
     h, w = tex.shape[:2]
     for inset in (0.5, 1.0, 1.5):
         for uv in seam_samples(scene.mesh, (h, w), per_texel=3.0, inset=inset):
-            x = np.clip((uv[:, 0] * w).astype(int) % w, 0, w - 1)
-            y = np.clip((uv[:, 1] * h).astype(int) % h, 0, h - 1)
+            x = np.floor(uv[:, 0] * w).astype(int) % w  # UVs may leave [0, 1]: wrapped
+            y = np.floor(uv[:, 1] * h).astype(int) % h
             tex[y, x] = (0.85, 0.0, 0.0)
     save_image(out, tex)
     print(f"wrote {out}")

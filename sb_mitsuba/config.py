@@ -126,7 +126,7 @@ class Config:
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
     tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
     # Departure from the paper: nothing there ties the two copies of an island border, and the
-    # result showed them as a line where the strokes stop (seams.py; docs/DESIGN.md "Seams").
+    # result showed them as a line where the colour changes (seams.py; docs/DESIGN.md "Seams").
     seam_weight: float = _f(1.0, "weight of the seam term: the squared colour difference of "
                             "the texture's two sides of every UV seam, so that a seam does "
                             "not show as a line (docs/DESIGN.md); 0 = off, the paper's")

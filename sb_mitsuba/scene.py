@@ -173,19 +173,26 @@ def _load_mesh_file(path: Path, unwrap: bool = False) -> tuple[MeshData, Path | 
     return _check_mesh(mesh, path), tex_path
 
 
+def surface_points(vertices: np.ndarray, decimals: int = 6) -> np.ndarray:
+    """``(N,)`` int64 id of each vertex's surface point: vertices at the same position (rounded
+    to ``decimals``), the copies of a vertex split at a UV seam, share one id."""
+    _, point = np.unique(np.round(np.asarray(vertices, np.float64), decimals), axis=0,
+                         return_inverse=True)
+    return point.reshape(-1)
+
+
 def welded_normals(vertices: np.ndarray, faces: np.ndarray, decimals: int = 6) -> np.ndarray:
     """``(N, 3)`` float32 unit vertex normals, one per *position*: the area-weighted normals of
     every face around it, whichever copy of a split vertex (UV seam) each face uses.
 
     Why: Mitsuba computes an OBJ's missing normals per vertex *as split at UV seams*, so the
     two copies of a seam vertex get different normals (on spot up to 67°, median 13°) and a
-    lit render shows every seam as a crease: the line along spot's neck in a Blender close-up
-    of the GLB (issue 11; docs/DESIGN.md, "Seams").
+    lit render's shading steps along every seam (up to 3 % of the brightness in a Cycles
+    close-up of spot's GLB; issue 11, docs/DESIGN.md "Seams").
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    _, point = np.unique(np.round(v, decimals), axis=0, return_inverse=True)
-    point = point.reshape(-1)
+    point = surface_points(v, decimals)
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 · area
     acc = np.zeros((int(point.max()) + 1, 3))
     for k in range(3):

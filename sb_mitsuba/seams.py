@@ -4,8 +4,8 @@ A mesh unwrapped into several UV islands stores each island border twice: a surf
 by two triangles whose UVs differ at either end (the vertex is split there). Nothing in the
 paper's loss makes the two copies agree: the renders do see both sides next to each other, but
 a break in colour or strokes along a line is a feature the nearest-neighbour search can still
-match, so the result shows the border as a line where the strokes stop (issue 11: spot's neck,
-in a Blender close-up of the GLB, docs/DESIGN.md "Seams").
+match, so the result shows the border as a line where the colour changes (issue 11: spot's
+back, in a Blender close-up of the GLB, docs/DESIGN.md "Seams").
 
 :func:`seam_samples` lists points along every seam edge as pairs of UVs (the same surface
 point in each island); :func:`seam_loss` is the mean squared RGB difference of the texture
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from .render import sample_texture
-from .scene import MeshData
+from .scene import MeshData, surface_points
 
 
 def seam_edges(mesh: MeshData, decimals: int = 6) -> tuple[np.ndarray, ...]:
@@ -37,9 +37,7 @@ def seam_edges(mesh: MeshData, decimals: int = 6) -> tuple[np.ndarray, ...]:
     Surface vertices are matched by position rounded to ``decimals``; an edge with more than
     two triangles (non-manifold) is skipped, as is a boundary edge (one triangle).
     """
-    pos = np.round(np.asarray(mesh.vertices, np.float64), decimals)
-    _, point = np.unique(pos, axis=0, return_inverse=True)
-    point = point.reshape(-1)
+    point = surface_points(mesh.vertices, decimals)
     uv = np.asarray(mesh.uvs, np.float64)
     f = np.asarray(mesh.faces, np.int64)
     a = f.reshape(-1)  # corner k of face i, the next corner and the third: the face's edges
