@@ -117,6 +117,18 @@ def guided_scenes(candidates) -> list[str]:
     return out
 
 
+def code_version() -> str:
+    """The short commit of the code the runs use, ``+dirty`` if tracked files differ from it."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+                              capture_output=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], cwd=ROOT, text=True,
+                               capture_output=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def run_child(cmd: list[str], log: Path) -> tuple[int, float, float]:
     """Run ``cmd`` with output to ``log``; returns (exit status, seconds, peak RSS in MiB)."""
     t0 = time.perf_counter()
@@ -364,7 +376,8 @@ def _run_one(args, py: str, out: Path, scene: str, style: str, method: str, seed
     rc, secs, peak = run_child(cmd, out / f"{name}.run.log")
     row = {"name": name, "scene": Path(scene).stem, "scene_path": scene,
            "style": Path(style).stem, "style_path": style, "method": method, "seed": seed,
-           "rc": rc, "seconds": secs, "peak_mib": peak, "run_dir": run_dir}
+           "rc": rc, "seconds": secs, "peak_mib": peak, "run_dir": run_dir,
+           "commit": code_version()}
     if rc != 0:
         print(f"   run failed (exit {rc}); see {out / f'{name}.run.log'}")
         return row
@@ -465,6 +478,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {m.get('platform')}, {m.get('cpus')} CPUs"
         + (f", GPU {m['gpu']}" if m.get("gpu") else "")
         + f", torch threads {m.get('torch_threads')}, Mitsuba variant `{variant}`. "
+        f"Code: commit {', '.join(sorted({r.get('commit', 'unrecorded') for r in rows}))}. "
         f"Preset `{args.preset}`, seeds {', '.join(map(str, args.seeds))}, suite wall time "
         f"{total / 60:.1f} min"
         + (f" ({n_reused} of {len(rows)} runs reused from an earlier invocation with "
