@@ -370,7 +370,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         bars.close()
         for s, h in old.items():
             signal.signal(s, h)
-    tex = final_texture(result.texture, result.used, scene.texture.shape[:2])
+    tex = final_texture(result.texture, result.used, scene.texture.shape[:2], scene)
     save_image(out / "texture.png", tex)
     status = "interrupted" if result.interrupted else "done"
     timings = dict(result.timings)
@@ -379,7 +379,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if json_out:
             bars(Event("outputs", 0, 1))
         export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
-        orig = final_texture(result.original, result.used, scene.texture.shape[:2])
+        orig = final_texture(result.original, result.used, scene.texture.shape[:2], scene)
         save_image(out / "texture_color_matched.png", orig)
         loss_plot(result.history, out / "loss.png")
         contact_sheet(scene, orig, tex, out / "views.png")

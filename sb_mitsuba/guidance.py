@@ -34,6 +34,7 @@ import torch
 from scipy.ndimage import binary_erosion, distance_transform_edt
 
 from .etf import angle_sets, edge_tangent_flow, set_angles
+from .imageio import resize_image
 from .render import sample_texture
 
 __all__ = [
@@ -244,6 +245,17 @@ def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
         mask[ii, jj] = True
         start = stop
     return points, mask
+
+
+def chart_texels(mesh, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the texels of a texture of ``shape`` whose centres lie in one of the
+    mesh's UV triangles (:func:`texel_surface_points`). ``mesh``: a
+    :class:`sb_mitsuba.scene.MeshData` (or anything with ``to_trimesh()``). Square textures
+    are rasterised directly; others at their long side and resampled (nearest)."""
+    h, w = shape
+    s = max(h, w)
+    _, m = texel_surface_points(mesh.to_trimesh(), s)
+    return resize_image(m, (h, w), nearest=True) if (h, w) != (s, s) else m
 
 
 def _axis_frame(axis) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

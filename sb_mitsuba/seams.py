@@ -22,9 +22,15 @@ import math
 
 import numpy as np
 import torch
+from scipy.ndimage import distance_transform_edt
 
+from .guidance import chart_texels
 from .render import sample_texture
 from .scene import MeshData, surface_points
+
+#: Gutter texels within this many texels of a seam are written by :func:`continue_across`:
+#: the texels a bilinear lookup on the border and the first mip level there read.
+GUTTER_BAND = 2
 
 
 def seam_edges(mesh: MeshData, decimals: int = 6) -> tuple[np.ndarray, ...]:
@@ -118,3 +124,75 @@ def seam_difference(texture: np.ndarray, mesh: MeshData, inset: float = 1.0, **k
     ua, ub = seam_samples(mesh, texture.shape[:2], inset=inset)
     t = torch.from_numpy(np.asarray(texture, np.float32)[..., :3])
     return math.sqrt(float(seam_loss(t, torch.from_numpy(ua), torch.from_numpy(ub), **kw)))
+
+
+def continue_across(texture: np.ndarray, mesh: MeshData, band: float = GUTTER_BAND, *,
+                    filter_type: str = "bilinear", wrap_mode: str = "repeat") -> np.ndarray:
+    """The texture with the gutter beyond every seam copy holding the other island's colours.
+
+    A gutter texel (centre outside every UV triangle) within ``band`` texels of a seam edge's
+    copy, on the side away from its island, gets the colour of the same surface continued
+    across the seam: the point on the edge's other copy at the same fraction along it, moved
+    as far into the other island (in that copy's texels) as the texel is beyond this one. So a
+    lookup exactly on a border, which reads that gutter half the time, sees the surface on the
+    other side instead of a copy of its own island's last texels (issue 11: the faint
+    one-texel line left at spot's back seam). The export pads the gutter first
+    (``export.pad_texture``); this only overwrites texels next to seams. Texels near a seam
+    end, where a third island may meet, take the nearest copy's continuation (approximate).
+
+    texture: (H, W, C) float32, UVs of ``mesh`` in Mitsuba's convention (v down). Returns a
+    float32 copy; texels inside the islands are unchanged.
+    """
+    tex = np.asarray(texture, np.float32)
+    ua, ub, ia, ib = seam_edges(mesh)
+    if len(ua) == 0:
+        return tex.copy()
+    h, w = tex.shape[:2]
+    scale = np.array([w, h], np.float64)
+    inside = chart_texels(mesh, (h, w))
+    # chart_texels rasterises in the OBJ convention (v up, row 0 at v = 1): the same texels.
+    cand = ~inside & (distance_transform_edt(~inside) <= band + 0.5)
+    rows, cols = np.nonzero(cand)
+    if len(rows) == 0:
+        return tex.copy()
+    p = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)  # texel units, x right
+    # Every seam edge twice: its copy whose gutter is filled, and the copy it is filled from.
+    e0 = np.concatenate([ua[:, 0], ub[:, 0]]) * scale
+    e1 = np.concatenate([ua[:, 1], ub[:, 1]]) * scale
+    inner = np.concatenate([ia, ib]) * scale
+    f0 = np.concatenate([ub[:, 0], ua[:, 0]]) * scale
+    f1 = np.concatenate([ub[:, 1], ua[:, 1]]) * scale
+    f_inner = np.concatenate([ib, ia]) * scale
+    d = e1 - e0
+    g = f1 - f0
+    len_d = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+    len_g = np.maximum(np.linalg.norm(g, axis=1), 1e-12)
+    side_in = np.sign(d[:, 0] * (inner - e0)[:, 1] - d[:, 1] * (inner - e0)[:, 0])
+    n_g = np.stack([-g[:, 1], g[:, 0]], axis=1) / len_g[:, None]
+    n_g *= np.sign(np.sum(n_g * (f_inner - f0), axis=1))[:, None]  # towards the other island
+    best = np.full(len(p), np.inf)
+    target = np.full((len(p), 2), np.nan)
+    for start in range(0, len(p), 2048):
+        q = p[start:start + 2048, None, :] - e0[None]  # (n, 2E, 2)
+        t = np.clip(np.sum(q * d[None], axis=2) / len_d[None] ** 2, 0.0, 1.0)
+        off = q - t[..., None] * d[None]
+        dist = np.linalg.norm(off, axis=2)
+        cross = d[None, :, 0] * q[..., 1] - d[None, :, 1] * q[..., 0]
+        outer = np.sign(cross) != side_in[None]
+        dist = np.where(outer & (dist <= band + 0.5), dist, np.inf)
+        k = np.argmin(dist, axis=1)
+        i = np.arange(len(k))
+        dk, tk = dist[i, k], t[i, k]
+        ok = np.isfinite(dk)
+        depth = dk * len_g[k] / len_d[k]  # as far into the other copy, in its texels
+        tgt = f0[k] + tk[:, None] * g[k] + depth[:, None] * n_g[k]
+        best[start:start + 2048] = dk
+        target[start:start + 2048] = np.where(ok[:, None], tgt, np.nan)
+    ok = np.isfinite(best)
+    out = tex.copy()
+    if ok.any():
+        uv = torch.from_numpy((target[ok] / scale).astype(np.float32))
+        src = torch.from_numpy(np.ascontiguousarray(tex.reshape(h, w, -1)))
+        vals = sample_texture(src, uv, filter_type=filter_type, wrap_mode=wrap_mode).numpy()
+        out.reshape(h, w, -1)[rows[ok], cols[ok]] = vals
+    return out

@@ -34,7 +34,7 @@ from scipy.ndimage import binary_erosion, median_filter
 
 from .color import to_gray
 from .footprint import pixel_texel_density, texels_per_pixel  # noqa: F401  (re-exported)
-from .guidance import texel_surface_points
+from .guidance import chart_texels
 from .imageio import resize_image
 from .orientation import orientation_field
 
@@ -89,16 +89,9 @@ def structure(img: np.ndarray, mask: np.ndarray | None = None) -> float:
 
 
 def chart_mask(mesh, shape: tuple[int, int], erode: int = CHART_EROSION) -> np.ndarray:
-    """(H, W) bool texels inside the mesh's UV triangles, eroded by ``erode`` texels.
-
-    mesh: :class:`sb_mitsuba.scene.MeshData`. Square textures are rasterised directly; others at
-    their long side and resampled (nearest).
-    """
-    h, w = shape
-    s = max(h, w)
-    _, m = texel_surface_points(mesh.to_trimesh(), s)
-    if (h, w) != (s, s):
-        m = resize_image(m, (h, w), nearest=True)
+    """(H, W) bool texels inside the mesh's UV triangles (``guidance.chart_texels``), eroded by
+    ``erode`` texels. mesh: :class:`sb_mitsuba.scene.MeshData`."""
+    m = chart_texels(mesh, shape)
     if erode > 0:
         m = binary_erosion(m, np.ones((3, 3), bool), iterations=erode, border_value=0)
     return m

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from sb_mitsuba.scene import MeshData
-from sb_mitsuba.seams import seam_difference, seam_edges, seam_loss, seam_samples
+from sb_mitsuba.seams import continue_across, seam_difference, seam_edges, seam_loss, seam_samples
 from sb_mitsuba.synthetic import plane_mesh
 
 
@@ -74,6 +74,31 @@ def test_the_seam_term_gradient_matches_central_differences(central_difference, 
     assert float(t.grad[:, :3].abs().sum()) == 0.0  # texels no seam point reads
 
 
+def test_the_gutter_beyond_a_seam_continues_the_other_island():
+    """Two islands of one surface x ∈ [0, 2], the texture a ramp in x painted on each (left at
+    u ∈ [0, 0.4], right at [0.6, 1]) and the gutter between them a wrong colour: after
+    continue_across the gutter texels next to each island hold the ramp continued across the
+    seam (the other island's values), and a lookup on the border agrees on both sides."""
+    n = 20
+    mesh = two_islands()
+    u = (np.arange(n) + 0.5) / n
+    x = np.where(u < 0.5, u / 0.4, 1 + (u - 0.6) / 0.4)  # surface x of each column's centre
+    tex = np.repeat(np.stack([x / 2, 1 - x / 2, np.full(n, 0.5)], 1)[None], n, 0)
+    tex = tex.astype(np.float32)
+    tex[:, 8:10] = [1.0, 0.0, 1.0]  # the gutter, u ∈ [0.4, 0.6]: each half a wrong colour
+    tex[:, 10:12] = [0.0, 1.0, 0.0]
+    out = continue_across(tex, mesh, band=2)
+    np.testing.assert_array_equal(out[:, :8], tex[:, :8])  # the islands are kept
+    np.testing.assert_array_equal(out[:, 12:], tex[:, 12:])
+    # columns 8, 9 lie 0.5, 1.5 texels beyond the left island: x = 1 + 0.5/8, 1 + 1.5/8
+    np.testing.assert_allclose(out[:, 8:10, 0], np.tile([(1 + 0.5 / 8) / 2,
+                                                         (1 + 1.5 / 8) / 2], (n, 1)), atol=1e-5)
+    np.testing.assert_allclose(out[:, 10:12, 0], np.tile([(1 - 1.5 / 8) / 2,
+                                                          (1 - 0.5 / 8) / 2], (n, 1)), atol=1e-5)
+    assert seam_difference(tex, mesh, inset=0.0) > 0.5
+    assert seam_difference(out, mesh, inset=0.0) < 0.02
+
+
 def test_spots_texture_is_continuous_across_its_seams(spot):
     """The input's two sides of each seam agree (the pairing is right): an RMS difference far
     below that of a result without the seam term (0.20 for `make demo`, docs/DESIGN.md)."""
@@ -84,6 +109,10 @@ def test_spots_texture_is_continuous_across_its_seams(spot):
 #: Bound on the RMS seam difference of the written texture, one texel into each island, for
 #: the run below: 0.230 without the seam term, 0.102 with it (AMD EPYC, AVX2).
 SEAM_BOUND = 0.15
+#: On the border itself (inset 0) of the same run's texture written at 512²: 0.092 with the
+#: gutter padded from its own island, 0.034 continued across the seams from the other island
+#: (``final_texture(..., scene)``, ``seams.continue_across``).
+BORDER_BOUND = 0.06
 
 
 @pytest.mark.parametrize("weight", [0.0, 1.0])
@@ -97,9 +126,14 @@ def test_a_run_with_the_seam_term_closes_spots_seams(spot, tmp_path, weight):
                       seam_weight=weight)
     res = stylize(spot, [Style(load_image("scenes/styles/starry_night.jpg"))], cfg,
                   cache_dir=tmp_path)
-    written = final_texture(res.texture, res.used, (cfg.texture_size,) * 2)
+    written = final_texture(res.texture, res.used, (cfg.texture_size,) * 2, spot)
     diff = seam_difference(written, spot.mesh)
     if weight == 0:
         assert diff > SEAM_BOUND  # the break the term is there for
     else:
         assert diff < SEAM_BOUND
+        # Written at 512² as a run writes at the input's resolution, above the optimized one.
+        bare = final_texture(res.texture, res.used, (512, 512))
+        continued = final_texture(res.texture, res.used, (512, 512), spot)
+        assert seam_difference(bare, spot.mesh, inset=0.0) > BORDER_BOUND
+        assert seam_difference(continued, spot.mesh, inset=0.0) < BORDER_BOUND
