@@ -92,7 +92,7 @@ CONTENTS = ("blobs", "flat")
 
 
 def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
-            cache: Path, guide_size: int, content: str = "blobs",
+            cache: Path, guide_size: int, content: str = "blobs", period: float = 24.0,
             undirected: dict | None = None) -> dict:
     """One run (or, for ``nnfm`` when ``undirected`` holds an earlier nnfm run of this
     invocation, that run's texture measured against this angle: nnfm ignores the guide, so its
@@ -102,9 +102,10 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
     from sb_mitsuba.outputs import final_texture
 
     if angle is None:
-        guide, gangle = synthetic.circle_guide(guide_size), synthetic.circle_angles(guide_size)
+        guide = synthetic.circle_guide(guide_size, period)
+        gangle = synthetic.circle_angles(guide_size)
     else:
-        guide, gangle = synthetic.line_guide(guide_size, angle), math.radians(angle)
+        guide, gangle = synthetic.line_guide(guide_size, angle, period), math.radians(angle)
     flat = np.full((*guide.shape, 3), 0.5, np.float32) if content == "flat" else None
     scene = synthetic.plane_scene(guide, flat)
     c = cfg.replace(method=method)
@@ -224,6 +225,10 @@ def main(argv=None) -> int:
                    f"({', '.join(f'{k}={v}' for k, v in LEGACY.items())}), before --set")
     p.add_argument("--content", default="blobs", choices=CONTENTS,
                    help="the plane's content texture (default: smooth colour blobs)")
+    p.add_argument("--period", type=float, default=24.0,
+                   help="guide line spacing in texels of the guide (default 24: about 3 "
+                        "rendered pixels at --preset preview, finer than the views resolve; "
+                        "docs/DESIGN.md 'The guide aliased')")
     p.add_argument("--out", default="out/plane")
     p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
     a = p.parse_args(argv)
@@ -240,9 +245,10 @@ def main(argv=None) -> int:
         for meth in a.methods:
             tag = (f"{sname}_{ang}_{meth}" + "".join(f"+{v}" for v in a.variant)
                    + ("+legacy" if a.legacy else "")
-                   + ("" if a.content == "blobs" else f"+{a.content}"))
+                   + ("" if a.content == "blobs" else f"+{a.content}")
+                   + ("" if a.period == 24 else f"+p{a.period:g}"))
             fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size,
-                          a.content, undirected)
+                          a.content, period=a.period, undirected=undirected)
             rows.append((tag, fig))
             print(f"{tag:40s} noise {fig['noise']:.4f} (painting {fig['ref_noise']:.4f}, ratio "
                   f"{fig['noise_ratio']:.2f})  structure {fig['structure']:.2f} (painting "

@@ -21,6 +21,12 @@ rotated with it: the dictionary's bookkeeping replayed) against the query's set,
 the render's features would fall in without the restriction. Views with a footprint cosine
 under 0.3 are left out, as the optimizer weights them out.
 
+``guide``: the guidance itself, without any optimization: for every training view of the
+finest scale (footprint cosine ≥ 0.3), each guided pixel's angle-set centre mapped back into the
+texture through the fragments' UV Jacobian, against the lines' analytic angle: the signed
+mean (the bias a perfectly obedient optimizer would inherit) and the mean absolute error, in
+the texture's frame.
+
 ``regions``: the UV metric's per-texel error of a result texture split by the texture's colour
 (blue: B − R > 0.15; yellow: R > 0.5 and B < 0.5; dark: mean < 0.25), each class's share of
 the chart (the plane without its 20-texel border) and its mean error (σ: 2 m texels, 14.4 at
@@ -168,6 +174,54 @@ def neighbours(texture: str, angle: float, style_path: str, preset: str, over: d
           f"unrestricted sets {m[2]:.1f}°")
 
 
+def guide(angle: float, preset: str, over: dict, period: float = 24.0) -> None:
+    from sb_mitsuba.footprint import footprint_cosine
+    from sb_mitsuba.optimize import Style
+    from sb_mitsuba.precompute import prepare
+    from sb_mitsuba.variant import choose_variant
+
+    choose_variant()
+    # wu2019 prepares the same guidance as stylebrush without building a style dictionary.
+    cfg = make_config(preset, **over).replace(method="wu2019")
+    scene = synthetic.plane_scene(synthetic.line_guide(cfg.texture_size, angle, period))
+    style = np.full((64, 64, 3), 0.5, np.float32)
+    scales, _, _ = prepare(scene, [Style(style)], cfg, cache_dir=ROOT / ".cache" / "sb_mitsuba")
+    data = scales[-1]
+    centres = set_angles(cfg.tau).numpy()
+    h, w = data.tex_shape
+    a = math.radians(angle)
+    signed, absolute, weights = [], [], []
+    for v in range(len(data.views)):
+        mask = data.fragments.mask(v).numpy()
+        uv = data.fragments.uv(v).numpy().astype(np.float64) * np.array([w, h])
+        cos = footprint_cosine(data.fragments.uv(v).numpy(), mask, data.tex_shape)
+        sets = data.sets[v].numpy().astype(np.int64)
+        du_dy, du_dx = np.gradient(uv[..., 0])
+        dv_dy, dv_dx = np.gradient(uv[..., 1])
+        inner = mask.copy()
+        inner[1:-1, 1:-1] &= (mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2]
+                              & mask[1:-1, 2:])
+        inner[[0, -1], :] = False
+        inner[:, [0, -1]] = False
+        keep = inner & (sets >= 0) & (cos >= 0.3)
+        if keep.sum() < 100:
+            continue
+        th = centres[sets[keep]]
+        # the set centre's screen direction (x right, y down) mapped into the texture
+        tu = du_dx[keep] * np.cos(th) + du_dy[keep] * np.sin(th)
+        tv = dv_dx[keep] * np.cos(th) + dv_dy[keep] * np.sin(th)
+        psi = np.arctan2(tv, tu)
+        d = np.degrees(np.mod(psi - a + math.pi / 2, math.pi) - math.pi / 2)
+        signed.append(float(d.mean()))
+        absolute.append(float(np.abs(d).mean()))
+        weights.append(int(keep.sum()))
+        print(f"view {v:3d} ({weights[-1]} px, cos {np.median(cos[keep]):.2f}): signed "
+              f"{signed[-1]:+.1f}°, |error| {absolute[-1]:.1f}°", flush=True)
+    wt = np.asarray(weights, np.float64)
+    print(f"lines at {angle:g}°, {len(wt)} views: guide bias {np.average(signed, weights=wt):+.1f}°"
+          f", mean |error| {np.average(absolute, weights=wt):.1f}° (pixel-weighted)")
+
+
 def regions(texture: str, angle: float, sigma: float) -> None:
     from sb_mitsuba.imageio import load_image
 
@@ -200,8 +254,17 @@ def main(argv=None) -> int:
     r.add_argument("texture")
     r.add_argument("--angle", type=float, required=True)
     r.add_argument("--sigma", type=float, default=14.4)
+    g = sub.add_parser("guide")
+    g.add_argument("--angle", type=float, required=True)
+    g.add_argument("--preset", default="preview")
+    g.add_argument("--period", type=float, default=24.0, help="line spacing in texels")
+    g.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     a = p.parse_args(argv)
-    if a.cmd == "ceiling":
+    if a.cmd == "guide":
+        from plane import parse_overrides  # benchmarks/plane.py
+
+        guide(a.angle, a.preset, parse_overrides(a.set), a.period)
+    elif a.cmd == "ceiling":
         ceiling(a.styles, a.style_size)
     elif a.cmd == "regions":
         regions(a.texture, a.angle, a.sigma)

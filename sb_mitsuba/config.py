@@ -132,6 +132,11 @@ class Config:
                             "not show as a line (docs/DESIGN.md); 0 = off, the paper's")
     content_weight: float = _f(1.0, "content-loss weight (gram and wu2019 only)")
     direction_weight: float = _f(1.0, "directional-loss weight (wu2019 only)")
+    # Departure from the paper (off by default): wu2019's orientation term added to
+    # stylebrush's directional NNFM (objectives.direction_term; docs/DESIGN.md).
+    orient_weight: float = _f(0.0, "stylebrush only: weight of an orientation term (the "
+                              "render's structure tensor against the guide's angle sets); "
+                              "0 = off, the paper's")
     init: str = _f("content", "initial texture", ("content", "random"))
     color_match: bool = _f(True, "match texture colours to the style before optimizing")
     seed: int = _f(0, "random seed (views, random init)")
@@ -197,7 +202,7 @@ class Config:
         if not 0 <= self.view_weight_cos < 1:
             bad("view_weight_cos", "a cosine in [0, 1) (0 = off)")
         for name in ("tv_weight", "seam_weight", "content_weight", "direction_weight",
-                     "grad_sigma"):
+                     "orient_weight", "grad_sigma"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")
         if not (self.step_sigma >= 0 or self.step_sigma == -1):

@@ -37,6 +37,22 @@ from .render import BACKGROUND, render_from_fragments
 from .window import Window, full_window
 
 
+def direction_term(img: torch.Tensor, mask: torch.Tensor, sets: torch.Tensor,
+                   centres: torch.Tensor, sigma: float) -> torch.Tensor:
+    """½ mean ‖u_R − u_G‖² over the pixels of ``mask`` that have an angle set (``sets`` ≥ 0):
+    u_R the doubled-angle vector of the render's structure-tensor orientation
+    (:func:`orientation_field` of its luma, integration σ px), u_G = (cos 2θ, sin 2θ) of each
+    pixel's set centre θ (``centres``, radians). img (h, w, 3), mask (h, w) bool, sets (h, w)
+    long. 0 aligned, 1 random, 2 perpendicular; ½ where the render has no pattern."""
+    keep = mask & (sets >= 0)
+    if int(keep.sum()) == 0:
+        return img.sum() * 0
+    vec, _, _ = orientation_field(to_gray(img), mask, sigma)
+    theta = centres.to(img.device, img.dtype)[sets.clamp_min(0)]
+    guide = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)], dim=-1)
+    return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
+
+
 class Objective:
     """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
 
@@ -45,6 +61,7 @@ class Objective:
         self.data = data
         self.extractor = get_extractor(device, cfg.feature_downsample,
                                        vgg_dtype(cfg.vgg_precision, device))
+        self.centres = set_angles(cfg.tau)
 
     def __call__(self, img: torch.Tensor, view: int,
                  window: Window | None = None) -> tuple[torch.Tensor, dict[str, float]]:
@@ -77,6 +94,11 @@ class Objective:
         terms["style"] = float(style.detach())
         terms["tv"] = float(tv.detach())
         loss = style + cfg.tv_weight * tv
+        if cfg.orient_weight > 0 and cfg.method == "stylebrush":
+            orient = direction_term(img, mask, data.sets[view][win].long().to(img.device),
+                                    self.centres, float(d))
+            terms["orient"] = float(orient.detach())
+            loss = loss + cfg.orient_weight * orient
         terms["total"] = float(loss.detach())
         return loss, terms
 
@@ -211,18 +233,11 @@ class Wu2019Objective(GramObjective):
 
     def direction_term(self, img: torch.Tensor, view: int,
                        win: Window | None = None) -> torch.Tensor:
-        """½ mean ‖u_R − u_G‖² over the pixels of ``view`` in ``win`` (default: the whole
-        view) that have a guidance direction."""
+        """:func:`direction_term` of ``view`` in ``win`` (default: the whole view)."""
         win = win or full_window(self.data.sets[view].shape)
         mask = self.data.fragments.mask(view)[win].to(img.device)
         sets = self.data.sets[view][win].long().to(img.device)
-        keep = mask & (sets >= 0)
-        if int(keep.sum()) == 0:
-            return img.sum() * 0
-        vec, _, _ = orientation_field(to_gray(img), mask, self.sigma)
-        theta = self.centres.to(img.device, img.dtype)[sets.clamp_min(0)]
-        guide = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)], dim=-1)
-        return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
+        return direction_term(img, mask, sets, self.centres, self.sigma)
 
     def terms(self, img: torch.Tensor, view: int, win: Window) -> dict[str, torch.Tensor]:
         t = super().terms(img, view, win)
