@@ -74,6 +74,12 @@ class Config:
                                 "below this cosine get none; 0 = off")
     widen_guide: bool = _f(True, "widen the guidance lines to a pixel's footprint before the "
                            "contour fields, so thin lines do not alias (docs/DESIGN.md)")
+    # Departure from the paper (off by default): the contour field from the guidance texture
+    # itself, carried into each view through the fragments' UV Jacobian (guidance.py).
+    guide_space: str = _f("view", "where the contour field is computed: view = the guidance "
+                          "rendered per view (the paper's); texture = once on the guidance "
+                          "texture, then mapped into each view (no aliasing of lines finer "
+                          "than the views resolve; docs/DESIGN.md)", ("view", "texture"))
     # --- style dictionary ----------------------------------------------------------------
     tau: float = _f(5.0, "angle-set tolerance in degrees (must divide 180)")
     style_etf_radius: int = _f(10, "ETF kernel radius for style images")
@@ -132,9 +138,11 @@ class Config:
                             "not show as a line (docs/DESIGN.md); 0 = off, the paper's")
     content_weight: float = _f(1.0, "content-loss weight (gram and wu2019 only)")
     direction_weight: float = _f(1.0, "directional-loss weight (wu2019 only)")
-    # Departure from the paper (off by default): wu2019's orientation term added to
-    # stylebrush's directional NNFM (objectives.direction_term; docs/DESIGN.md).
-    orient_weight: float = _f(0.0, "stylebrush only: weight of an orientation term (the "
+    # Departure from the paper: wu2019's orientation term added to stylebrush's directional
+    # NNFM (objectives.direction_term). The restricted search alone lets a weakly oriented
+    # match stand; with 0.15 the held-out alignment on spot goes 12.1° -> 8.0° for +1 % SWD
+    # at relu4_1 (docs/DESIGN.md, "The pull towards the texture's axes").
+    orient_weight: float = _f(0.15, "stylebrush only: weight of an orientation term (the "
                               "render's structure tensor against the guide's angle sets); "
                               "0 = off, the paper's")
     init: str = _f("content", "initial texture", ("content", "random"))

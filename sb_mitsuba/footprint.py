@@ -130,33 +130,60 @@ def _diffs(uv: np.ndarray, m: np.ndarray, axis: int) -> tuple[np.ndarray, np.nda
     return out, ok_f | ok_b
 
 
-def footprint_cosine(uv, mask, tex_shape: tuple[int, int] = (1, 1)) -> np.ndarray:
-    """(R, R) float32 σ_min/σ_max of the UV Jacobian of each covered pixel, in [0, 1]; 0 off the
-    mesh. uv (R, R, 2) float UVs, mask (R, R) bool, tex_shape (H, W) (texel aspect)."""
-    uv = np.asarray(uv, np.float64) * np.array([tex_shape[1], tex_shape[0]], np.float64)
-    m = np.asarray(mask, bool)
-    out = np.zeros(m.shape, np.float32)
-    if not m.any():
-        return out
-    dx, okx = _diffs(uv, m, 1)
-    dy, oky = _diffs(uv, m, 0)
-    ok = okx & oky & m
-    # J columns: d(col,row)/dx and d(col,row)/dy; singular values via the 2x2 closed form
-    a, c = dx[..., 0], dx[..., 1]
-    b, d = dy[..., 0], dy[..., 1]
+def _singular_values(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(σ_max, σ_min) of (..., 2, 2) matrices, by the 2×2 closed form."""
+    a, b = jac[..., 0, 0], jac[..., 0, 1]
+    c, d = jac[..., 1, 0], jac[..., 1, 1]
     s1 = a * a + b * b + c * c + d * d
     det = np.abs(a * d - b * c)
     disc = np.sqrt(np.maximum(s1 * s1 - 4 * det * det, 0))
     smax = np.sqrt(np.maximum((s1 + disc) / 2, 0))
-    smin = det / np.maximum(smax, 1e-12)
+    return smax, det / np.maximum(smax, 1e-12)
+
+
+def uv_jacobian(uv, mask, tex_shape: tuple[int, int] = (1, 1)) -> tuple[np.ndarray, np.ndarray]:
+    """The Jacobian ``J = ∂(texel col, row)/∂(pixel x, y)`` of each covered pixel, from finite
+    differences between covered neighbours.
+
+    uv (R, R, 2) float UVs (Mitsuba's convention, v down the image), mask (R, R) bool, tex_shape
+    (H, W): the texel units. Returns (J, ok): J (R, R, 2, 2) float64 with ``J[..., 0, :]`` =
+    ∂col/∂(x, y) and ``J[..., 1, :]`` = ∂row/∂(x, y); ok (R, R) bool where J was measured (both
+    axes had a covered neighbour and the step is no UV seam: σ_max under :data:`SEAM_FACTOR` ×
+    the view's median). Unmeasured pixels hold the nearest measured pixel's J (zeros when none).
+    """
+    uv = np.asarray(uv, np.float64) * np.array([tex_shape[1], tex_shape[0]], np.float64)
+    m = np.asarray(mask, bool)
+    jac = np.zeros((*m.shape, 2, 2))
+    if not m.any():
+        return jac, np.zeros(m.shape, bool)
+    dx, okx = _diffs(uv, m, 1)
+    dy, oky = _diffs(uv, m, 0)
+    ok = okx & oky & m
+    jac[..., :, 0] = dx
+    jac[..., :, 1] = dy
     if ok.any():
-        med = float(np.median(smax[ok]))
-        ok &= smax < SEAM_FACTOR * max(med, 1e-12)
-    cos = np.where(ok, smin / np.maximum(smax, 1e-12), 0.0)
+        smax = _singular_values(jac)[0]
+        ok &= smax < SEAM_FACTOR * max(float(np.median(smax[ok])), 1e-12)
     if ok.any() and (m & ~ok).any():
         _, (ri, ci) = distance_transform_edt(~ok, return_indices=True)
         hole = m & ~ok
-        cos[hole] = cos[ri[hole], ci[hole]]
+        jac[hole] = jac[ri[hole], ci[hole]]
+    return jac, ok
+
+
+def footprint_cosine(uv, mask, tex_shape: tuple[int, int] = (1, 1)) -> np.ndarray:
+    """(R, R) float32 σ_min/σ_max of the UV Jacobian (:func:`uv_jacobian`) of each covered
+    pixel, in [0, 1]; 0 off the mesh. uv (R, R, 2) float UVs, mask (R, R) bool, tex_shape (H, W)
+    (texel aspect)."""
+    m = np.asarray(mask, bool)
+    out = np.zeros(m.shape, np.float32)
+    if not m.any():
+        return out
+    jac, ok = uv_jacobian(uv, m, tex_shape)
+    if not ok.any():
+        return out
+    smax, smin = _singular_values(jac)
+    cos = smin / np.maximum(smax, 1e-12)
     out[m] = cos[m]
     return out
 

@@ -34,6 +34,7 @@ import torch
 from scipy.ndimage import binary_erosion, distance_transform_edt
 
 from .etf import angle_sets, edge_tangent_flow, set_angles
+from .footprint import uv_jacobian
 from .imageio import resize_image
 from .render import sample_texture
 
@@ -45,6 +46,8 @@ __all__ = [
     "direction_overlay",
     "generate_guidance",
     "texel_surface_points",
+    "texture_contour_field",
+    "view_angles_from_texture",
 ]
 
 #: Guide values below this are painted line. The generator's lines are 0 and its off-island grey
@@ -179,6 +182,78 @@ def contour_field(guide, mask, **options) -> tuple[torch.Tensor, torch.Tensor]:
         g, m = g[None], m[None]
     angle, sets = contour_fields(g, m, **options)
     return (angle[0], sets[0]) if single else (angle, sets)
+
+
+# --------------------------------------------------------------------------------------------
+# Contour field in texture space (Config.guide_space = "texture")
+# --------------------------------------------------------------------------------------------
+
+#: Texture-space contour fields are computed at most this many texels on a side.
+TEXTURE_FIELD_MAX = 1024
+
+
+def texture_contour_field(guide, radius: int = 5, iterations: int = 5, *,
+                          threshold: float = LINE_THRESHOLD,
+                          max_size: int = TEXTURE_FIELD_MAX) -> torch.Tensor | None:
+    """The contour field of the guidance texture itself, in UV space.
+
+    guide: (H, W) float grey in [0, 1], dark painted lines on light. A guide larger than
+    ``max_size`` on a side is first reduced by an integer factor with a minimum filter (a block
+    with any line texel stays line). radius, iterations: the ETF's (the view path's values;
+    here in texels of the reduced guide). Returns (H', W') float32 angle in [0, π) in the
+    texture's image frame (x = columns, y = rows down), or None when the guide has no line.
+
+    Departure from the paper, which computes the field per view from the rendered guide: a
+    line spacing finer than a few rendered pixels aliases there (docs/DESIGN.md, "The guide
+    aliased"); here the lines are seen at the texture's own resolution and only their
+    direction is carried into each view (:func:`view_angles_from_texture`). Lines of
+    neighbouring UV islands may pull on each other across a gutter.
+    """
+    g = np.asarray(guide, np.float32)
+    if g.ndim != 2:
+        raise ValueError(f"guide must be (H, W), got {g.shape}")
+    f = max(1, math.ceil(max(g.shape) / max_size))
+    if f > 1:
+        h, w = (g.shape[0] // f) * f, (g.shape[1] // f) * f
+        g = g[:h, :w].reshape(h // f, f, w // f, f).min(axis=(1, 3))
+    angle, sets = contour_field(g, np.ones(g.shape, bool), radius=radius,
+                                iterations=iterations, threshold=threshold)
+    if not bool((sets >= 0).any()):
+        return None
+    # contour_field erodes the mask by one texel (its silhouette rule): the border row and
+    # column take their neighbours' angles.
+    a = angle.numpy()
+    a[0], a[-1], a[:, 0], a[:, -1] = a[1], a[-2], a[:, 1], a[:, -2]
+    return torch.from_numpy(a)
+
+
+def view_angles_from_texture(field: torch.Tensor, uv, mask, *,
+                             wrap_mode: str = "repeat") -> torch.Tensor:
+    """A texture-space contour field seen from one view.
+
+    field: (H', W') float32 angle in [0, π) (:func:`texture_contour_field`). uv (R, R, 2) float
+    UVs of the pixel centres, mask (R, R) bool. Each pixel looks up the field's doubled-angle
+    vector (cos 2θ, sin 2θ) bilinearly at its UV (axial angles average without wrapping) and
+    maps the direction t = (cos θ, sin θ) (texels) into the screen through the inverse of the
+    fragments' UV Jacobian J (:func:`sb_mitsuba.footprint.uv_jacobian`): s ∝ adj(J)·t.
+    Returns (R, R) float32 screen angle in [0, π) (x right, y down; 0 off the mesh).
+    """
+    uv_t = torch.as_tensor(uv, dtype=torch.float32)
+    m = np.asarray(torch.as_tensor(mask).cpu(), bool)
+    th = torch.as_tensor(field, dtype=torch.float32)
+    vec = torch.stack([torch.cos(2 * th), torch.sin(2 * th)], dim=-1)
+    look = sample_texture(vec, uv_t, wrap_mode=wrap_mode).numpy().astype(np.float64)
+    half = 0.5 * np.arctan2(look[..., 1], look[..., 0])
+    t = np.stack([np.cos(half), np.sin(half)], -1)
+    jac, _ = uv_jacobian(uv_t.numpy(), m, tuple(th.shape))
+    # adj(J) = [[d, −b], [−c, a]] for J = [[a, b], [c, d]]; the sign of det J does not matter
+    # to an axial angle.
+    a, b = jac[..., 0, 0], jac[..., 0, 1]
+    c, d = jac[..., 1, 0], jac[..., 1, 1]
+    sx = d * t[..., 0] - b * t[..., 1]
+    sy = -c * t[..., 0] + a * t[..., 1]
+    ang = np.mod(np.arctan2(sy, sx), math.pi)
+    return torch.from_numpy(np.where(m, ang, 0.0).astype(np.float32))
 
 
 # --------------------------------------------------------------------------------------------

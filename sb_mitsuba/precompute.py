@@ -28,10 +28,17 @@ from .color import match_colors, match_colors_regions
 from .config import Config, scale_factors
 from .dictionary import build_or_load, estimate_dictionary_bytes
 from .errors import InputError
+from .etf import angle_sets
 from .features import get_extractor
 from .footprint import density_matched_shape, samples_per_pixel, texels_per_pixel, widen_lines
 from .fragments import Fragments, render_fragments
-from .guidance import LINE_THRESHOLD, contour_fields, rendered_guides
+from .guidance import (
+    LINE_THRESHOLD,
+    contour_fields,
+    rendered_guides,
+    texture_contour_field,
+    view_angles_from_texture,
+)
 from .imageio import resize_image, scaled_size
 from .memory import take_peak
 from .precision import vgg_dtype
@@ -196,7 +203,7 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
     v, r = len(frags), frags.resolution
     if scene.guide is None or cfg.method == "nnfm":
         return torch.where(frags.masks(), 0, -1).to(torch.int8)
-    if cfg.widen_guide:  # thin lines alias at one tap per pixel (footprint.py)
+    if cfg.widen_guide and cfg.guide_space == "view":  # thin lines alias (footprint.py)
         scene = dataclasses.replace(scene, guide=widen_lines(
             scene.guide, texels_per_pixel(frags, scene.guide.shape[:2])))
     path = None
@@ -208,7 +215,8 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
         h.update(f"{guide_np.shape}".encode())
         h.update(guide_np.tobytes())
         h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
-                 f"{sorted(scene.sampling.items())}/v{_CONTOURS_FORMAT}".encode())
+                 f"{sorted(scene.sampling.items())}/{cfg.guide_space}/"
+                 f"v{_CONTOURS_FORMAT}".encode())
         path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
 
     def load(p: Path) -> torch.Tensor:
@@ -220,6 +228,8 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
         return torch.from_numpy(sets_np)
 
     def build() -> torch.Tensor:
+        if cfg.guide_space == "texture":
+            return _texture_space_sets(scene, frags, cfg, progress)
         guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
         _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                                  iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
@@ -228,6 +238,26 @@ def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: P
 
     return load_or_build(path, load, build,
                          lambda p, sets: save_arrays(p, sets=np.ascontiguousarray(sets.numpy())))
+
+
+def _texture_space_sets(scene: SceneInput, frags: Fragments, cfg: Config,
+                        progress: Callable[[int, int], None] | None) -> torch.Tensor:
+    """(V, R, R) int8 angle sets of the texture-space contour field seen from every view
+    (Config.guide_space = "texture"; −1 off the mesh, and everywhere when the guide has no
+    line)."""
+    v, r = len(frags), frags.resolution
+    field = texture_contour_field(scene.guide, cfg.contour_etf_radius,
+                                  cfg.contour_etf_iterations)
+    sets = torch.full((v, r, r), -1, dtype=torch.int8)
+    for i in range(v):
+        if field is not None:
+            mask = frags.mask(i)
+            ang = view_angles_from_texture(field, frags.uv(i), mask,
+                                           wrap_mode=scene.sampling["wrap_mode"])
+            sets[i] = torch.where(mask, angle_sets(ang, cfg.tau), -1).to(torch.int8)
+        if progress:
+            progress(i + 1, v)
+    return sets
 
 
 #: Version of the contour-set cache files (``contours-*.npz``).

@@ -98,7 +98,12 @@ RUN = dict(n_views=16, render_size=96, texture_size=256, iterations=40, scales=1
            # The constant rate: the cosine decay (lr_end = 0.1, a fix for texel noise over
            # hundreds of steps) leaves a 40-step run about half its movement (per-texel error
            # 31.6° at 45° with it, against 25° without).
-           lr_end=1.0)
+           lr_end=1.0,
+           # The paper's loss: the directional NNFM alone. The orientation term (on by default)
+           # pulls strokes along the angle sets even with a broken dictionary (rotation sign
+           # flipped), so these runs test the dictionary and the search without it; it has
+           # its own test below.
+           orient_weight=0.0)
 
 
 def plane_run(method: str, angle: float, cache, **over) -> dict:
@@ -126,10 +131,11 @@ def runs(variant, tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
     done: dict = {}
 
-    def get(method: str, angle: float) -> dict:
-        if (method, angle) not in done:
-            done[method, angle] = plane_run(method, angle, cache)
-        return done[method, angle]
+    def get(method: str, angle: float, **over) -> dict:
+        key = (method, angle, *sorted(over.items()))
+        if key not in done:
+            done[key] = plane_run(method, angle, cache, **over)
+        return done[key]
 
     return get
 
@@ -164,3 +170,12 @@ def test_stylebrush_beats_undirected_nnfm(runs):
     # the undirected baseline keeps the style's own 0° strokes: 45° off the guide
     assert a["error_deg"] < n["error_deg"] - 3, (a, n)
     assert abs(a["offset_deg"]) < abs(n["offset_deg"]) - 15, (a, n)
+
+
+def test_the_orientation_term_aligns_the_strokes_further(runs):
+    """The default loss (orientation term on) against the directional NNFM alone."""
+    from sb_mitsuba.config import Config
+
+    a, b = runs("stylebrush", 45.0), runs("stylebrush", 45.0, orient_weight=Config().orient_weight)
+    assert b["error_deg"] < a["error_deg"] - 3 and b["coherence"] > a["coherence"], (a, b)
+    assert abs(b["offset_deg"]) < TOL, b

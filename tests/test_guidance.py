@@ -268,3 +268,73 @@ def test_the_guide_is_rendered_with_the_scenes_bitmap_lookup(spot, monkeypatch):
     precompute.prepare(scene, [Style(load_image(ROOT / "scenes/styles/starry_night.jpg"))],
                        make_config("tiny", iterations=0, scales=1), cache_dir=None)
     assert seen == [{"filter_type": "nearest", "wrap_mode": "mirror"}]
+
+
+# --------------------------------------------------------------------------------------------
+# contour field in texture space (Config.guide_space = "texture")
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("max_size", [512, 256])
+def test_texture_field_follows_lines_finer_than_any_view(max_size):
+    from sb_mitsuba.guidance import texture_contour_field
+    from sb_mitsuba.synthetic import line_guide as uv_lines
+
+    # 12 texels apart: under 2 rendered pixels at --preset preview's 7 texels per pixel
+    field = texture_contour_field(uv_lines(512, 30.0, period=12.0), max_size=max_size)
+    assert field.shape == (max_size, max_size) and field.dtype == torch.float32
+    err = np.mod(field.numpy() - math.radians(30) + math.pi / 2, math.pi) - math.pi / 2
+    assert np.degrees(np.abs(err[8:-8, 8:-8])).mean() < 3.0
+    assert texture_contour_field(np.ones((64, 64), np.float32)) is None
+
+
+@pytest.mark.parametrize("jac", [((1.5, 0.6), (-0.4, 0.9)), ((0.0, 2.0), (1.0, 0.3)),
+                                 ((-1.2, 0.2), (0.5, 1.1))])  # the last one mirrors
+def test_view_angles_through_an_affine_uv_map(jac):
+    """A constant field θ seen through uv = (J·(x, y) + c) / size: the screen direction is
+    J⁻¹·(cos θ, sin θ)."""
+    from sb_mitsuba.guidance import view_angles_from_texture
+
+    size, r, theta = 256, 48, math.radians(30)
+    field = torch.full((size, size), theta)
+    j = np.array(jac)
+    y, x = np.mgrid[0:r, 0:r].astype(np.float64)
+    colrow = np.einsum("ij,jhw->hwi", j, np.stack([x, y])) + size / 2
+    uv = torch.from_numpy((colrow / size).astype(np.float32))
+    mask = torch.ones((r, r), dtype=torch.bool)
+    got = view_angles_from_texture(field, uv, mask).numpy()
+    s = np.linalg.solve(j, [math.cos(theta), math.sin(theta)])
+    want = math.atan2(s[1], s[0]) % math.pi
+    err = np.degrees(np.abs(np.mod(got - want + math.pi / 2, math.pi) - math.pi / 2))
+    assert err.max() < 0.5
+
+
+def test_texture_space_sets_agree_with_the_rendered_guide_where_it_resolves(variant):
+    """On the UV plane with lines the views resolve (48 texels apart, ~13 px at 96²), the
+    texture-space sets match the paper's per-view contour field in the frontal views."""
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.footprint import footprint_cosine
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.precompute import _contour_sets
+    from sb_mitsuba.synthetic import line_guide as uv_lines
+    from sb_mitsuba.synthetic import plane_scene
+    from sb_mitsuba.views import make_views
+
+    scene = plane_scene(uv_lines(256, 30.0, period=48.0, width=4.0))
+    frags = render_fragments(scene.mesh, make_views(scene.mesh.vertices, 12, 96))
+    cfg = make_config("tiny", tau=10.0)
+    view = _contour_sets(scene, frags, cfg.replace(guide_space="view"), None, None).long()
+    tex = _contour_sets(scene, frags, cfg.replace(guide_space="texture"), None, None).long()
+    n, checked = cfg.n_sets, 0
+    for i in range(len(frags)):
+        m = frags.mask(i).numpy()
+        assert ((tex[i] >= 0).numpy() == m).all()
+        cos = footprint_cosine(frags.uv(i).numpy(), m, (256, 256))
+        keep = torch.from_numpy(m & (cos > 0.7))
+        if int(keep.sum()) < 500:
+            continue
+        d = (tex[i][keep] - view[i][keep]).remainder(n)
+        near = torch.minimum(d, n - d) <= 1
+        assert float(near.float().mean()) > 0.8, i
+        checked += 1
+    assert checked >= 2

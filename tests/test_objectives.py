@@ -1,4 +1,4 @@
-"""The stylebrush objective's optional orientation term (objectives.py, ``orient_weight``): it
+"""The stylebrush objective's orientation term (objectives.py, ``orient_weight``): it
 adds exactly ``orient_weight`` × the wu2019 direction loss of the same render, only to
 stylebrush, and its gradient turns stripes towards the guide."""
 
@@ -42,7 +42,7 @@ def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared):
     cfg, data, view = prepared
     r = data.fragments.resolution
     img = _stripes(0.3, r)
-    base, t0 = Objective(cfg, data)(img, view)
+    base, t0 = Objective(cfg.replace(orient_weight=0.0), data)(img, view)
     loss, t1 = Objective(cfg.replace(orient_weight=0.5), data)(img, view)
     assert "orient" not in t0
     want = direction_term(img, data.fragments.mask(view), data.sets[view].long(),
