@@ -1,4 +1,4 @@
-"""Directional guidance (paper §3.2, "Stylization"): screen-space contour fields, a guidance-texture
+"""Directional guidance (paper §3.2, "Stylization"): contour fields, a guidance-texture
 generator, and preview pictures of direction fields.
 
 Contour field of a view (paper: "we detect the edges of the rendered contours and compute the
@@ -19,8 +19,12 @@ Sobel gradient — the edge pixels themselves and medial-axis ridges midway betw
 no tangent in Kang's formulation (it stays 0 forever). They take the angle of the nearest foreground
 pixel that has one.
 
-Owns the guidance in screen space (contour fields), its generator and its pictures; it
-must not build style dictionaries or optimize.
+With ``Config.guide_space = "texture"`` (a departure, off by default) the same field is computed
+once on the guidance texture and each view looks it up at its UVs, mapped through the UV
+Jacobian (:func:`texture_contour_field`, :func:`view_angles_from_texture`).
+
+Owns the guidance (contour fields), its generator and its pictures; it must not build style
+dictionaries or optimize.
 """
 
 from __future__ import annotations

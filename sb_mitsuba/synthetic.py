@@ -46,6 +46,15 @@ def _texel_xy(size: int) -> tuple[np.ndarray, np.ndarray]:
     return np.meshgrid(c, c)
 
 
+def sine_stripes(size: int, theta: float, period: float = 6.0) -> np.ndarray:
+    """``(size, size, 3)`` float32 grey sinusoidal stripes in [0, 1] running at ``theta``
+    radians (image frame), ``period`` pixels apart; pixel (row, col) at (y, x) = (row, col)."""
+    y, x = np.mgrid[0:size, 0:size].astype(np.float64)
+    phase = (-x * math.sin(theta) + y * math.cos(theta)) * 2 * math.pi / period
+    g = (0.5 + 0.5 * np.sin(phase)).astype(np.float32)
+    return np.repeat(g[..., None], 3, axis=-1)
+
+
 def line_guide(size: int, angle_deg: float, period: float = 24.0,
                width: float = 2.0) -> np.ndarray:
     """``(size, size)`` float32 guide: dark (0) parallel lines on white (1).

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from sb_mitsuba.synthetic import sine_stripes
+
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
@@ -79,11 +81,8 @@ def test_loss_decreases_and_gradients_reach_the_texture(prepared, method):
     assert all(math.isfinite(x) for x in losses)
 
 
-def _stripes(theta: float, size: int, period: float = 6.0) -> torch.Tensor:
-    y, x = torch.meshgrid(torch.arange(size, dtype=torch.float32),
-                          torch.arange(size, dtype=torch.float32), indexing="ij")
-    phase = (-x * math.sin(theta) + y * math.cos(theta)) * 2 * math.pi / period
-    return (0.5 + 0.5 * torch.sin(phase))[..., None].expand(size, size, 3).contiguous()
+def _stripes(theta: float, size: int) -> torch.Tensor:
+    return torch.from_numpy(sine_stripes(size, theta))
 
 
 def test_direction_term_follows_the_guide(prepared):

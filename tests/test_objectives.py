@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from sb_mitsuba.synthetic import sine_stripes
+
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
@@ -28,11 +30,8 @@ def prepared(spot, tmp_path_factory):
     return cfg, data, int(m.flatten(1).sum(1).argmax())
 
 
-def _stripes(theta: float, size: int, period: float = 6.0) -> torch.Tensor:
-    y, x = torch.meshgrid(torch.arange(size, dtype=torch.float32),
-                          torch.arange(size, dtype=torch.float32), indexing="ij")
-    phase = (-x * math.sin(theta) + y * math.cos(theta)) * 2 * math.pi / period
-    return (0.5 + 0.5 * torch.sin(phase))[..., None].expand(size, size, 3).contiguous()
+def _stripes(theta: float, size: int) -> torch.Tensor:
+    return torch.from_numpy(sine_stripes(size, theta))
 
 
 def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared):
