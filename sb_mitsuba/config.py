@@ -271,6 +271,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "renderer": "fragments",
         "step_sigma": 0.0,  # the golden hashes and the noise/direction tests' recorded runs
         "seam_weight": 0.0,  # (as step_sigma)
+        "orient_weight": 0.0,  # (as step_sigma)
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,
