@@ -15,6 +15,7 @@ Variants (on the fragment renderer but the last; the same views, the same textur
   fragments   the preset's config with the fragment renderer (precision auto, window)
   mitsuba     the preset's config as it is: Mitsuba's antialiased render in the loop (spp from
               the texel density, the film cropped to the same window)
+  no orient   mitsuba without the orientation term (orient_weight = 0): the term's cost
 """
 
 from __future__ import annotations
@@ -142,6 +143,8 @@ def main() -> None:
         # the default render in the loop: Mitsuba through dr.wrap, antialiased, the film
         # cropped to the same window, spp from the texel density (Config.spp = 0)
         "mitsuba": (base.replace(renderer="mitsuba"), True),
+        # the same without the orientation term (orient_weight = 0, the paper's loss)
+        "no orient": (base.replace(renderer="mitsuba", orient_weight=0.0), True),
     }
     for s, data in enumerate(scales):
         r = data.fragments.resolution
