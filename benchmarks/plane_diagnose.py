@@ -175,7 +175,7 @@ def neighbours(texture: str, angle: float, style_path: str, preset: str, over: d
 
 
 def guide(angle: float, preset: str, over: dict, period: float = 24.0) -> None:
-    from sb_mitsuba.footprint import footprint_cosine
+    from sb_mitsuba.footprint import footprint_cosine, uv_jacobian
     from sb_mitsuba.optimize import Style
     from sb_mitsuba.precompute import prepare
     from sb_mitsuba.variant import choose_variant
@@ -188,29 +188,21 @@ def guide(angle: float, preset: str, over: dict, period: float = 24.0) -> None:
     scales, _, _ = prepare(scene, [Style(style)], cfg, cache_dir=ROOT / ".cache" / "sb_mitsuba")
     data = scales[-1]
     centres = set_angles(cfg.tau).numpy()
-    h, w = data.tex_shape
     a = math.radians(angle)
     signed, absolute, weights = [], [], []
     for v in range(len(data.views)):
-        mask = data.fragments.mask(v).numpy()
-        uv = data.fragments.uv(v).numpy().astype(np.float64) * np.array([w, h])
-        cos = footprint_cosine(data.fragments.uv(v).numpy(), mask, data.tex_shape)
+        uv, mask = data.fragments.uv(v).numpy(), data.fragments.mask(v).numpy()
+        cos = footprint_cosine(uv, mask, data.tex_shape)
+        jac, measured = uv_jacobian(uv, mask, data.tex_shape)
         sets = data.sets[v].numpy().astype(np.int64)
-        du_dy, du_dx = np.gradient(uv[..., 0])
-        dv_dy, dv_dx = np.gradient(uv[..., 1])
-        inner = mask.copy()
-        inner[1:-1, 1:-1] &= (mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2]
-                              & mask[1:-1, 2:])
-        inner[[0, -1], :] = False
-        inner[:, [0, -1]] = False
-        keep = inner & (sets >= 0) & (cos >= 0.3)
+        keep = measured & (sets >= 0) & (cos >= 0.3)
         if keep.sum() < 100:
             continue
         th = centres[sets[keep]]
-        # the set centre's screen direction (x right, y down) mapped into the texture
-        tu = du_dx[keep] * np.cos(th) + du_dy[keep] * np.sin(th)
-        tv = dv_dx[keep] * np.cos(th) + dv_dy[keep] * np.sin(th)
-        psi = np.arctan2(tv, tu)
+        # the set centre's screen direction (x right, y down) mapped into the texture: J·s
+        s_xy = np.stack([np.cos(th), np.sin(th)], -1)
+        t = np.einsum("nij,nj->ni", jac[keep], s_xy)
+        psi = np.arctan2(t[:, 1], t[:, 0])
         d = np.degrees(np.mod(psi - a + math.pi / 2, math.pi) - math.pi / 2)
         signed.append(float(d.mean()))
         absolute.append(float(np.abs(d).mean()))
