@@ -47,11 +47,11 @@ def main() -> None:
 
     result = stylize(scene, styles, cfg, callback=progress, cache_dir=".cache/sb_mitsuba")
     out = Path(a.out)
-    tex = final_texture(result.texture, result.used, scene.texture.shape[:2])
+    tex = final_texture(result.texture, result.used, scene.texture.shape[:2], scene)
     save_image(out / "texture.png", tex)
     from sb_mitsuba.export import export_mesh
 
-    export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex)
+    export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
     lit_previews(scene, {"after": tex}, out, cfg)
     print(f"sb_mitsuba {sb.__version__}: wrote {out}/texture.png, stylized.glb, preview_after.png")
 
