@@ -230,6 +230,9 @@ def main(argv=None) -> int:
                         "rendered pixels at --preset preview, finer than the views resolve; "
                         "docs/DESIGN.md 'The guide aliased')")
     p.add_argument("--out", default="out/plane")
+    p.add_argument("--reuse", action="store_true",
+                   help="take a directed run's figures from <out>/<tag>/figures.json when it "
+                        "exists (an earlier invocation with the same settings)")
     p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
     a = p.parse_args(argv)
     over = parse_overrides(a.set)
@@ -240,6 +243,7 @@ def main(argv=None) -> int:
     apply_variants(a.variant, holder)
     rows = []
     undirected: dict = {}  # the one nnfm run, measured at every angle
+    errs: dict[str, list[float]] = {}  # method → error per angle
     for ang in a.angles:
         angle = None if ang == "circles" else float(ang)
         for meth in a.methods:
@@ -247,15 +251,24 @@ def main(argv=None) -> int:
                    + ("+legacy" if a.legacy else "")
                    + ("" if a.content == "blobs" else f"+{a.content}")
                    + ("" if a.period == 24 else f"+p{a.period:g}"))
-            fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size,
-                          a.content, period=a.period, undirected=undirected)
+            done = Path(a.out) / tag / "figures.json"
+            if a.reuse and meth != "nnfm" and done.exists():
+                fig = json.loads(done.read_text())
+            else:
+                fig = run_one(meth, angle, style, cfg, Path(a.out) / tag, Path(a.cache), size,
+                              a.content, period=a.period, undirected=undirected)
             rows.append((tag, fig))
+            errs.setdefault(meth, []).append(fig["error_deg"])
             print(f"{tag:40s} noise {fig['noise']:.4f} (painting {fig['ref_noise']:.4f}, ratio "
                   f"{fig['noise_ratio']:.2f})  structure {fig['structure']:.2f} (painting "
                   f"{fig['ref_structure']:.2f}, ratio {fig['structure_ratio']:.2f})  "
                   f"err {fig['error_deg']:.1f}°  offset {fig['offset_deg']:+.1f}° coh "
                   f"{fig['coherence']:.3f}  m {fig['texels_per_pixel']:.2f}  "
                   f"{fig['seconds']:.0f} s", flush=True)
+    means = {m: float(np.mean(e)) for m, e in errs.items()}
+    print("mean error: " + ", ".join(f"{m} {e:.1f}°" for m, e in means.items())
+          + ("" if not {"stylebrush", "nnfm"} <= set(means) else
+             f"  (stylebrush / nnfm {means['stylebrush'] / means['nnfm']:.2f})"), flush=True)
     Path(a.out).mkdir(parents=True, exist_ok=True)
     (Path(a.out) / "summary.json").write_text(json.dumps(
         {"argv": sys.argv[1:] if argv is None else argv, "config": cfg.to_dict(),

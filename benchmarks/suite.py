@@ -62,7 +62,10 @@ METRICS = (
     ("gram", "Gram", True),
     ("content_cm_relu4_1", "content relu4_1", None),
     ("content", "content relu3_3", None),
-    ("texel_noise", "texel noise", True),
+    # The texture as written (run.json metrics["texture"]), against the painting at the scale
+    # its strokes have there; issue 11's goal is 1.0 for both, so neither has a better side.
+    ("noise_ratio", "texel noise ÷ painting", None),
+    ("structure_ratio", "structure ÷ painting", None),
 )
 
 
@@ -93,6 +96,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "to redo it)")
     p.add_argument("--reeval", action="store_true",
                    help="with --reuse: evaluate reused runs again (new metrics)")
+    p.add_argument("--note", default="", help="a scope note printed at the top of RESULTS.md "
+                   "(what was left out and why)")
     p.add_argument("--extra", default="", help="extra `stylebrush run` flags, quoted")
     return p.parse_args(argv)
 
@@ -205,7 +210,9 @@ def fmt(x, nd: int = 3) -> str:
 
 
 def _held(row: dict) -> dict:
-    return row.get("metrics", {}).get("heldout", {})
+    """A run's metrics of :data:`METRICS`: the held-out views' and the texture's."""
+    m = row.get("metrics", {})
+    return {**m.get("texture", {}), **m.get("heldout", {})}
 
 
 def aggregate(rows: list[dict]) -> dict:
@@ -473,6 +480,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.preset != "preview":
         lines += [f"> **Smoke run with preset `{args.preset}`: numbers are not representative.** "
                   "Regenerate with `python benchmarks/suite.py` (preset `preview`).", ""]
+    n_sc, n_st = len({r["scene"] for r in rows}), len({r["style"] for r in rows})
+    full = (len(CANDIDATE_SCENES), args.n_styles, len(METHODS), 3)
+    got = (n_sc, n_st, len(args.methods), len(args.seeds))
+    if got != full or args.note:
+        lines += [f"> **Scope.** {' × '.join(map(str, got))} (scenes × styles × methods × "
+                  f"seeds; the full suite: {' × '.join(map(str, full))}). " + args.note, ""]
     lines += [
         "Produced by:", "", "```", command, "```", "",
         f"Machine: {m.get('platform')}, {m.get('cpus')} CPUs"
@@ -495,7 +508,12 @@ def main(argv: list[str] | None = None) -> int:
         "cosine distance (relu1_1…relu3_3 hypercolumns, 0–2); **Gram** = relative Gram distance "
         "(relu1_1, relu2_1, relu3_1). Content: cosine distance to renders of the colour-matched "
         "original at relu4_1 and of the original at relu3_3 (0–1, lower = more content kept; no "
-        "better direction). The *optimized by* column says whose loss optimizes each metric.",
+        "better direction). Texture: **texel noise** = mean |T − median3×3(T)| over chart "
+        "texels of `texture.png`, and **structure** = that of the 2×2-averaged texture ÷ "
+        "that of the texture, each ÷ the same statistic of the painting magnified as much as "
+        "its strokes are on the texture (1.0 = as clean as the painting; issue 11 asks ≤ 1.5 "
+        "and ≥ 0.8). "
+        "The *optimized by* column says whose loss optimizes each metric.",
         "",
         "| metric | lower is better | optimized by |", "|---|---|---|",
     ]

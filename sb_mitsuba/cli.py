@@ -52,6 +52,7 @@ from .outputs import (
 from .precompute import preflight
 from .progress import Event
 from .scene import SceneInput, load_scene
+from .seams import gutter_map
 from .style import load_style
 from .variant import choose_variant
 from .views import make_views
@@ -327,8 +328,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if out is None:
         existed = Path(args.out).exists() if args.out else False
         out = _out_dir(args.out, args.force)
-        if not existed:
-            created.append(out)
+        created += [] if existed else [out]
     for n in scene.notices:
         print(f"note: {n}", file=sys.stderr)
 
@@ -370,7 +370,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         bars.close()
         for s, h in old.items():
             signal.signal(s, h)
-    tex = final_texture(result.texture, result.used, scene.texture.shape[:2], scene)
+    shape, gutter = scene.texture.shape[:2], gutter_map(scene.mesh, scene.texture.shape[:2])
+    tex = final_texture(result.texture, result.used, shape, scene, gutter)  # gutter: shared
     save_image(out / "texture.png", tex)
     status = "interrupted" if result.interrupted else "done"
     timings = dict(result.timings)
@@ -379,7 +380,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if json_out:
             bars(Event("outputs", 0, 1))
         export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
-        orig = final_texture(result.original, result.used, scene.texture.shape[:2], scene)
+        orig = final_texture(result.original, result.used, shape, scene, gutter)
         save_image(out / "texture_color_matched.png", orig)
         loss_plot(result.history, out / "loss.png")
         contact_sheet(scene, orig, tex, out / "views.png")
@@ -461,8 +462,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                           f"fov {g['fov_deg']:.1f}°, magnification {g['magnification']:.2f}, "
                           f"{min(near):.1f}–{max(near):.1f}° from the nearest training camera")
             else:
-                print(f"{indent}{k:>24}: {v:.4f}" if isinstance(v, float)
-                      else f"{indent}{k:>24}: {v}")
+                print(f"{indent}{k:>24}: " + (f"{v:.4f}" if isinstance(v, float) else f"{v}"))
 
     show(metrics)
     print(f"metrics written to {Path(args.run_dir) / 'run.json'}")

@@ -29,24 +29,26 @@ from .imageio import resize_image, save_image
 from .memory import take_peak
 from .render import render_lit
 from .scene import SceneInput
-from .seams import continue_across
+from .seams import GutterMap, continue_across
 from .views import Views, heldout_view_groups, make_views, turntable_views
 
 
 def final_texture(result_texture: np.ndarray, used: np.ndarray, shape: tuple[int, int],
-                  scene: SceneInput | None = None) -> np.ndarray:
+                  scene: SceneInput | None = None, gutter: GutterMap | None = None
+                  ) -> np.ndarray:
     """Pad the gutters outside the UV islands with each one's nearest island colour
     (:func:`~sb_mitsuba.export.pad_texture`), resize to the input texture's resolution, then,
     given the ``scene``, fill the gutter beyond each UV seam with the surface continued from
     the other island (:func:`~sb_mitsuba.seams.continue_across`, with the scene's bitmap
-    lookup). ``(H, W, 3)`` float32 in [0, 1]."""
+    lookup; ``gutter``: its :func:`~sb_mitsuba.seams.gutter_map` at ``shape``, to share
+    between the textures of one run). ``(H, W, 3)`` float32 in [0, 1]."""
     tex = np.clip(result_texture, 0, 1).astype(np.float32)
     if used.any():
         tex = pad_texture(tex, used)
     if tex.shape[:2] != tuple(shape):
         tex = resize_image(tex, shape)
     if scene is not None:
-        tex = continue_across(tex, scene.mesh, **scene.sampling)
+        tex = continue_across(tex, scene.mesh, gutter=gutter, **scene.sampling)
     return np.clip(tex, 0, 1).astype(np.float32)
 
 

@@ -19,6 +19,7 @@ Owns the seam geometry and the seam term; it must not render or step the optimiz
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -126,35 +127,42 @@ def seam_difference(texture: np.ndarray, mesh: MeshData, inset: float = 1.0, **k
     return math.sqrt(float(seam_loss(t, torch.from_numpy(ua), torch.from_numpy(ub), **kw)))
 
 
-def continue_across(texture: np.ndarray, mesh: MeshData, band: float = GUTTER_BAND, *,
-                    filter_type: str = "bilinear", wrap_mode: str = "repeat") -> np.ndarray:
-    """The texture with the gutter beyond every seam copy holding the other island's colours.
+@dataclass(frozen=True)
+class GutterMap:
+    """Where :func:`continue_across` writes and what it reads: gutter texels ``rows``,
+    ``cols`` (int64, (N,)) and, for each, the UV it takes its colour from (``uv``, (N, 2)
+    float32, Mitsuba's convention), for a texture of ``shape`` (H, W). Depends only on the
+    mesh's UVs and the shape, so one map serves every texture of a run."""
+
+    shape: tuple[int, int]
+    rows: np.ndarray
+    cols: np.ndarray
+    uv: np.ndarray
+
+
+def gutter_map(mesh: MeshData, shape: tuple[int, int], band: float = GUTTER_BAND) -> GutterMap:
+    """The gutter texels beyond every seam copy and the UVs across the seam they continue.
 
     A gutter texel (centre outside every UV triangle) within ``band`` texels of a seam edge's
-    copy, on the side away from its island, gets the colour of the same surface continued
-    across the seam: the point on the edge's other copy at the same fraction along it, moved
-    as far into the other island (in that copy's texels) as the texel is beyond this one. So a
-    lookup exactly on a border, which reads that gutter half the time, sees the surface on the
-    other side instead of a copy of its own island's last texels (issue 11: the faint
-    one-texel line left at spot's back seam). The export pads the gutter first
-    (``export.pad_texture``); this only overwrites texels next to seams. Texels near a seam
-    end, where a third island may meet, take the nearest copy's continuation (approximate).
-
-    texture: (H, W, C) float32, UVs of ``mesh`` in Mitsuba's convention (v down). Returns a
-    float32 copy; texels inside the islands are unchanged.
+    copy, on the side away from its island, maps to the same surface continued across the
+    seam: the point on the edge's other copy at the same fraction along it, moved as far into
+    the other island (in that copy's texels) as the texel is beyond this one. Texels near a
+    seam end, where a third island may meet, take the nearest copy's continuation
+    (approximate).
     """
-    tex = np.asarray(texture, np.float32)
+    h, w = int(shape[0]), int(shape[1])
+    empty = GutterMap((h, w), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                      np.zeros((0, 2), np.float32))
     ua, ub, ia, ib = seam_edges(mesh)
     if len(ua) == 0:
-        return tex.copy()
-    h, w = tex.shape[:2]
+        return empty
     scale = np.array([w, h], np.float64)
     inside = chart_texels(mesh, (h, w))
     # chart_texels rasterises in the OBJ convention (v up, row 0 at v = 1): the same texels.
     cand = ~inside & (distance_transform_edt(~inside) <= band + 0.5)
     rows, cols = np.nonzero(cand)
     if len(rows) == 0:
-        return tex.copy()
+        return empty
     p = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)  # texel units, x right
     # Every seam edge twice: its copy whose gutter is filled, and the copy it is filled from.
     e0 = np.concatenate([ua[:, 0], ub[:, 0]]) * scale
@@ -189,10 +197,39 @@ def continue_across(texture: np.ndarray, mesh: MeshData, band: float = GUTTER_BA
         best[start:start + 2048] = dk
         target[start:start + 2048] = np.where(ok[:, None], tgt, np.nan)
     ok = np.isfinite(best)
+    return GutterMap((h, w), rows[ok].astype(np.int64), cols[ok].astype(np.int64),
+                     (target[ok] / scale).astype(np.float32))
+
+
+def continue_across(texture: np.ndarray, mesh: MeshData | None = None,
+                    band: float = GUTTER_BAND, *, gutter: GutterMap | None = None,
+                    filter_type: str = "bilinear", wrap_mode: str = "repeat") -> np.ndarray:
+    """The texture with the gutter beyond every seam copy holding the other island's colours.
+
+    Each texel of the ``gutter`` map (:func:`gutter_map` of ``mesh`` at the texture's shape
+    when not given) gets the texture looked up at its UV across the seam, as the scene's
+    bitmap does (``filter_type``, ``wrap_mode``). So a lookup exactly on a border, which reads
+    that gutter half the time, sees the surface on the other side instead of a copy of its own
+    island's last texels (issue 11: the faint one-texel line left at spot's back seam). The
+    export pads the gutter first (``export.pad_texture``); this only overwrites texels next to
+    seams.
+
+    texture: (H, W, C) float32, UVs of ``mesh`` in Mitsuba's convention (v down). Returns a
+    float32 copy; texels inside the islands are unchanged.
+    """
+    tex = np.asarray(texture, np.float32)
+    h, w = tex.shape[:2]
+    if gutter is None:
+        if mesh is None:
+            raise ValueError("continue_across needs the mesh or its gutter map")
+        gutter = gutter_map(mesh, (h, w), band)
+    elif gutter.shape != (h, w):
+        raise ValueError(f"gutter map for a {gutter.shape[1]}x{gutter.shape[0]} texture, "
+                         f"expected {w}x{h}")
     out = tex.copy()
-    if ok.any():
-        uv = torch.from_numpy((target[ok] / scale).astype(np.float32))
+    if len(gutter.rows):
         src = torch.from_numpy(np.ascontiguousarray(tex.reshape(h, w, -1)))
-        vals = sample_texture(src, uv, filter_type=filter_type, wrap_mode=wrap_mode).numpy()
-        out.reshape(h, w, -1)[rows[ok], cols[ok]] = vals
+        vals = sample_texture(src, torch.from_numpy(gutter.uv), filter_type=filter_type,
+                              wrap_mode=wrap_mode).numpy()
+        out.reshape(h, w, -1)[gutter.rows, gutter.cols] = vals
     return out

@@ -6,7 +6,14 @@ import pytest
 import torch
 
 from sb_mitsuba.scene import MeshData
-from sb_mitsuba.seams import continue_across, seam_difference, seam_edges, seam_loss, seam_samples
+from sb_mitsuba.seams import (
+    continue_across,
+    gutter_map,
+    seam_difference,
+    seam_edges,
+    seam_loss,
+    seam_samples,
+)
 from sb_mitsuba.synthetic import plane_mesh
 
 
@@ -97,6 +104,14 @@ def test_the_gutter_beyond_a_seam_continues_the_other_island():
                                                           (1 - 0.5 / 8) / 2], (n, 1)), atol=1e-5)
     assert seam_difference(tex, mesh, inset=0.0) > 0.5
     assert seam_difference(out, mesh, inset=0.0) < 0.02
+    # One gutter map serves every texture of that shape: the same result for another texture.
+    gm = gutter_map(mesh, (n, n), band=2)
+    assert set(np.unique(gm.cols)) == {8, 9, 10, 11}
+    other = tex[:, ::-1].copy()
+    np.testing.assert_array_equal(continue_across(other, gutter=gm),
+                                  continue_across(other, mesh, band=2))
+    with pytest.raises(ValueError, match="expected 40x20"):
+        continue_across(np.zeros((n, 2 * n, 3), np.float32), gutter=gm)
 
 
 def test_spots_texture_is_continuous_across_its_seams(spot):

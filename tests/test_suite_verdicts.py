@@ -49,6 +49,18 @@ def test_aggregate_means_and_sample_spreads(rows):
     assert "nnfm" not in st[("spot", "wave")]["stylebrush"]  # absent metrics stay absent
 
 
+def test_the_texture_metrics_reach_the_tables():
+    """The texel-noise and structure ratios live in run.json's metrics["texture"], not with
+    the held-out views' metrics: aggregate must still see them (they were silently dropped)."""
+    r = [row("stylebrush", s, align_dt_mean_deg=10.0) for s in range(2)]
+    for x, (nr, sr) in zip(r, ((1.1, 0.9), (1.3, 0.7)), strict=True):
+        x["metrics"]["texture"] = {"noise_ratio": nr, "structure_ratio": sr, "noise": 0.01}
+    st = suite.aggregate(r)[("spot", "wave")]["stylebrush"]
+    assert st["noise_ratio"][0] == pytest.approx(1.2) and st["noise_ratio"][2] == 2
+    assert st["structure_ratio"][0] == pytest.approx(0.8)
+    assert {k for k, *_ in suite.METRICS} >= {"noise_ratio", "structure_ratio"}
+
+
 def test_verdicts_name_winner_margin_and_significance(rows):
     lines = suite.verdict_lines(suite.aggregate(rows))
     align = next(x for x in lines if x.startswith("* **align, DT guide"))
