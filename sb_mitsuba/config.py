@@ -88,6 +88,9 @@ class Config:
                                    "structure tensor) run within this many degrees of their "
                                    "ETF angle set; 0 = keep all (the paper); see "
                                    "docs/DESIGN.md")
+    style_min_contrast: float = _f(0.0, "drop the style features on flat ground: local luma "
+                                   "std (9x9 px) below this; 0 = keep all (the paper); "
+                                   "see docs/DESIGN.md")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
@@ -205,6 +208,8 @@ class Config:
             bad("lr_end", "a fraction of lr in [0, 1] (1 = constant)")
         if not 0 <= self.beta <= 1:
             bad("beta", "a blend weight in [0, 1]")
+        if not 0 <= self.style_min_contrast < 0.5:
+            bad("style_min_contrast", "a luma standard deviation in [0, 0.5) (0 = off)")
         if not 0 <= self.style_stroke_check <= 90:
             bad("style_stroke_check", "an angle in degrees in [0, 90] (0 = off)")
         if not 0 <= self.view_weight_cos < 1:
