@@ -1,0 +1,82 @@
+"""How much of each style image is flat ground, and a mask of its textured part.
+
+Prints, per style at ``style_size`` (default 512 px, as the optimization sees it), the fraction
+of pixels that ``dictionary.textured`` keeps (9×9 luma standard deviation ≥ t) for several
+thresholds t: the share of the painting that has strokes at all. With ``--mask-out`` it also
+writes a style-image mask (white = textured at ``--mask-threshold``, cleaned by a morphological
+opening and closing and holes filled) for ``stylebrush run --style S --style-image-mask M``: a
+partial style that takes its strokes only from the textured part (docs/DESIGN.md "Weak
+styles").
+
+    python benchmarks/flat_styles.py [STYLE ...] [--mask-out M.png --mask-threshold 0.06]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+ROOT = Path(__file__).resolve().parents[1]
+THRESHOLDS = (0.02, 0.04, 0.06, 0.08, 0.1)
+
+
+def luma_at(path: str, size: int) -> tuple[torch.Tensor, tuple[int, int]]:
+    """(H, W) float32 luma of the style resized so its long side is ``size``, and its full
+    (H, W)."""
+    from sb_mitsuba.imageio import resize_image
+    from sb_mitsuba.style import load_style
+
+    img = np.asarray(load_style(path).image, np.float32)
+    h, w = img.shape[:2]
+    s = min(1.0, size / max(h, w))
+    small = resize_image(img, (round(h * s), round(w * s)))
+    return torch.from_numpy(small @ np.array([0.299, 0.587, 0.114], np.float32)), (h, w)
+
+
+def textured_mask(gray: torch.Tensor, threshold: float, radius: int = 6) -> np.ndarray:
+    """(H, W) bool: ``dictionary.textured`` at ``threshold``, closed then opened by a disc of
+    ``radius`` px and its holes filled: the painting's textured regions as whole shapes."""
+    from sb_mitsuba.dictionary import textured
+
+    m = textured(gray, threshold).numpy()
+    yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+    disc = xx * xx + yy * yy <= radius * radius
+    m = ndimage.binary_closing(m, disc)
+    m = ndimage.binary_opening(m, disc)
+    return ndimage.binary_fill_holes(m)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("styles", nargs="*",
+                   default=[str(s) for s in sorted((ROOT / "scenes" / "styles").glob("*.jpg"))])
+    p.add_argument("--size", type=int, default=512, help="style_size (long side, px)")
+    p.add_argument("--mask-out", default="", help="write the first style's textured mask here")
+    p.add_argument("--mask-threshold", type=float, default=0.06)
+    a = p.parse_args(argv)
+    print("fraction of pixels with 9x9 luma std >= t:  t = "
+          + "  ".join(f"{t:.2f}" for t in THRESHOLDS))
+    for s in a.styles:
+        g, _ = luma_at(s, a.size)
+        from sb_mitsuba.dictionary import textured
+
+        fr = [float(textured(g, t).float().mean()) for t in THRESHOLDS]
+        print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr))
+    if a.mask_out:
+        from sb_mitsuba.imageio import resize_image, save_image
+
+        g, (h, w) = luma_at(a.styles[0], a.size)
+        m = textured_mask(g, a.mask_threshold).astype(np.float32)
+        full = resize_image(np.repeat(m[..., None], 3, 2), (h, w))[..., 0] > 0.5
+        save_image(Path(a.mask_out), np.repeat(full[..., None], 3, 2).astype(np.float32))
+        print(f"wrote {a.mask_out}: {full.mean():.2f} of {Path(a.styles[0]).stem} textured at "
+              f"t = {a.mask_threshold}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
