@@ -58,12 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mask-out", default="", help="write the first style's textured mask here")
     p.add_argument("--mask-threshold", type=float, default=0.06)
     a = p.parse_args(argv)
+    from sb_mitsuba.dictionary import textured
+
     print("fraction of pixels with 9x9 luma std >= t:  t = "
           + "  ".join(f"{t:.2f}" for t in THRESHOLDS))
     for s in a.styles:
         g, _ = luma_at(s, a.size)
-        from sb_mitsuba.dictionary import textured
-
         fr = [float(textured(g, t).float().mean()) for t in THRESHOLDS]
         print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr))
     if a.mask_out:
