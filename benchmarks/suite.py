@@ -45,6 +45,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("stylebrush", "nnfm", "gram", "wu2019")
 CANDIDATE_SCENES = ("scenes/spot/spot.xml", "scenes/bob/bob.xml")
+#: What a run executes or reads: a change there marks the run's commit ``+dirty``.
+RUN_PATHS = ("sb_mitsuba", "scenes", "pyproject.toml")
 GRID_CELL = 256
 #: Which view of the grid: the first camera of the held-out "far" group (16 held-out views).
 GRID_GROUP = "far"
@@ -123,12 +125,15 @@ def guided_scenes(candidates) -> list[str]:
 
 
 def code_version() -> str:
-    """The short commit of the code the runs use, ``+dirty`` if tracked files differ from it."""
+    """The short commit of the code the runs use, ``+dirty`` if what a run executes or reads
+    (the package, the bundled scenes, pyproject.toml) differs from it; edits to docs or other
+    benchmarks do not count."""
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
                               capture_output=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], cwd=ROOT, text=True,
-                               capture_output=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "-uno", "--", *RUN_PATHS],
+                               cwd=ROOT, text=True, capture_output=True, check=True
+                               ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
