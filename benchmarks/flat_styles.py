@@ -25,16 +25,15 @@ THRESHOLDS = (0.02, 0.04, 0.06, 0.08, 0.1)
 
 
 def luma_at(path: str, size: int) -> tuple[torch.Tensor, tuple[int, int]]:
-    """(H, W) float32 luma of the style resized so its long side is ``size``, and its full
-    (H, W)."""
-    from sb_mitsuba.imageio import resize_image
-    from sb_mitsuba.style import load_style
+    """(H, W) float32 luma of the style as the finest scale's dictionary sees it
+    (``style.prepare_style`` at ``style_size = size``, ``color.to_gray``), and its full (H, W)."""
+    from sb_mitsuba.color import to_gray
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.style import load_style, prepare_style
 
-    img = np.asarray(load_style(path).image, np.float32)
-    h, w = img.shape[:2]
-    s = min(1.0, size / max(h, w))
-    small = resize_image(img, (round(h * s), round(w * s)))
-    return torch.from_numpy(small @ np.array([0.299, 0.587, 0.114], np.float32)), (h, w)
+    style = load_style(path)
+    _, scaled = prepare_style(style, make_config("preview", style_size=size))
+    return torch.from_numpy(to_gray(scaled[-1][0])), style.image.shape[:2]
 
 
 def textured_mask(gray: torch.Tensor, threshold: float, radius: int = 6) -> np.ndarray:

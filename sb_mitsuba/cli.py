@@ -324,11 +324,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     styles = [load_style(s, args.style_image_mask[i] if args.style_image_mask else None,
                          notices=scene.notices) for i, s in enumerate(args.style)]
     styles = [st for st, _ in preflight(scene, styles, cfg, notices=scene.notices)]
-    created: list[Path] = []  # what this run made, removed again if its input is refused late
+    fresh = out is None and not (args.out and Path(args.out).exists())
     if out is None:
-        existed = Path(args.out).exists() if args.out else False
         out = _out_dir(args.out, args.force)
-        created += [] if existed else [out]
+    created: list[Path] = [out] if fresh else []  # made by this run: removed if input is refused
     for n in scene.notices:
         print(f"note: {n}", file=sys.stderr)
 
@@ -370,8 +369,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         bars.close()
         for s, h in old.items():
             signal.signal(s, h)
-    shape, gutter = scene.texture.shape[:2], gutter_map(scene.mesh, scene.texture.shape[:2])
-    tex = final_texture(result.texture, result.used, shape, scene, gutter)  # gutter: shared
+    shape = scene.texture.shape[:2]
+    gutter = gutter_map(scene.mesh, shape)  # texture-independent: one for both textures below
+    tex = final_texture(result.texture, result.used, shape, scene, gutter)
     save_image(out / "texture.png", tex)
     status = "interrupted" if result.interrupted else "done"
     timings = dict(result.timings)

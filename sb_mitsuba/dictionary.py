@@ -413,8 +413,8 @@ def build_dictionary(
     sets = angle_sets(angle, tau_deg=tau).long()
     agree = stroke_agreement(gray, angle, stroke_check) if stroke_check > 0 else None
     if min_contrast > 0:
-        flat_ok = textured(gray, min_contrast)
-        agree = flat_ok if agree is None else agree & flat_ok
+        not_flat = textured(gray, min_contrast)
+        agree = not_flat if agree is None else agree & not_flat
 
     img = style.permute(2, 0, 1).contiguous()  # (3, H, W)
     fill = img[:, valid].mean(1).view(3, 1, 1)
