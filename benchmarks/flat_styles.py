@@ -1,12 +1,11 @@
 """How much of each style image is flat ground, and a mask of its textured part.
 
 Prints, per style at ``style_size`` (default 512 px, as the optimization sees it), the fraction
-of pixels that ``dictionary.textured`` keeps (9×9 luma standard deviation ≥ t) for several
+of pixels that ``style.textured`` keeps (9×9 luma standard deviation ≥ t) for several
 thresholds t: the share of the painting that has strokes at all. With ``--mask-out`` it also
-writes a style-image mask (white = textured at ``--mask-threshold``, cleaned by a morphological
-opening and closing and holes filled) for ``stylebrush run --style S --style-image-mask M``: a
-partial style that takes its strokes only from the textured part (docs/DESIGN.md "Weak
-styles").
+writes the style-image mask that ``--style-min-contrast T`` makes by itself
+(``style.textured_part`` at ``--mask-threshold``: closed, opened, holes filled), to look at or
+to edit and pass as ``--style-image-mask`` (docs/DESIGN.md "Weak styles").
 
     python benchmarks/flat_styles.py [STYLE ...] [--mask-out M.png --mask-threshold 0.06]
 """
@@ -17,36 +16,20 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import torch
-from scipy import ndimage
 
 ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = (0.02, 0.04, 0.06, 0.08, 0.1)
 
 
-def luma_at(path: str, size: int) -> tuple[torch.Tensor, tuple[int, int]]:
-    """(H, W) float32 luma of the style as the finest scale's dictionary sees it
-    (``style.prepare_style`` at ``style_size = size``, ``color.to_gray``), and its full (H, W)."""
-    from sb_mitsuba.color import to_gray
+def seen(path: str, size: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """(H, W, 3) float32 style as the finest scale's dictionary sees it
+    (``style.prepare_style`` at ``style_size = size``), and its full (H, W)."""
     from sb_mitsuba.config import make_config
     from sb_mitsuba.style import load_style, prepare_style
 
     style = load_style(path)
     _, scaled = prepare_style(style, make_config("preview", style_size=size))
-    return torch.from_numpy(to_gray(scaled[-1][0])), style.image.shape[:2]
-
-
-def textured_mask(gray: torch.Tensor, threshold: float, radius: int = 6) -> np.ndarray:
-    """(H, W) bool: ``dictionary.textured`` at ``threshold``, closed then opened by a disc of
-    ``radius`` px and its holes filled: the painting's textured regions as whole shapes."""
-    from sb_mitsuba.dictionary import textured
-
-    m = textured(gray, threshold).numpy()
-    yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
-    disc = xx * xx + yy * yy <= radius * radius
-    m = ndimage.binary_closing(m, disc)
-    m = ndimage.binary_opening(m, disc)
-    return ndimage.binary_fill_holes(m)
+    return scaled[-1][0], style.image.shape[:2]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,19 +40,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mask-out", default="", help="write the first style's textured mask here")
     p.add_argument("--mask-threshold", type=float, default=0.06)
     a = p.parse_args(argv)
-    from sb_mitsuba.dictionary import textured
+    from sb_mitsuba.color import to_gray
+    from sb_mitsuba.style import textured, textured_part
 
     print("fraction of pixels with 9x9 luma std >= t:  t = "
           + "  ".join(f"{t:.2f}" for t in THRESHOLDS))
     for s in a.styles:
-        g, _ = luma_at(s, a.size)
-        fr = [float(textured(g, t).float().mean()) for t in THRESHOLDS]
+        img, _ = seen(s, a.size)
+        fr = [float(textured(to_gray(img), t).mean()) for t in THRESHOLDS]
         print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr))
     if a.mask_out:
         from sb_mitsuba.imageio import resize_image, save_image
 
-        g, (h, w) = luma_at(a.styles[0], a.size)
-        m = textured_mask(g, a.mask_threshold).astype(np.float32)
+        img, (h, w) = seen(a.styles[0], a.size)
+        m = textured_part(img, a.mask_threshold).astype(np.float32)
         full = resize_image(np.repeat(m[..., None], 3, 2), (h, w))[..., 0] > 0.5
         save_image(Path(a.mask_out), np.repeat(full[..., None], 3, 2).astype(np.float32))
         print(f"wrote {a.mask_out}: {full.mean():.2f} of {Path(a.styles[0]).stem} textured at "

@@ -46,6 +46,7 @@ from .outputs import (
     final_texture,
     lit_previews,
     loss_plot,
+    metrics_lines,
     scene_views,
     write_run_json,
 )
@@ -384,7 +385,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         save_image(out / "texture_color_matched.png", orig)
         loss_plot(result.history, out / "loss.png")
         contact_sheet(scene, orig, tex, out / "views.png")
-        closeup_sheet(scene, tex, [s.image for s in styles], result.views, cfg.style_size, out)
+        closeup_sheet(scene, tex, [s.image for s in styles], result.views, cfg.style_size, out,
+                      masks=[s.mask for s in styles])
         if not args.no_previews:
             lit_previews(scene, {"before": scene.texture, "after": tex}, out, cfg)
         timings["outputs"] = time.perf_counter() - t1
@@ -446,25 +448,7 @@ def cmd_guidance(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     metrics = evaluate_run(args.run_dir, n_views=args.views, train_views=args.train_views)
-
-    def show(d: dict, indent: str = "") -> None:
-        for k, v in d.items():
-            if k == "optimized_by":
-                continue
-            if isinstance(v, dict):
-                print(f"{indent}{k}:")
-                show(v, indent + "  ")
-            elif k == "groups":
-                print(f"{indent}held-out groups:")
-                for g in v:
-                    near = g["nearest_train_deg"]
-                    print(f"{indent}  {g['name']}: {g['n']} views at {g['distance']:.1f} radii, "
-                          f"fov {g['fov_deg']:.1f}°, magnification {g['magnification']:.2f}, "
-                          f"{min(near):.1f}–{max(near):.1f}° from the nearest training camera")
-            else:
-                print(f"{indent}{k:>24}: " + (f"{v:.4f}" if isinstance(v, float) else f"{v}"))
-
-    show(metrics)
+    print("\n".join(metrics_lines(metrics)))
     print(f"metrics written to {Path(args.run_dir) / 'run.json'}")
     return 0
 

@@ -88,9 +88,11 @@ class Config:
                                    "structure tensor) run within this many degrees of their "
                                    "ETF angle set; 0 = keep all (the paper); see "
                                    "docs/DESIGN.md")
-    style_min_contrast: float = _f(0.0, "drop the style features on flat ground: local luma "
-                                   "std (9x9 px) below this; 0 = keep all (the paper); "
-                                   "see docs/DESIGN.md")
+    style_min_contrast: float = _f(0.0, "take the style (colours and features) only from "
+                                   "its textured part, where the local luma std (9x9 px) is "
+                                   "at least this: a partial style; 0.06 gives The Great "
+                                   "Wave strokes on light regions; 0 = whole painting (the "
+                                   "paper); see docs/DESIGN.md")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",

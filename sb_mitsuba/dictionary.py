@@ -75,9 +75,6 @@ FORMAT_VERSION = 3
 #: against its ETF angle (:func:`stroke_agreement`): the scale at which the stroke metrics of
 #: ``texture_metrics`` look at a result (σ = 2 rendered pixels = 2 style pixels).
 STROKE_SIGMA = 2.0
-#: Window (style pixels) of the local luma contrast that :func:`textured` measures: about a
-#: feature cell and a half at d = 4, the extent of one stroke at that scale.
-CONTRAST_WINDOW = 9
 
 
 #: Rows converted at a time when deriving search keys (8192 × 1152 float32 = 36 MiB of
@@ -337,23 +334,6 @@ def stroke_agreement(gray: torch.Tensor, angle: torch.Tensor, max_deg: float,
     return (axial_difference(theta, angle) <= math.radians(max_deg)) & (coh > 0)
 
 
-def textured(gray: torch.Tensor, min_std: float, window: int = CONTRAST_WINDOW
-             ) -> torch.Tensor:
-    """(H, W) bool: pixels whose local luma contrast (standard deviation of ``gray`` in a
-    ``window``² box) is at least ``min_std``: not flat ground.
-
-    gray (H, W) float luma in [0, 1]. *The Great Wave*'s sky and paper are flat over 30 % of
-    its pixels at 512 px (std < 0.02 in 9×9), *The Starry Night*'s 1 %, *The Scream*'s 4 %.
-    """
-    g = gray.double()[None, None]  # float64: E[g²] − E[g]² cancels badly in float32
-    g = g - g.mean()
-    pad = window // 2
-    gp = torch.nn.functional.pad(g, (pad, pad, pad, pad), mode="replicate")
-    m = torch.nn.functional.avg_pool2d(gp, window, stride=1)
-    m2 = torch.nn.functional.avg_pool2d(gp * gp, window, stride=1)
-    return ((m2 - m * m).clamp_min(0).sqrt() >= min_std)[0, 0]
-
-
 def build_dictionary(
     style,
     mask=None,
@@ -366,7 +346,6 @@ def build_dictionary(
     progress: Callable[[int, int], None] | None = None,
     max_bytes: int | None = None,
     stroke_check: float = 0.0,
-    min_contrast: float = 0.0,
 ) -> StyleDictionary:
     """Build F^S_α from a style image.
 
@@ -376,8 +355,6 @@ def build_dictionary(
     (InputError) before building when :func:`estimate_dictionary_bytes` exceeds it.
     stroke_check: > 0 keeps only the features whose strokes run within that many degrees of
     their set (:func:`stroke_agreement` at the cell centre); 0 keeps all (the paper).
-    min_contrast: > 0 also drops the features on flat ground (:func:`textured` false at the
-    cell centre; config ``style_min_contrast``, a departure from the paper).
     Departure from the paper (config ``style_stroke_check``, docs/DESIGN.md): the restricted
     search otherwise prefers the features whose strokes are *not* along their set's angle.
     """
@@ -412,9 +389,6 @@ def build_dictionary(
     angle = torch.as_tensor(angle).to(device)
     sets = angle_sets(angle, tau_deg=tau).long()
     agree = stroke_agreement(gray, angle, stroke_check) if stroke_check > 0 else None
-    if min_contrast > 0:
-        not_flat = textured(gray, min_contrast)
-        agree = not_flat if agree is None else agree & not_flat
 
     img = style.permute(2, 0, 1).contiguous()  # (3, H, W)
     fill = img[:, valid].mean(1).view(3, 1, 1)
@@ -430,8 +404,8 @@ def build_dictionary(
     if count == 0:
         raise InputError("style dictionary is empty: the (masked) style is smaller than the "
                          f"feature grid ({d}×{d} pixels)"
-                         + (" or has no strokes that pass style_stroke_check / "
-                            "style_min_contrast" if agree is not None else ""))
+                         + (" or has no strokes that pass style_stroke_check"
+                            if agree is not None else ""))
     offsets = torch.zeros(n + 1, dtype=torch.int64, device=device)
     offsets[1:] = torch.cumsum(counts, 0)
     feats = torch.empty(count, extractor.channels, dtype=dtype, device=device)
@@ -461,7 +435,7 @@ def build_dictionary(
 def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
               etf_iterations: int = 10, downsample: int = 4,
               dtype: torch.dtype = torch.float16, extra: str = "",
-              stroke_check: float = 0.0, min_contrast: float = 0.0) -> str:
+              stroke_check: float = 0.0) -> str:
     """sha256 hex of the style bytes, mask, every build parameter and the package version.
 
     ``extra`` names anything else that changes the features (e.g. the backbone's dtype).
@@ -477,8 +451,6 @@ def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
               f"dtype={dtype};fmt={FORMAT_VERSION};v={__version__};{extra}")
     if stroke_check > 0:  # (0 keeps the keys of the dictionaries built before the check)
         params += f";stroke_check={float(stroke_check)}/{STROKE_SIGMA}"
-    if min_contrast > 0:
-        params += f";min_contrast={float(min_contrast)}/{CONTRAST_WINDOW}"
     h.update(params.encode())
     return h.hexdigest()
 
@@ -487,8 +459,7 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
                   etf_radius: int = 10, etf_iterations: int = 10,
                   extractor: FeatureExtractor, dtype: torch.dtype = torch.float16,
                   progress: Callable[[int, int], None] | None = None,
-                  max_bytes: int | None = None, stroke_check: float = 0.0,
-                  min_contrast: float = 0.0) -> StyleDictionary:
+                  max_bytes: int | None = None, stroke_check: float = 0.0) -> StyleDictionary:
     """Load the cached dictionary for these inputs, or build and save it.
 
     A corrupt or truncated cache file is rebuilt (and overwritten); several processes asking
@@ -498,7 +469,7 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
     key = cache_key(style, mask, tau=tau, etf_radius=etf_radius, etf_iterations=etf_iterations,
                     downsample=extractor.downsample, dtype=dtype,
                     extra=f"{type(extractor.backbone).__name__}:{bb_dtype}",
-                    stroke_check=stroke_check, min_contrast=min_contrast)
+                    stroke_check=stroke_check)
     path = Path(cache_dir) / f"style_dict_{key[:32]}.pt"
     try:
         device = next(extractor.parameters()).device
@@ -509,5 +480,5 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
         lambda: build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
                                  etf_iterations=etf_iterations, extractor=extractor,
                                  dtype=dtype, progress=progress, max_bytes=max_bytes,
-                                 stroke_check=stroke_check, min_contrast=min_contrast),
+                                 stroke_check=stroke_check),
         lambda p, d: d.save(p))

@@ -443,14 +443,15 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     for k, sp in enumerate(style_paths):
         st = load_style(_resolve(sp, run_dir),
                         _resolve(masks_paths[k], run_dir) if k < len(masks_paths) else None)
-        _, scaled = prepare_style(st, cfg)
+        st, scaled = prepare_style(st, cfg)
         img_s, mask_s = scaled[-1]
         dictionary = build_or_load(img_s, mask_s, cache_dir=cache, tau=180.0,
                                    etf_radius=cfg.style_etf_radius,
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
         grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
         styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams,
-                       "deep": _style_deep_features(img_s, mask_s, dev), "image": st.image})
+                       "deep": _style_deep_features(img_s, mask_s, dev), "image": st.image,
+                       "mask": st.mask})
     if not styles:
         raise InputError(f"{rj} names no style image")
 
@@ -486,7 +487,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     # density would magnify the reference 2-4x too little).
     written = load_image(run_dir / "texture.png", what="stylized texture")
     out["texture"] = texture_quality(scene.mesh, written, [st["image"] for st in styles],
-                                     frags_d, cfg.style_size)
+                                     frags_d, cfg.style_size, [st["mask"] for st in styles])
     # The two sides of the UV seams, one texel in (seams.py), beside the colour-matched start's.
     out["texture"]["seam_rms"] = seam_difference(written, scene.mesh, **scene.sampling)
     if (run_dir / "texture_color_matched.png").is_file():
@@ -497,3 +498,4 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     info["metrics"] = out
     atomic_write_text(rj, json.dumps(info, indent=2, default=str) + "\n")
     return out
+

@@ -3,8 +3,8 @@
 Every file is written atomically (temporary file + rename), so an interrupted run never
 leaves a half-written output behind.
 
-Owns the files a run writes and the ``render`` command's pictures; it must not optimize
-or print.
+Owns the files a run writes, the ``render`` command's pictures and the text of ``eval``'s
+figures (:func:`metrics_lines`); it must not optimize or print.
 """
 
 from __future__ import annotations
@@ -125,14 +125,36 @@ def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
             group.magnification * CLOSEUP_FILM)
 
 
+def _crop_origin(mask: np.ndarray, side: int) -> tuple[int, int]:
+    """(y, x) of the ``side``² crop inside ``mask`` (h, w) bool (h, w > side) nearest the
+    image centre, or the most-covered crop if none lies wholly inside."""
+    from scipy.ndimage import uniform_filter
+
+    h, w = mask.shape
+
+    cover = uniform_filter(mask.astype(np.float32), side, mode="constant")
+    r = side // 2
+    inner = np.zeros_like(cover, bool)
+    inner[r:h - side + r + 1, r:w - side + r + 1] = True  # crop centres that fit the image
+    score = np.where(inner, cover, -1.0)
+    yy, xx = np.indices(cover.shape)
+    dist = (yy - h / 2) ** 2 + (xx - w / 2) ** 2
+    full = score >= 0.999
+    cy, cx = np.unravel_index(np.argmin(np.where(full, dist, np.inf)) if full.any()
+                              else np.argmax(score), cover.shape)
+    return int(cy) - r, int(cx) - r
+
+
 def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarray],
-                  train: Views, style_size: int, out: Path, n: int = 2) -> Path:
+                  train: Views, style_size: int, out: Path, n: int = 2,
+                  masks: list[np.ndarray | None] | None = None) -> Path:
     """``out/closeup.png``: what an artist sees close to the surface, beside the painting at the
     same scale (issue 11, item 6). Left: the ``n`` best-covered cameras of the held-out
     ``close-up 3x`` group (3× the training magnification, rolled up vectors, none a training
     camera), unlit, at CLOSEUP_FILM × the training resolution; right: the centre of each style
     image (H, W, 3) as the loss sees it (``style_size``), magnified by the same 3 × 2 = 6, since
-    the loss matches one style pixel to one training pixel."""
+    the loss matches one style pixel to one training pixel; for a partial style (``masks``,
+    (H, W) bool or None per style) a crop inside its mask, the part the loss imitates."""
     from .texture_metrics import style_as_seen  # the metrics' own reference, not a copy
 
     views, mag = closeup_views(scene.mesh.vertices, train)
@@ -141,10 +163,13 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
     best = np.argsort([-int(frags.mask(i).sum()) for i in range(len(frags))])[:n]
     tiles = list(frags.render(texture, 1.0, best, **scene.sampling).numpy())
     side = max(1, math.ceil(res / mag))
-    for style in styles:
+    for style, smask in zip(styles, masks or [None] * len(styles), strict=True):
         img = style_as_seen(style, style_size)
         h, w = img.shape[:2]
         y, x = max(0, (h - side) // 2), max(0, (w - side) // 2)
+        if smask is not None and min(h, w) > side:
+            seen = resize_image(smask.astype(np.float32), (h, w)) > 0.5
+            y, x = _crop_origin(seen, side)
         crop = img[y:y + side, x:x + side]
         tiles.append(resize_image(crop, (round(crop.shape[0] * mag), round(crop.shape[1] * mag)),
                                   nearest=True)[:res, :res])
@@ -221,3 +246,25 @@ def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[s
         data.update(extra)
     atomic_write_text(path, json.dumps(data, indent=2, default=str) + "\n")
     atomic_write_text(path.with_name("loss_history.json"), json.dumps(history) + "\n")
+
+def metrics_lines(d: dict, indent: str = "") -> list[str]:
+    """:func:`sb_mitsuba.metrics.evaluate_run`'s metrics as the text lines ``stylebrush eval``
+    prints: one ``name: value`` per figure, nested groups indented, the held-out camera groups
+    in words (``optimized_by``, the labels of docs/RESULTS.md, left out)."""
+    lines = []
+    for k, v in d.items():
+        if k == "optimized_by":
+            continue
+        if isinstance(v, dict):
+            lines += [f"{indent}{k}:", *metrics_lines(v, indent + "  ")]
+        elif k == "groups":
+            lines.append(f"{indent}held-out groups:")
+            for g in v:
+                near = g["nearest_train_deg"]
+                lines.append(f"{indent}  {g['name']}: {g['n']} views at {g['distance']:.1f} "
+                             f"radii, fov {g['fov_deg']:.1f}°, magnification "
+                             f"{g['magnification']:.2f}, {min(near):.1f}–{max(near):.1f}° from "
+                             "the nearest training camera")
+        else:
+            lines.append(f"{indent}{k:>24}: " + (f"{v:.4f}" if isinstance(v, float) else f"{v}"))
+    return lines

@@ -372,8 +372,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                               etf_iterations=cfg.style_etf_iterations, extractor=extractor,
                               progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),
                               max_bytes=MAX_DICTIONARY_BYTES,
-                              stroke_check=cfg.style_stroke_check if tau < 180 else 0.0,
-                              min_contrast=cfg.style_min_contrast if tau < 180 else 0.0)
+                              stroke_check=cfg.style_stroke_check if tau < 180 else 0.0)
             dicts.append(d)
             if s == cfg.scales - 1:
                 notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "

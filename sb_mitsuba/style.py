@@ -1,7 +1,8 @@
 """Style images: the :class:`Style` input and :func:`prepare_style`, the one place where a
 style image and its partial-style mask are checked and resized for each scale.
 
-Owns style loading, checking and per-scale resizing (used by the CLI, precompute and metrics);
+Owns style loading, checking and per-scale resizing (used by the CLI, precompute and metrics),
+and the automatic partial style of a painting's textured part (config ``style_min_contrast``);
 it must not build dictionaries or features (dictionary.py, features.py do).
 """
 
@@ -11,7 +12,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
+from .color import to_gray
 from .config import Config, scale_factors
 from .errors import InputError
 from .imageio import load_image, load_mask, resize_image, scaled_size
@@ -37,6 +40,40 @@ def load_style(path: str | Path, mask_path: str | Path | None = None, *,
     mask = load_mask(mask_path, what="style-image mask") if mask_path is not None else None
     return Style(img, mask, Path(path).stem, str(path),
                  str(mask_path) if mask_path is not None else None)
+
+
+#: Window (style pixels at ``style_size``) of the local luma contrast that :func:`textured`
+#: measures: about a feature cell and a half at d = 4, the extent of one stroke at that scale.
+CONTRAST_WINDOW = 9
+#: Radius (style pixels at ``style_size``) of the disc that closes and opens the textured
+#: pixels into whole shapes (:func:`textured_part`): no speckle of single flat or busy pixels.
+SHAPE_RADIUS = 6
+
+
+def textured(gray: np.ndarray, min_std: float, window: int = CONTRAST_WINDOW) -> np.ndarray:
+    """(H, W) bool: pixels whose local luma contrast (standard deviation of ``gray`` in a
+    ``window``² box, edges replicated) is at least ``min_std``: not flat ground.
+
+    gray (H, W) float luma in [0, 1]. *The Great Wave*'s sky and paper are flat over 30 % of
+    its pixels at 512 px (std < 0.02 in 9×9), *The Starry Night*'s 1 %, *The Scream*'s 4 %.
+    """
+    g = np.asarray(gray, np.float64)  # float64: E[g²] − E[g]² cancels badly in float32
+    g = g - g.mean()
+    m = ndimage.uniform_filter(g, window, mode="nearest")
+    m2 = ndimage.uniform_filter(g * g, window, mode="nearest")
+    return np.sqrt(np.clip(m2 - m * m, 0, None)) >= min_std
+
+
+def textured_part(image: np.ndarray, min_std: float, radius: int = SHAPE_RADIUS) -> np.ndarray:
+    """(H, W) bool: the textured part of a style ``image`` (H, W, 3) in [0, 1] as whole
+    shapes: :func:`textured` luma, closed then opened by a disc of ``radius`` px, holes filled.
+    """
+    r = radius
+    m = np.pad(textured(to_gray(image), min_std), 2 * r, mode="edge")  # no erosion at the frame
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    disc = xx * xx + yy * yy <= r * r
+    m = ndimage.binary_opening(ndimage.binary_closing(m, disc), disc)[2 * r:-2 * r, 2 * r:-2 * r]
+    return ndimage.binary_fill_holes(m)
 
 
 def style_shape(shape: tuple[int, int], cfg: Config, factor: float) -> tuple[int, int]:
@@ -73,13 +110,25 @@ def prepare_style(style: Style, cfg: Config, *, notices: list[str] | None = None
         raise InputError(f"style image {label} is {w}x{h}: too small for the feature grid; "
                          f"expected at least {4 * d} px on each side")
     mask = style.mask
+    mlabel = style.mask_source or f"of {label}"
+    if mask is not None and mask.shape != img.shape[:2]:
+        if notices is not None:
+            notices.append(f"style-image mask {mlabel} resampled to its style's size {w}x{h}")
+        mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
+    if cfg.style_min_contrast > 0:
+        # Departure from the paper (docs/DESIGN.md "Weak styles"): a partial style of the
+        # painting's textured part, measured as the finest scale sees it, so flat paper and
+        # sky give neither colours nor nearest neighbours.
+        seen = resize_image(img, style_shape((h, w), cfg, scale_factors(cfg.scales)[-1]))
+        part = resize_image(textured_part(seen, cfg.style_min_contrast).astype(np.float32),
+                            (h, w)) > 0.5
+        mask = part if mask is None else mask & part
+        mlabel = f"{mlabel} and the textured part (style_min_contrast = {cfg.style_min_contrast})"
+        if notices is not None:
+            notices.append(f"style {label}: partial style of its textured part, "
+                           f"{part.mean():.0%} of the painting (9x9 luma std >= "
+                           f"{cfg.style_min_contrast})")
     if mask is not None:
-        mlabel = style.mask_source or f"of {label}"
-        if mask.shape != img.shape[:2]:
-            if notices is not None:
-                notices.append(f"style-image mask {mlabel} resampled to its style's size "
-                               f"{w}x{h}")
-            mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
         kept = float(mask.mean())
         if kept * h * w < (8 * d) ** 2:
             raise InputError(f"style-image mask {mlabel} keeps only {kept:.1%} of {label}; "

@@ -105,12 +105,26 @@ def magnified_style(style: np.ndarray, magnification: float) -> np.ndarray:
     return resize_image(np.asarray(style, np.float32), size)
 
 
-def noise_report(texture: np.ndarray, mask: np.ndarray, reference: np.ndarray) -> dict:
-    """Texel noise and structure of ``texture`` over ``mask`` and of the ``reference`` painting
-    (whole image minus a 2-texel border), and their ratios (texture / reference)."""
-    ref_mask = np.zeros(reference.shape[:2], bool)
+def reference_mask(shape: tuple[int, int], style_mask: np.ndarray | None = None) -> np.ndarray:
+    """(h, w) bool: the reference painting's texels that count, the image minus a
+    ``CHART_EROSION`` border and, for a partial style, only its style-image mask (any shape,
+    resampled to ``shape``) eroded as much — the part of the painting the loss imitates."""
+    m = np.zeros(shape, bool)
     b = CHART_EROSION
-    ref_mask[b:-b or None, b:-b or None] = True
+    m[b:-b or None, b:-b or None] = True
+    if style_mask is not None:
+        sm = resize_image(np.asarray(style_mask, np.float32), shape) > 0.5
+        m &= binary_erosion(sm, iterations=b)
+    return m
+
+
+def noise_report(texture: np.ndarray, mask: np.ndarray, reference: np.ndarray,
+                 reference_texels: np.ndarray | None = None) -> dict:
+    """Texel noise and structure of ``texture`` over ``mask`` and of the ``reference`` painting
+    over ``reference_texels`` (default: :func:`reference_mask` of the whole image), and their
+    ratios (texture / reference)."""
+    ref_mask = (reference_mask(reference.shape[:2]) if reference_texels is None
+                else np.asarray(reference_texels, bool))
     n_t, s_t = texel_noise(texture, mask), structure(texture, mask)
     n_r, s_r = texel_noise(reference, ref_mask), structure(reference, ref_mask)
     return {"noise": n_t, "structure": s_t, "ref_noise": n_r, "ref_structure": s_r,
@@ -191,17 +205,21 @@ def style_as_seen(style: np.ndarray, style_size: int) -> np.ndarray:
 
 
 def texture_quality(mesh, texture: np.ndarray, styles: list[np.ndarray], frags,
-                    style_size: int) -> dict:
+                    style_size: int, style_masks: list[np.ndarray | None] | None = None) -> dict:
     """Texel-noise figures of a result ``texture`` (H, W, 3) as written, over its chart texels,
     against each style magnified as much as its strokes are on the texture (the magnification
-    from ``frags``, the run's training views). Keys: ``texels_per_pixel`` and, averaged over the
-    styles, those of :func:`noise_report` (``noise``, ``structure``, ``ref_noise``,
+    from ``frags``, the run's training views), over its style-image mask where it has one
+    (``style_masks``, None entries = whole painting). Keys: ``texels_per_pixel`` and, averaged
+    over the styles, those of :func:`noise_report` (``noise``, ``structure``, ``ref_noise``,
     ``ref_structure``, ``noise_ratio``, ``structure_ratio``)."""
     shape = texture.shape[:2]
     mask = chart_mask(mesh, shape)
     m = texels_per_pixel(frags, shape)
-    reps = [noise_report(texture, mask, magnified_style(style_as_seen(s, style_size), m))
-            for s in styles]
+    style_masks = style_masks or [None] * len(styles)
+    reps = []
+    for s, sm in zip(styles, style_masks, strict=True):
+        ref = magnified_style(style_as_seen(s, style_size), m)
+        reps.append(noise_report(texture, mask, ref, reference_mask(ref.shape[:2], sm)))
     out = {"texels_per_pixel": m}
     for k in reps[0]:
         out[k] = float(np.mean([r[k] for r in reps]))

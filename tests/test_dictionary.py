@@ -273,33 +273,3 @@ def test_stroke_check_keeps_only_the_stroked_features(ex):
     k = dict(tau=45.0, etf_radius=3, etf_iterations=2)
     assert cache_key(style, **k) != cache_key(style, stroke_check=15.0, **k)
     assert cache_key(style, **k) == cache_key(style, stroke_check=0.0, **k)
-
-
-def test_min_contrast_drops_the_flat_ground(ex):
-    """``textured`` on hand-made images (a ±0.1 checkerboard has luma std 0.1 in every window;
-    a constant image 0); and a style of stripes beside faintly noisy flat ground (std 0.005):
-    with ``min_contrast`` = 0.02 the flat half's features are dropped (its cell centres more
-    than half a window from the stripes), the stripes' kept, and the cache key changes."""
-    from sb_mitsuba.dictionary import textured
-
-    y, x = torch.meshgrid(torch.arange(20), torch.arange(20), indexing="ij")
-    checker = 0.5 + 0.1 * (((x + y) % 2) * 2 - 1).float()
-    assert bool(textured(checker, 0.09).all()) and not bool(textured(checker, 0.11).any())
-    assert not bool(textured(torch.full((20, 20), 0.3), 1e-4).any())
-    g = stripes(32, 64, 0.0)
-    g[:, 32:] = 0.5 + 0.005 * torch.randn(32, 32, generator=torch.Generator().manual_seed(0))
-    style = torch.stack([g, g, g], -1)
-    kw = dict(tau=45.0, etf_radius=3, etf_iterations=2, extractor=ex)
-    full = build_dictionary(style, **kw)
-    kept = build_dictionary(style, min_contrast=0.02, **kw)
-    n_full, n_kept = int(full.counts.sum()), int(kept.counts.sum())
-    assert 0.4 * n_full < n_kept < 0.6 * n_full, (n_full, n_kept)
-    from sb_mitsuba.dictionary import _rotation
-
-    angle, _ = edge_tangent_flow(g, radius=3, iterations=2)
-    sets = angle_sets(torch.as_tensor(angle), 45.0).long()
-    rot = _rotation(sets, torch.ones(32, 64, dtype=torch.bool), 0, 45.0, 4, textured(g, 0.02))
-    assert not bool(rot.keep[:, 9:].any()) and bool(rot.keep[:, :8].all()), rot.keep
-    k = dict(tau=45.0, etf_radius=3, etf_iterations=2)
-    assert cache_key(style, **k) != cache_key(style, min_contrast=0.02, **k)
-    assert cache_key(style, **k) == cache_key(style, min_contrast=0.0, **k)

@@ -83,3 +83,21 @@ def test_noise_report_ratios():
     r = tm.noise_report(np.clip(st + 0.1 * (np.indices((64, 64)).sum(0) % 2)[..., None], 0, 1),
                         m, st)
     assert r["noise_ratio"] > 2 and r["structure_ratio"] < 0.5
+
+
+def test_partial_style_reference_is_its_masked_part():
+    # A painting that is flat paper on the left and strokes on the right, and a partial style
+    # on the right half: the reference noise is that of the strokes, not diluted by the paper.
+    st = synthetic.stroke_style((64, 64), 0.0)
+    painting = st.copy()
+    painting[:, :32] = 0.8
+    right = np.zeros((64, 64), bool)
+    right[:, 32:] = True
+    m = tm.reference_mask((64, 64), right)
+    assert not m[:, :34].any() and m[2:-2, 34:-2].all()  # eroded by CHART_EROSION on each side
+    whole = tm.noise_report(st, right, painting)
+    part = tm.noise_report(st, right, painting, m)
+    assert part["ref_noise"] > 1.3 * whole["ref_noise"]
+    assert part["noise_ratio"] < 0.8 * whole["noise_ratio"]
+    # a mask of another shape is resampled to the reference's
+    assert (tm.reference_mask((64, 64), right[::2, ::2]) == m).all()
