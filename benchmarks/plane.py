@@ -72,6 +72,8 @@ def side_by_side(texture: np.ndarray, reference: np.ndarray, size: int = CROP) -
 def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_angle,
             used: np.ndarray | None = None) -> dict:
     """Noise and alignment figures of a result texture on a scene (see the module docstring)."""
+    from sb_mitsuba.style import Style, prepare_style
+
     mask = tm.chart_mask(scene.mesh, texture.shape[:2])
     if used is not None:
         from sb_mitsuba.imageio import resize_image
@@ -79,7 +81,10 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
         mask &= resize_image(used, texture.shape[:2], nearest=True)
     m = tm.texels_per_pixel(frags, texture.shape[:2])
     ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size), m)
-    out = {"texels_per_pixel": m, **tm.noise_report(texture, mask, ref)}
+    # a partial style (style_min_contrast) is measured against the part it imitates
+    part = prepare_style(Style(style), cfg)[0].mask if cfg.style_min_contrast > 0 else None
+    out = {"texels_per_pixel": m,
+           **tm.noise_report(texture, mask, ref, tm.reference_mask(ref.shape[:2], part))}
     if guide_angle is not None:
         out.update(tm.alignment_report(texture, mask, guide_angle, sigma=max(2.0, 2.0 * m)))
     return out, ref
