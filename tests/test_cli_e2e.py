@@ -111,6 +111,31 @@ def test_partial_style_uses_only_the_masked_part_of_the_painting(tmp_path, cache
     assert mean[0] > 0.5 and mean[2] < 0.2, mean  # red, as the kept half (whole: purple)
 
 
+def test_min_contrast_takes_the_style_from_its_textured_part(tmp_path, cache, variant):
+    """A painting of red stripes beside flat blue paper: ``--style-min-contrast`` makes a
+    partial style of the stripes by itself (said in a notice), so the result is red, where the
+    whole painting gives a purple mean."""
+    h = w = 128
+    y, x = np.mgrid[0:h, 0:w]
+    stripes = 0.5 + 0.5 * np.sin(2 * np.pi * (x + 0.5 * y) / 9.0)
+    img = np.zeros((h, w, 3), np.float32)
+    left = x < w // 2
+    img[left] = np.stack([0.5 + 0.5 * stripes, 0.1 * stripes, 0.1 * stripes], -1)[left]
+    img[~left] = (0.1, 0.1, 0.8)
+    style = tmp_path / "paper.png"
+    Image.fromarray((img * 255).round().astype(np.uint8)).save(style)
+    means = []
+    for t in ("0", "0.05"):
+        out = tmp_path / f"t{t}"
+        assert main(["run", str(SPOT / "spot.xml"), "--style", str(style), *MICRO,
+                     "--style-min-contrast", t, "--out", str(out), "--cache", str(cache)]) == 0
+        tex = rgb(out / "texture.png")
+        means.append(tex[used_texels(SPOT / "spot.xml", tex.shape[:2])].mean(0))
+        notes = " ".join(check_run_outputs(out, tex.shape[:2])["notices"])
+        assert ("partial style of its textured part" in notes) == (t != "0"), notes
+    assert means[0][2] > 0.35 and means[1][0] > 0.5 and means[1][2] < 0.2, means
+
+
 def test_guidance_preview_shows_guide_directions_and_angle_sets(tmp_path, variant):
     out = tmp_path / "guide"
     views, size = 2, 64
