@@ -86,15 +86,21 @@ def test_two_styles_by_style_mask_texture_land_in_their_regions(tmp_path, cache,
     assert means[0][2] > means[0][0] and means[1][0] > means[1][2] + 0.1
 
 
+def red_stripes_left(n: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An (n, n, 3) float32 painting with oblique red stripes (period 9 px) on its left half and
+    black on the right, the (n, n) bool left half and the (n, n) stripe pattern in [0, 1]."""
+    y, x = np.mgrid[0:n, 0:n]
+    stripes = 0.5 + 0.5 * np.sin(2 * np.pi * (x + 0.5 * y) / 9.0)
+    img = np.zeros((n, n, 3), np.float32)
+    left = x < n // 2
+    img[left] = np.stack([0.5 + 0.5 * stripes, 0.1 * stripes, 0.1 * stripes], -1)[left]
+    return img, left, stripes
+
+
 def test_partial_style_uses_only_the_masked_part_of_the_painting(tmp_path, cache, variant):
     """A painting half red stripes, half blue stripes, masked to its red half: the result
     has the red half's colours, not the purple mean of the whole painting."""
-    h = w = 128
-    y, x = np.mgrid[0:h, 0:w]
-    stripes = 0.5 + 0.5 * np.sin(2 * np.pi * (x + 0.5 * y) / 9.0)
-    img = np.zeros((h, w, 3), np.float32)
-    left = x < w // 2
-    img[left] = np.stack([0.5 + 0.5 * stripes, 0.1 * stripes, 0.1 * stripes], -1)[left]
+    img, left, stripes = red_stripes_left()
     img[~left] = np.stack([0.1 * stripes, 0.1 * stripes, 0.5 + 0.5 * stripes], -1)[~left]
     style, mask = tmp_path / "halves.png", tmp_path / "halves_mask.png"
     Image.fromarray((img * 255).round().astype(np.uint8)).save(style)
@@ -115,12 +121,7 @@ def test_min_contrast_takes_the_style_from_its_textured_part(tmp_path, cache, va
     """A painting of red stripes beside flat blue paper: ``--style-min-contrast`` makes a
     partial style of the stripes by itself (said in a notice), so the result is red, where the
     whole painting gives a purple mean."""
-    h = w = 128
-    y, x = np.mgrid[0:h, 0:w]
-    stripes = 0.5 + 0.5 * np.sin(2 * np.pi * (x + 0.5 * y) / 9.0)
-    img = np.zeros((h, w, 3), np.float32)
-    left = x < w // 2
-    img[left] = np.stack([0.5 + 0.5 * stripes, 0.1 * stripes, 0.1 * stripes], -1)[left]
+    img, left, _ = red_stripes_left()
     img[~left] = (0.1, 0.1, 0.8)
     style = tmp_path / "paper.png"
     Image.fromarray((img * 255).round().astype(np.uint8)).save(style)
