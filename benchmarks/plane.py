@@ -52,16 +52,24 @@ def load_style(spec: str) -> tuple[np.ndarray, str]:
     return load_image(spec), Path(spec).stem
 
 
-def _crop(img: np.ndarray, size: int) -> np.ndarray:
+def _crop(img: np.ndarray, size: int, inside: np.ndarray | None = None) -> np.ndarray:
+    """The centre ``size``² crop of ``img``, or the one inside the ``inside`` (h, w) bool mask
+    nearest the centre (``outputs.crop_origin``, as the close-up sheet crops a partial style)."""
+    from sb_mitsuba.outputs import crop_origin
+
     h, w = img.shape[:2]
     s = min(size, h, w)
     y, x = (h - s) // 2, (w - s) // 2
+    if inside is not None and min(h, w) > s:
+        y, x = crop_origin(inside, s)
     return img[y:y + s, x:x + s]
 
 
-def side_by_side(texture: np.ndarray, reference: np.ndarray, size: int = CROP) -> np.ndarray:
-    """A 100 % crop of each, side by side with a 4-px white gap (H, 2s + 4, 3)."""
-    a, b = _crop(texture, size), _crop(reference, size)
+def side_by_side(texture: np.ndarray, reference: np.ndarray, size: int = CROP,
+                 reference_texels: np.ndarray | None = None) -> np.ndarray:
+    """A 100 % crop of each, side by side with a 4-px white gap (H, 2s + 4, 3); the
+    reference's from inside ``reference_texels`` (a partial style's mask) when given."""
+    a, b = _crop(texture, size), _crop(reference, size, reference_texels)
     h = max(a.shape[0], b.shape[0])
     out = np.ones((h, a.shape[1] + b.shape[1] + 4, 3), np.float32)
     out[:a.shape[0], :a.shape[1]] = a
@@ -71,7 +79,9 @@ def side_by_side(texture: np.ndarray, reference: np.ndarray, size: int = CROP) -
 
 def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_angle,
             used: np.ndarray | None = None) -> dict:
-    """Noise and alignment figures of a result texture on a scene (see the module docstring)."""
+    """Noise and alignment figures of a result texture on a scene (see the module docstring),
+    the reference painting at the texture's magnification and, for a partial style, the
+    reference texels it is measured over (else None)."""
     from sb_mitsuba.style import Style, prepare_style
 
     mask = tm.chart_mask(scene.mesh, texture.shape[:2])
@@ -83,11 +93,11 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
     ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size), m)
     # a partial style (style_min_contrast) is measured against the part it imitates
     part = prepare_style(Style(style), cfg)[0].mask if cfg.style_min_contrast > 0 else None
-    out = {"texels_per_pixel": m,
-           **tm.noise_report(texture, mask, ref, tm.reference_mask(ref.shape[:2], part))}
+    ref_texels = tm.reference_mask(ref.shape[:2], part)
+    out = {"texels_per_pixel": m, **tm.noise_report(texture, mask, ref, ref_texels)}
     if guide_angle is not None:
         out.update(tm.alignment_report(texture, mask, guide_angle, sigma=max(2.0, 2.0 * m)))
-    return out, ref
+    return out, ref, (ref_texels if part is not None else None)
 
 
 #: Content textures of the plane: ``blobs`` (the default, ``synthetic.plane_scene``'s smooth
@@ -124,11 +134,11 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
         frags = render_fragments(scene.mesh, res.views, cache_dir=cache)
         if method == "nnfm" and undirected is not None:
             undirected.update(tex=tex, frags=frags)
-    fig, ref = measure(scene, tex, style, c, frags, gangle)
+    fig, ref, ref_texels = measure(scene, tex, style, c, frags, gangle)
     fig["seconds"] = seconds
     out.mkdir(parents=True, exist_ok=True)
     save_image(out / "texture.png", tex)
-    pair = side_by_side(tex, ref)
+    pair = side_by_side(tex, ref, reference_texels=ref_texels)
     save_image(out / "crop.png", pair)
     save_image(out / "crop_x3.png", pair.repeat(3, 0).repeat(3, 1))
     (out / "figures.json").write_text(json.dumps(fig, indent=1))

@@ -125,7 +125,7 @@ def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
             group.magnification * CLOSEUP_FILM)
 
 
-def _crop_origin(mask: np.ndarray, side: int) -> tuple[int, int]:
+def crop_origin(mask: np.ndarray, side: int) -> tuple[int, int]:
     """(y, x) of the ``side``² crop inside ``mask`` (h, w) bool (h, w > side) nearest the
     image centre, or the most-covered crop if none lies wholly inside."""
     from scipy.ndimage import uniform_filter
@@ -169,7 +169,7 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
         y, x = max(0, (h - side) // 2), max(0, (w - side) // 2)
         if smask is not None and min(h, w) > side:
             seen = resize_image(smask.astype(np.float32), (h, w)) > 0.5
-            y, x = _crop_origin(seen, side)
+            y, x = crop_origin(seen, side)
         crop = img[y:y + side, x:x + side]
         tiles.append(resize_image(crop, (round(crop.shape[0] * mag), round(crop.shape[1] * mag)),
                                   nearest=True)[:res, :res])
