@@ -3,8 +3,8 @@
 Prints, per style at ``style_size`` (default 512 px, as the optimization sees it), the fraction
 of pixels that ``style.textured`` keeps (9×9 luma standard deviation ≥ t) for several
 thresholds t: the share of the painting that has strokes at all. With ``--mask-out`` it also
-writes the style-image mask that ``--style-min-contrast T`` makes by itself
-(``style.textured_part`` at ``--mask-threshold``: closed, opened, holes filled), to look at or
+writes the style-image mask that ``--style-min-contrast T`` makes by itself (the mask
+``style.prepare_style`` gives at ``--mask-threshold``: ``style.textured_part``), to look at or
 to edit and pass as ``--style-image-mask`` (docs/DESIGN.md "Weak styles").
 
     python benchmarks/flat_styles.py [STYLE ...] [--mask-out M.png --mask-threshold 0.06]
@@ -21,15 +21,14 @@ ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = (0.02, 0.04, 0.06, 0.08, 0.1)
 
 
-def seen(path: str, size: int) -> tuple[np.ndarray, tuple[int, int]]:
-    """(H, W, 3) float32 style as the finest scale's dictionary sees it
-    (``style.prepare_style`` at ``style_size = size``), and its full (H, W)."""
+def prepared(path: str, size: int, min_contrast: float = 0.0):
+    """``style.prepare_style`` of the style at ``style_size = size`` (and ``style_min_contrast``):
+    the style (its ``mask`` the partial style a run would use) and the per-scale images."""
     from sb_mitsuba.config import make_config
     from sb_mitsuba.style import load_style, prepare_style
 
-    style = load_style(path)
-    _, scaled = prepare_style(style, make_config("preview", style_size=size))
-    return scaled[-1][0], style.image.shape[:2]
+    return prepare_style(load_style(path), make_config("preview", style_size=size,
+                                                        style_min_contrast=min_contrast))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,20 +40,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mask-threshold", type=float, default=0.06)
     a = p.parse_args(argv)
     from sb_mitsuba.color import to_gray
-    from sb_mitsuba.style import textured, textured_part
+    from sb_mitsuba.style import textured
 
     print("fraction of pixels with 9x9 luma std >= t:  t = "
           + "  ".join(f"{t:.2f}" for t in THRESHOLDS))
     for s in a.styles:
-        img, _ = seen(s, a.size)
+        img = prepared(s, a.size)[1][-1][0]  # as the finest scale's dictionary sees it
         fr = [float(textured(to_gray(img), t).mean()) for t in THRESHOLDS]
         print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr))
     if a.mask_out:
-        from sb_mitsuba.imageio import resize_image, save_image
+        from sb_mitsuba.imageio import save_image
 
-        img, (h, w) = seen(a.styles[0], a.size)
-        m = textured_part(img, a.mask_threshold).astype(np.float32)
-        full = resize_image(np.repeat(m[..., None], 3, 2), (h, w))[..., 0] > 0.5
+        full = prepared(a.styles[0], a.size, a.mask_threshold)[0].mask  # the run's own mask
         save_image(Path(a.mask_out), np.repeat(full[..., None], 3, 2).astype(np.float32))
         print(f"wrote {a.mask_out}: {full.mean():.2f} of {Path(a.styles[0]).stem} textured at "
               f"t = {a.mask_threshold}")

@@ -57,11 +57,8 @@ def _crop(img: np.ndarray, size: int, inside: np.ndarray | None = None) -> np.nd
     nearest the centre (``outputs.crop_origin``, as the close-up sheet crops a partial style)."""
     from sb_mitsuba.outputs import crop_origin
 
-    h, w = img.shape[:2]
-    s = min(size, h, w)
-    y, x = (h - s) // 2, (w - s) // 2
-    if inside is not None and min(h, w) > s:
-        y, x = crop_origin(inside, s)
+    s = min(size, *img.shape[:2])
+    y, x = crop_origin(img.shape[:2], s, inside)
     return img[y:y + s, x:x + s]
 
 

@@ -498,4 +498,3 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     info["metrics"] = out
     atomic_write_text(rj, json.dumps(info, indent=2, default=str) + "\n")
     return out
-

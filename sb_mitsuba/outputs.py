@@ -125,13 +125,16 @@ def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
             group.magnification * CLOSEUP_FILM)
 
 
-def crop_origin(mask: np.ndarray, side: int) -> tuple[int, int]:
-    """(y, x) of the ``side``² crop inside ``mask`` (h, w) bool (h, w > side) nearest the
-    image centre, or the most-covered crop if none lies wholly inside."""
+def crop_origin(shape: tuple[int, int], side: int,
+                mask: np.ndarray | None = None) -> tuple[int, int]:
+    """(y, x) of a ``side``² crop of an image of ``shape`` (h, w): the centre one; with a
+    ``mask`` (h, w) bool (a partial style's) and h, w > side, the crop wholly inside the mask
+    nearest the centre, or the most-covered crop if none lies wholly inside."""
     from scipy.ndimage import uniform_filter
 
-    h, w = mask.shape
-
+    h, w = shape
+    if mask is None or min(h, w) <= side:
+        return max(0, (h - side) // 2), max(0, (w - side) // 2)
     cover = uniform_filter(mask.astype(np.float32), side, mode="constant")
     r = side // 2
     inner = np.zeros_like(cover, bool)
@@ -166,10 +169,8 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
     for style, smask in zip(styles, masks or [None] * len(styles), strict=True):
         img = style_as_seen(style, style_size)
         h, w = img.shape[:2]
-        y, x = max(0, (h - side) // 2), max(0, (w - side) // 2)
-        if smask is not None and min(h, w) > side:
-            seen = resize_image(smask.astype(np.float32), (h, w)) > 0.5
-            y, x = crop_origin(seen, side)
+        seen = None if smask is None else resize_image(smask.astype(np.float32), (h, w)) > 0.5
+        y, x = crop_origin((h, w), side, seen)
         crop = img[y:y + side, x:x + side]
         tiles.append(resize_image(crop, (round(crop.shape[0] * mag), round(crop.shape[1] * mag)),
                                   nearest=True)[:res, :res])
@@ -246,6 +247,7 @@ def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[s
         data.update(extra)
     atomic_write_text(path, json.dumps(data, indent=2, default=str) + "\n")
     atomic_write_text(path.with_name("loss_history.json"), json.dumps(history) + "\n")
+
 
 def metrics_lines(d: dict, indent: str = "") -> list[str]:
     """:func:`sb_mitsuba.metrics.evaluate_run`'s metrics as the text lines ``stylebrush eval``
