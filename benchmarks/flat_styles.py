@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-THRESHOLDS = (0.02, 0.04, 0.06, 0.08, 0.1)
+THRESHOLDS = (0.02, 0.03, 0.04, 0.06, 0.08, 0.1)
 
 
 def prepared(path: str, size: int, min_contrast: float = 0.0):
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                    default=[str(s) for s in sorted((ROOT / "scenes" / "styles").glob("*.jpg"))])
     p.add_argument("--size", type=int, default=512, help="style_size (long side, px)")
     p.add_argument("--mask-out", default="", help="write the first style's textured mask here")
-    p.add_argument("--mask-threshold", type=float, default=0.06)
+    p.add_argument("--mask-threshold", type=float, default=0.03)
     a = p.parse_args(argv)
     from sb_mitsuba.color import to_gray
     from sb_mitsuba.style import textured

@@ -89,7 +89,7 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
     m = tm.texels_per_pixel(frags, texture.shape[:2])
     ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size), m)
     # a partial style (style_min_contrast) is measured against the part it imitates
-    part = prepare_style(Style(style), cfg)[0].mask if cfg.style_min_contrast > 0 else None
+    part = prepare_style(Style(style), cfg)[0].mask
     ref_texels = tm.reference_mask(ref.shape[:2], part)
     out = {"texels_per_pixel": m, **tm.noise_report(texture, mask, ref, ref_texels)}
     if guide_angle is not None:

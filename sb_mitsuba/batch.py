@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -63,12 +64,15 @@ class BatchOptions:
 
 
 def _init_ray(address: str | None):
+    """Ray, connected to ``address`` or to a local cluster it starts, and the folder of that
+    local cluster's session files (None with ``address``) for the caller to remove."""
     try:
         import ray  # local: an optional dependency (extra "batch"), needed only to run jobs
     except ImportError:
         raise SetupError("`stylebrush batch` needs Ray: pip install 'sb_mitsuba[batch]' "
                          "(or pip install ray==2.60.0)") from None
 
+    tmp = None
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING)
@@ -82,7 +86,7 @@ def _init_ray(address: str | None):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
-    return ray
+    return ray, tmp
 
 
 def run_batch(jobs: list[Job], out: Path, opts: BatchOptions,
@@ -104,12 +108,14 @@ def run_batch(jobs: list[Job], out: Path, opts: BatchOptions,
                          bool(read_json(out / j.name / "run.json"))))
     interrupted = False
     if todo:
-        ray = _init_ray(opts.address)
+        ray, ray_tmp = _init_ray(opts.address)
         try:
             interrupted = _run_on_ray(ray, todo, out, opts, echo, atomic_write_text)
         finally:
             ray.shutdown()
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            if ray_tmp:  # the local cluster's session files; jobs' logs are under `out`
+                shutil.rmtree(ray_tmp, ignore_errors=True)
     records = write_summary(out, jobs)
     n_ok = sum(r["status"] == "done" for r in records)
     n_bad = sum(r["status"] == "failed" for r in records)

@@ -72,7 +72,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("parameters (the paper's values unless the help says otherwise)")
     for f in dataclasses.fields(Config):
         flag = "--" + f.name.replace("_", "-")
-        help_ = f.metadata.get("help", "") + f" (default: {f.default}; see --preset)"
+        help_ = (f.metadata.get("help", "") + f" (default: {f.default}; see --preset)"
+                 ).replace("%", "%%")  # argparse %-formats help texts
         kw: dict[str, Any] = {"dest": f.name, "default": None, "help": help_}
         if f.type in (bool, "bool"):
             kw["action"] = argparse.BooleanOptionalAction

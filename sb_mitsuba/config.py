@@ -88,11 +88,13 @@ class Config:
                                    "structure tensor) run within this many degrees of their "
                                    "ETF angle set; 0 = keep all (the paper); see "
                                    "docs/DESIGN.md")
-    style_min_contrast: float = _f(0.0, "take the style (colours and features) only from "
+    style_min_contrast: float = _f(-1.0, "take the style (colours and features) only from "
                                    "its textured part, where the local luma std (9x9 px) is "
-                                   "at least this: a partial style; 0.06 gives The Great "
-                                   "Wave strokes on light regions; 0 = whole painting (the "
-                                   "paper); see docs/DESIGN.md")
+                                   "at least this: a partial style; -1 = auto: 0.03 where "
+                                   "flat ground (std below 0.03) covers 15 % of the painting "
+                                   "or more (The Great Wave's sky and paper), else the whole "
+                                   "painting; 0 = whole painting (the paper); see "
+                                   "docs/DESIGN.md")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
@@ -210,8 +212,9 @@ class Config:
             bad("lr_end", "a fraction of lr in [0, 1] (1 = constant)")
         if not 0 <= self.beta <= 1:
             bad("beta", "a blend weight in [0, 1]")
-        if not 0 <= self.style_min_contrast < 0.5:
-            bad("style_min_contrast", "a luma standard deviation in [0, 0.5) (0 = off)")
+        if not (0 <= self.style_min_contrast < 0.5 or self.style_min_contrast == -1):
+            bad("style_min_contrast", "a luma standard deviation in [0, 0.5) (0 = off) or "
+                "-1 (auto)")
         if not 0 <= self.style_stroke_check <= 90:
             bad("style_stroke_check", "an angle in degrees in [0, 90] (0 = off)")
         if not 0 <= self.view_weight_cos < 1:

@@ -45,6 +45,13 @@ def load_style(path: str | Path, mask_path: str | Path | None = None, *,
 #: Window (style pixels at ``style_size``) of the local luma contrast that :func:`textured`
 #: measures: about a feature cell and a half at d = 4, the extent of one stroke at that scale.
 CONTRAST_WINDOW = 9
+#: ``style_min_contrast = -1`` (auto): a painting whose flat ground (luma std below
+#: AUTO_MIN_CONTRAST) covers at least AUTO_FLAT_SHARE of it becomes a partial style of its
+#: textured part, if that part also covers AUTO_FLAT_SHARE or more. Measured at the preview preset's 384 px: flat below 0.03 are 32 % of The
+#: Great Wave, 1.2 % of The Starry Night, 0.8 % of The Scream, 0.2 % of Irises and 5.7 % of
+#: Composition VII, whose flat colour fields belong to its style.
+AUTO_MIN_CONTRAST = 0.03
+AUTO_FLAT_SHARE = 0.15
 #: Radius (style pixels at ``style_size``) of the disc that closes and opens the textured
 #: pixels into whole shapes (:func:`textured_part`): no speckle of single flat or busy pixels.
 SHAPE_RADIUS = 6
@@ -89,6 +96,33 @@ def style_shape(shape: tuple[int, int], cfg: Config, factor: float) -> tuple[int
     return scaled_size(shape, max(16, int(round(min(max(shape), cfg.style_size) * factor))))
 
 
+def _textured_part_of(img: np.ndarray, cfg: Config
+                      ) -> tuple[np.ndarray | None, float, str]:
+    """The partial-style mask (H, W) bool that ``cfg.style_min_contrast`` asks of ``img``
+    (None: the whole painting), the threshold used, and for auto the reason, for the notice.
+
+    Departure from the paper (docs/DESIGN.md "Weak styles"): the textured part is measured as
+    the finest scale sees the painting, so flat paper and sky give neither colours nor nearest
+    neighbours.
+    """
+    if cfg.style_min_contrast == 0:
+        return None, 0.0, ""
+    auto = cfg.style_min_contrast < 0
+    t = AUTO_MIN_CONTRAST if auto else cfg.style_min_contrast
+    h, w = img.shape[:2]
+    seen = resize_image(img, style_shape((h, w), cfg, scale_factors(cfg.scales)[-1]))
+    part = textured_part(seen, t)
+    why = ""
+    if auto:
+        kept = float(part.mean())
+        if not AUTO_FLAT_SHARE <= 1 - kept <= 1 - AUTO_FLAT_SHARE:  # little flat or all flat
+            return None, 0.0, ""
+        why = (f"; auto: flat ground covers {1 - kept:.0%}; --style-min-contrast 0 takes the "
+               "whole painting")
+    part = resize_image(part.astype(np.float32), (h, w)) > 0.5
+    return part, t, why
+
+
 def prepare_style(style: Style, cfg: Config, *, notices: list[str] | None = None
                   ) -> tuple[Style, list[tuple[np.ndarray, np.ndarray | None]]]:
     """Check a style and resize it for every scale of ``cfg``.
@@ -115,19 +149,13 @@ def prepare_style(style: Style, cfg: Config, *, notices: list[str] | None = None
         if notices is not None:
             notices.append(f"style-image mask {mlabel} resampled to its style's size {w}x{h}")
         mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
-    if cfg.style_min_contrast > 0:
-        # Departure from the paper (docs/DESIGN.md "Weak styles"): a partial style of the
-        # painting's textured part, measured as the finest scale sees it, so flat paper and
-        # sky give neither colours nor nearest neighbours.
-        seen = resize_image(img, style_shape((h, w), cfg, scale_factors(cfg.scales)[-1]))
-        part = resize_image(textured_part(seen, cfg.style_min_contrast).astype(np.float32),
-                            (h, w)) > 0.5
+    part, t, why = _textured_part_of(img, cfg)
+    if part is not None:
         mask = part if mask is None else mask & part
-        mlabel = f"{mlabel} and the textured part (style_min_contrast = {cfg.style_min_contrast})"
+        mlabel = f"{mlabel} and the textured part (style_min_contrast = {t})"
         if notices is not None:
             notices.append(f"style {label}: partial style of its textured part, "
-                           f"{part.mean():.0%} of the painting (9x9 luma std >= "
-                           f"{cfg.style_min_contrast})")
+                           f"{part.mean():.0%} of the painting (9x9 luma std >= {t}{why})")
     if mask is not None:
         kept = float(mask.mean())
         if kept * h * w < (8 * d) ** 2:

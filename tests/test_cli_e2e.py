@@ -118,23 +118,25 @@ def test_partial_style_uses_only_the_masked_part_of_the_painting(tmp_path, cache
 
 
 def test_min_contrast_takes_the_style_from_its_textured_part(tmp_path, cache, variant):
-    """A painting of red stripes beside flat blue paper: ``--style-min-contrast`` makes a
-    partial style of the stripes by itself (said in a notice), so the result is red, where the
-    whole painting gives a purple mean."""
+    """A painting of red stripes beside flat blue paper: ``--style-min-contrast`` (and the
+    default, auto) makes a partial style of the stripes by itself (said in a notice), so the
+    result is red, where the whole painting (``0``) gives a purple mean."""
     img, left, _ = red_stripes_left()
     img[~left] = (0.1, 0.1, 0.8)
     style = tmp_path / "paper.png"
     Image.fromarray((img * 255).round().astype(np.uint8)).save(style)
     means = []
-    for t in ("0", "0.05"):
+    for t in ("0", "0.05", None):
         out = tmp_path / f"t{t}"
-        assert main(["run", str(SPOT / "spot.xml"), "--style", str(style), *MICRO,
-                     "--style-min-contrast", t, "--out", str(out), "--cache", str(cache)]) == 0
+        opt = ["--style-min-contrast", t] if t else []
+        assert main(["run", str(SPOT / "spot.xml"), "--style", str(style), *MICRO, *opt,
+                     "--out", str(out), "--cache", str(cache)]) == 0
         tex = rgb(out / "texture.png")
         means.append(tex[used_texels(SPOT / "spot.xml", tex.shape[:2])].mean(0))
         notes = " ".join(check_run_outputs(out, tex.shape[:2])["notices"])
         assert ("partial style of its textured part" in notes) == (t != "0"), notes
-    assert means[0][2] > 0.35 and means[1][0] > 0.5 and means[1][2] < 0.2, means
+    assert means[0][2] > 0.35, means
+    assert all(m[0] > 0.5 and m[2] < 0.2 for m in means[1:]), means
 
 
 def test_guidance_preview_shows_guide_directions_and_angle_sets(tmp_path, variant):

@@ -19,7 +19,7 @@ import pytest
 from PIL import Image
 
 from sb_mitsuba import precompute
-from sb_mitsuba.cli import main
+from sb_mitsuba.cli import COMMANDS, main
 
 #: A micro run: one scale, one step, two views.
 MICRO = ["--preset", "tiny", "--no-previews", "--iterations", "1", "--scales", "1",
@@ -385,6 +385,17 @@ def test_style_dictionary_over_memory_limit(run, monkeypatch, tmp_path):
 def test_parameter_out_of_range(run, args, needles):
     rc, err, out = run(*args)
     refused(rc, err, out, *needles)
+
+
+@pytest.mark.parametrize("command", [[], *([c] for c in COMMANDS), ["guidance", "preview"],
+                                     ["guidance", "generate"]])
+def test_every_command_prints_its_help(command, capsys):
+    """``--help`` works for every command (argparse %-formats help texts: a config field's
+    help with a bare "%" broke ``run --help``)."""
+    with pytest.raises(SystemExit) as e:
+        main([*command, "--help"])
+    assert e.value.code == 0
+    assert "usage: stylebrush" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("toml,needles", [

@@ -47,8 +47,33 @@ def test_min_contrast_makes_a_partial_style():
                            make_config("preview", style_min_contrast=0.02))
     assert (st2.mask == (st.mask & top)).all()
     # off (the paper): the whole painting, no mask
-    st0, scaled0 = prepare_style(Style(img, name="half"), make_config("preview"))
+    st0, scaled0 = prepare_style(Style(img, name="half"),
+                                 make_config("preview", style_min_contrast=0))
     assert st0.mask is None and all(m is None for _, m in scaled0)
+
+
+@pytest.mark.parametrize("flat_cols, partial", [(0, False), (8, False), (40, True),
+                                                (64, True), (120, False), (128, False)])
+def test_auto_min_contrast_takes_the_textured_part_of_a_painting_with_flat_ground(
+        flat_cols, partial):
+    """Auto (the default): a partial style where flat ground covers 15 % of the painting or
+    more and the textured part as much; the whole painting otherwise (a few flat pixels are
+    part of a style; an all-flat painting has no textured part to take)."""
+    img = stripes_beside_paper()
+    g = img[..., 0].copy()
+    flat = g[:, 64:].copy()  # the flat paper of the helper, 64 columns wide
+    stripes = np.tile(g[:, :8], (1, 16))
+    g = stripes.copy()
+    g[:, 128 - flat_cols:] = np.tile(flat, (1, 2))[:, :flat_cols]
+    img = np.repeat(g[..., None], 3, 2)
+    notices: list[str] = []
+    st, _ = prepare_style(Style(img, name="p"), make_config("preview"), notices=notices)
+    assert make_config("preview").style_min_contrast == -1
+    assert (st.mask is not None) == partial, (flat_cols, None if st.mask is None
+                                              else st.mask.mean())
+    assert any("auto: flat ground covers" in n for n in notices) == partial, notices
+    if partial:
+        assert st.mask[:, :128 - flat_cols - 8].all() and not st.mask[:, 136 - flat_cols:].any()
 
 
 def test_min_contrast_on_a_flat_painting_is_refused():
