@@ -2,7 +2,9 @@
 
 Prints, per style at ``style_size`` (default 512 px, as the optimization sees it), the fraction
 of pixels that ``style.textured`` keeps (9×9 luma standard deviation ≥ t) for several
-thresholds t: the share of the painting that has strokes at all. With ``--mask-out`` it also
+thresholds t: the share of the painting that has strokes at all, and what the default
+(``style_min_contrast = -1``, auto) takes: the whole painting, or the share of it its partial
+style of the textured part keeps (``style.prepare_style``). With ``--mask-out`` it also
 writes the style-image mask that ``--style-min-contrast T`` makes by itself (the mask
 ``style.prepare_style`` gives at ``--mask-threshold``: ``style.textured_part``), to look at or
 to edit and pass as ``--style-image-mask`` (docs/DESIGN.md "Weak styles").
@@ -21,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = (0.02, 0.03, 0.04, 0.06, 0.08, 0.1)
 
 
-def prepared(path: str, size: int, min_contrast: float = 0.0):
+def prepared(path: str, size: int, min_contrast: float = 0.0):  # 0: the whole painting
     """``style.prepare_style`` of the style at ``style_size = size`` (and ``style_min_contrast``):
     the style (its ``mask`` the partial style a run would use) and the per-scale images."""
     from sb_mitsuba.config import make_config
@@ -40,14 +42,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mask-threshold", type=float, default=0.03)
     a = p.parse_args(argv)
     from sb_mitsuba.color import to_gray
-    from sb_mitsuba.style import textured
+    from sb_mitsuba.style import AUTO_MIN_CONTRAST, textured, textured_part
 
     print("fraction of pixels with 9x9 luma std >= t:  t = "
-          + "  ".join(f"{t:.2f}" for t in THRESHOLDS))
+          + "  ".join(f"{t:.2f}" for t in THRESHOLDS) + "   flat ground   default (auto) takes")
     for s in a.styles:
         img = prepared(s, a.size)[1][-1][0]  # as the finest scale's dictionary sees it
         fr = [float(textured(to_gray(img), t).mean()) for t in THRESHOLDS]
-        print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr))
+        flat = 1 - float(textured_part(img, AUTO_MIN_CONTRAST).mean())  # the auto rule's shapes
+        auto = prepared(s, a.size, -1.0)[0].mask
+        takes = "the whole painting" if auto is None else f"its textured part, {auto.mean():.1%}"
+        print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr)
+              + f"   {flat:10.1%}    {takes}")
     if a.mask_out:
         from sb_mitsuba.imageio import save_image
 
