@@ -92,8 +92,9 @@ class Config:
                                    "its textured part, where the local luma std (9x9 px) is "
                                    "at least this: a partial style; -1 = auto: 0.03 where "
                                    "flat ground (std below 0.03) covers 15 % of the painting "
-                                   "or more (The Great Wave's sky and paper), else the whole "
-                                   "painting; 0 = whole painting (the paper); see "
+                                   "or more (The Great Wave's sky and paper) and no "
+                                   "style-image mask is given, else the whole painting; 0 = "
+                                   "whole painting (the paper); see "
                                    "docs/DESIGN.md")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "

@@ -96,18 +96,19 @@ def style_shape(shape: tuple[int, int], cfg: Config, factor: float) -> tuple[int
     return scaled_size(shape, max(16, int(round(min(max(shape), cfg.style_size) * factor))))
 
 
-def _textured_part_of(img: np.ndarray, cfg: Config
+def _textured_part_of(img: np.ndarray, cfg: Config, user_mask: bool = False
                       ) -> tuple[np.ndarray | None, float, str]:
     """The partial-style mask (H, W) bool that ``cfg.style_min_contrast`` asks of ``img``
     (None: the whole painting), the threshold used, and for auto the reason, for the notice.
+    Auto leaves a style with a ``user_mask`` as the user masked it (a user may mask the sky).
 
     Departure from the paper (docs/DESIGN.md "Weak styles"): the textured part is measured as
     the finest scale sees the painting, so flat paper and sky give neither colours nor nearest
     neighbours.
     """
-    if cfg.style_min_contrast == 0:
-        return None, 0.0, ""
     auto = cfg.style_min_contrast < 0
+    if cfg.style_min_contrast == 0 or (auto and user_mask):
+        return None, 0.0, ""
     t = AUTO_MIN_CONTRAST if auto else cfg.style_min_contrast
     h, w = img.shape[:2]
     seen = resize_image(img, style_shape((h, w), cfg, scale_factors(cfg.scales)[-1]))
@@ -149,7 +150,7 @@ def prepare_style(style: Style, cfg: Config, *, notices: list[str] | None = None
         if notices is not None:
             notices.append(f"style-image mask {mlabel} resampled to its style's size {w}x{h}")
         mask = resize_image(mask.astype(np.float32), img.shape[:2]) > 0.5
-    part, t, why = _textured_part_of(img, cfg)
+    part, t, why = _textured_part_of(img, cfg, user_mask=mask is not None)
     if part is not None:
         mask = part if mask is None else mask & part
         mlabel = f"{mlabel} and the textured part (style_min_contrast = {t})"

@@ -74,6 +74,11 @@ def test_auto_min_contrast_takes_the_textured_part_of_a_painting_with_flat_groun
     assert any("auto: flat ground covers" in n for n in notices) == partial, notices
     if partial:
         assert st.mask[:, :128 - flat_cols - 8].all() and not st.mask[:, 136 - flat_cols:].any()
+        # a style-image mask of the user's is kept as given (it may keep the flat part)
+        right = np.zeros(img.shape[:2], bool)
+        right[:, 64:] = True
+        st_u, _ = prepare_style(Style(img, right, name="p"), make_config("preview"))
+        assert (st_u.mask == right).all()
 
 
 def test_min_contrast_on_a_flat_painting_is_refused():
