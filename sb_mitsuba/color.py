@@ -62,40 +62,47 @@ def _to_torch(x) -> tuple[torch.Tensor, bool]:
     return torch.as_tensor(x), False
 
 
-def _apply(tex: torch.Tensor, sel: torch.Tensor, style_pixels, clip: bool) -> None:
-    if not bool(sel.any()):
+def _apply(tex: torch.Tensor, fit: torch.Tensor, dest: torch.Tensor, style_pixels,
+           clip: bool) -> None:
+    """Fit the map on the ``fit`` texels, apply it to the ``dest`` texels (in place)."""
+    if not bool(fit.any()):
         return
-    a, b = color_transfer_matrix(tex[sel], style_pixels)
+    a, b = color_transfer_matrix(tex[fit], style_pixels)
     a, b = a.to(tex.device), b.to(tex.device)
-    y = tex[sel].to(torch.float64) @ a.T + b
-    tex[sel] = (y.clamp(0, 1) if clip else y).to(tex.dtype)
+    y = tex[dest].to(torch.float64) @ a.T + b
+    tex[dest] = (y.clamp(0, 1) if clip else y).to(tex.dtype)
 
 
 def match_colors(texture, used, style_pixels, *, clip: bool = True):
-    """Match the colour statistics of the used texels to the style's.
+    """Match the colour statistics of the used texels to the style's; map every texel.
 
     texture (H, W, 3) float RGB in [0, 1]; used (H, W) bool (texels the renderer may sample);
     style_pixels (M, 3) float RGB (e.g. the style image's, or its partial-mask pixels).
-    Returns (H, W, 3), same type (numpy/torch) and dtype as ``texture``; unused texels are
-    untouched; used ones are clipped to [0, 1] unless ``clip=False``.
+    The map is fitted on the used texels only (so their statistics equal the style's) and
+    applied to every texel: texels no view's pixel centre reaches (a chart's underside, a
+    crease, the gutter) are still touched by sub-pixel samples, bilinear taps and the seam
+    term, and a viewer's mipmaps; left in the original colours they showed as patches of
+    them (bob's yellow at the neck and under the body). Returns (H, W, 3), same type
+    (numpy/torch) and dtype as ``texture``, clipped to [0, 1] unless ``clip=False``.
     """
     tex, was_np = _to_torch(texture)
-    used_t, _ = _to_torch(used)
+    used_t = _to_torch(used)[0].to(tex.device).bool()
     out = tex.clone()
-    _apply(out, used_t.to(out.device).bool(), style_pixels, clip)
+    _apply(out, used_t, torch.ones_like(used_t), style_pixels, clip)
     return out.numpy() if was_np else out
 
 
 def match_colors_regions(texture, used, region, style_pixels: list, *, clip: bool = True):
     """Per-region colour matching for multiple styles (paper §3.6).
 
-    region (H, W) int64: style index per texel, −1 for none. Texels that are used and in
-    region s are matched to ``style_pixels[s]``; all others are untouched.
+    region (H, W) int64: style index per texel, −1 for none. The map of style s is fitted
+    on the used texels of region s and applied to every texel of region s (as
+    ``match_colors`` does); texels of region −1 are untouched.
     """
     tex, was_np = _to_torch(texture)
     used_t = _to_torch(used)[0].to(tex.device).bool()
     reg = _to_torch(region)[0].to(tex.device).long()
     out = tex.clone()
     for s, pix in enumerate(style_pixels):
-        _apply(out, used_t & (reg == s), pix, clip)
+        _apply(out, used_t & (reg == s), reg == s, pix, clip)
     return out.numpy() if was_np else out

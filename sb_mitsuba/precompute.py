@@ -420,7 +420,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         style_images = [scaled[s][0] for _, scaled in prepared]
         style_masks = [scaled[s][1] for _, scaled in prepared]
 
-        # Colour matching on the used texels (paper §3.4), per style region if several.
+        # Colour matching fitted on the used texels (paper §3.4), per style region if several;
+        # applied to every texel (the paper's leaves unseen ones as they were: color.py says why).
         t0 = time.perf_counter()
         used = frags.used_texels(*tex_shape, **scene.sampling)
         if sub is not None:  # the sub-pixel taps get gradient: keep them off the gutter fill
@@ -436,7 +437,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 content = match_colors(content, used, pix[0])
             else:
                 reg = resize_image(regions_tex.astype(np.float32), tex_shape, nearest=True)
-                reg = np.where(used, np.round(reg).astype(np.int64), -1)
+                reg = np.round(reg).astype(np.int64)
                 content = match_colors_regions(content, used, reg, pix)
         done(f"color{tag}", t0)
         spp = loop_spp(cfg, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp

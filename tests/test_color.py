@@ -1,4 +1,5 @@
-"""Colour matching reproduces the style's mean and covariance on the used texels."""
+"""Colour matching reproduces the style's mean and covariance on the used texels and maps
+every texel with that map."""
 
 import numpy as np
 import torch
@@ -27,7 +28,7 @@ def test_transfer_matrix_matches_moments():
         assert torch.allclose(p, q, atol=1e-10)
 
 
-def test_match_colors_used_only():
+def test_match_colors_fits_used_maps_all():
     h, w = 64, 64
     tex = in_gamut(h * w, 2, [0.5, 0.5, 0.5], 0.03).reshape(h, w, 3).float().numpy()
     used = np.zeros((h, w), bool)
@@ -36,10 +37,14 @@ def test_match_colors_used_only():
     assert float(style.min()) > 0 and float(style.max()) < 1
     out = match_colors(tex, used, style)
     assert isinstance(out, np.ndarray) and out.dtype == np.float32
-    assert np.array_equal(out[~used], tex[~used])
     assert out[used].min() > 0 and out[used].max() < 1  # no clipping in this test
     for p, q in zip(stats(out[used]), stats(style), strict=True):
         assert torch.allclose(p, q, atol=1e-4)
+    # the unused texels carry the same map (fitted on the used ones), not their own colours
+    a, b = color_transfer_matrix(tex[used], style)
+    want = (torch.from_numpy(tex[~used]).double() @ a.T + b).clamp(0, 1).numpy()
+    assert np.abs(out[~used] - want).max() < 1e-6
+    assert np.abs(out[~used] - tex[~used]).mean() > 0.02
 
 
 def test_singular_source_is_finite():
@@ -51,8 +56,9 @@ def test_singular_source_is_finite():
 
 def test_regions():
     h, w = 32, 32
-    tex = in_gamut(h * w, 5, [0.5, 0.5, 0.5], 0.03).reshape(h, w, 3)
+    tex = in_gamut(h * w, 5, [0.5, 0.5, 0.5], 0.03).reshape(h, w, 3).float()
     used = torch.ones(h, w, dtype=torch.bool)
+    used[:4] = False  # unused rows: mapped with their region's map, fitted on the used texels
     region = torch.full((h, w), -1, dtype=torch.int64)
     region[:, :12] = 0
     region[:, 20:] = 1
@@ -60,5 +66,10 @@ def test_regions():
     out = match_colors_regions(tex, used, region, [s0, s1])
     assert torch.equal(out[region == -1], tex[region == -1])
     for s, pix in ((0, s0), (1, s1)):
-        for p, q in zip(stats(out[region == s]), stats(pix), strict=True):
+        fit = used & (region == s)
+        for p, q in zip(stats(out[fit]), stats(pix), strict=True):
             assert torch.allclose(p, q, atol=1e-4)
+        a, b = color_transfer_matrix(tex[fit], pix)
+        rest = ~used & (region == s)
+        want = (tex[rest].double() @ a.T.double() + b.double()).clamp(0, 1).float()
+        assert torch.allclose(out[rest], want, atol=1e-6)
