@@ -133,6 +133,20 @@ class Config:
                            "scale from the style image's own texel noise (0 for a painting as "
                            "noisy as the speckle, about 0.9 for the smoothest bundled one); "
                            "0 = off, the paper's")
+    # Departure from the paper (whose texels take Adam's steps as they are): a texel that few
+    # views reach takes, in proportion, its neighbourhood's mean step (pyramid.step_confidence,
+    # docs/DESIGN.md "Rarely seen texels").
+    confident_views: float = _f(8.0, "a texel that fewer views than this reach (averaged over "
+                                "its neighbourhood) takes in proportion a step blurred over "
+                                "2 texels instead of its own, against stipple in rarely seen "
+                                "regions (docs/DESIGN.md); 0 = off, the paper's")
+    # Departure from the paper: a texel is blurred over its own footprint where the views
+    # resolve its chart coarser than the texture (footprint.best_footprint, docs/DESIGN.md
+    # "Magnified charts").
+    footprint_blur: float = _f(0.35, "blur each texel's step by at least this many times its "
+                               "footprint (texels per pixel side at the view that sees it "
+                               "best), against stipple on charts drawn larger than the views "
+                               "resolve them (docs/DESIGN.md); 0 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
     iterations: int = _f(1000, "Adam iterations per scale")
@@ -224,6 +238,10 @@ class Config:
                      "orient_weight", "grad_sigma"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")
+        if not self.footprint_blur >= 0:
+            bad("footprint_blur", "a multiple of the footprint >= 0 (0 = off)")
+        if not self.confident_views >= 0:
+            bad("confident_views", "a number of views >= 0 (0 = off)")
         if not (self.step_sigma >= 0 or self.step_sigma == -1):
             bad("step_sigma", "a blur in texels >= 0 (0 = off) or -1 (auto)")
         return self
@@ -283,6 +301,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "step_sigma": 0.0,  # the golden hashes and the noise/direction tests' recorded runs
         "seam_weight": 0.0,  # (as step_sigma)
         "orient_weight": 0.0,  # (as step_sigma)
+        "confident_views": 0.0,  # (as step_sigma)
+        "footprint_blur": 0.0,  # (as step_sigma)
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,

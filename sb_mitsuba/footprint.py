@@ -65,6 +65,44 @@ def pixel_texel_density(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.n
     return np.sqrt(det[ok])
 
 
+def best_footprint(frags, tex_shape: tuple[int, int], smooth: float = 3.0) -> np.ndarray:
+    """(H, W) float32 texels per pixel side at which the view that sees a texel best resolves
+    it: per view, each measured pixel's :func:`pixel_texel_density` goes to the texel under its
+    centre (UV seams, over :data:`SEAM_FACTOR` × the view's median, left out); the minimum over
+    views, then filled between the texels so reached and smoothed by a normalised Gaussian of
+    ``smooth`` texels; 1.0 where no view reaches.
+
+    Why (docs/DESIGN.md, "Magnified charts"): a UV chart drawn larger than the views resolve it
+    (bob's head: 2–5 texels per pixel side at its best view while the texture's density-matched
+    size fits the body) carries texel patterns no render shows, and Adam's steps random-walk
+    them into stipple; ``optimize`` blurs such a texel's step over its footprint.
+    """
+    h, w = tex_shape
+    best = np.full(h * w, np.inf)
+    for i in range(len(frags)):
+        uv = np.asarray(frags.uv(i), np.float64)
+        m = np.asarray(frags.mask(i), bool)
+        ok = m[:-1, :-1] & m[:-1, 1:] & m[1:, :-1]
+        rho = pixel_texel_density(uv, m, tex_shape)
+        if not len(rho):
+            continue
+        keep = rho <= SEAM_FACTOR * np.median(rho)
+        centre = uv[:-1, :-1][ok][keep]
+        col = np.clip(np.floor((centre[:, 0] % 1.0) * w), 0, w - 1).astype(np.int64)
+        row = np.clip(np.floor((centre[:, 1] % 1.0) * h), 0, h - 1).astype(np.int64)
+        np.minimum.at(best, row * w + col, rho[keep])
+    best = best.reshape(h, w)
+    have = np.isfinite(best)
+    if not have.any():
+        return np.ones(tex_shape, np.float32)
+    from scipy.ndimage import gaussian_filter
+
+    num = gaussian_filter(np.where(have, best, 0.0), smooth, mode="nearest")
+    den = gaussian_filter(have.astype(np.float64), smooth, mode="nearest")
+    out = np.where(den > 1e-3, num / np.maximum(den, 1e-12), 1.0)
+    return out.astype(np.float32)
+
+
 def texels_per_pixel(frags, tex_shape: tuple[int, int], max_views: int = 32) -> float:
     """Median texels per rendered pixel side over the covered pixels of (up to ``max_views``
     evenly spread) views of ``frags`` (:class:`sb_mitsuba.fragments.Fragments`)."""

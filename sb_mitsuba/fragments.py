@@ -100,15 +100,20 @@ class Fragments:
                                                   filter_type=filter_type, wrap_mode=wrap_mode)
                             for i in idx])
 
+    def view_counts(self, h: int, w: int, *, filter_type: str = "bilinear",
+                    wrap_mode: str = "repeat") -> np.ndarray:
+        """``(h, w)`` int32: how many views' lookups (with the scene's ``filter_type`` and
+        ``wrap_mode``) touch each texel; 0 = unused."""
+        counts = np.zeros((h, w), np.int32)
+        for i in range(len(self)):
+            counts += used_texel_mask(self.uv(i), self.mask(i), h, w, filter_type=filter_type,
+                                      wrap_mode=wrap_mode)
+        return counts
+
     def used_texels(self, h: int, w: int, *, filter_type: str = "bilinear",
                     wrap_mode: str = "repeat") -> np.ndarray:
-        """``(h, w)`` bool: texels that any view's lookups (with the scene's ``filter_type``
-        and ``wrap_mode``) touch."""
-        used = np.zeros((h, w), bool)
-        for i in range(len(self)):
-            used |= used_texel_mask(self.uv(i), self.mask(i), h, w, filter_type=filter_type,
-                                    wrap_mode=wrap_mode)
-        return used
+        """``(h, w)`` bool: texels that any view's lookups touch (:meth:`view_counts` > 0)."""
+        return self.view_counts(h, w, filter_type=filter_type, wrap_mode=wrap_mode) > 0
 
     def save(self, path: str | Path) -> None:
         """A checked cache file (:func:`sb_mitsuba.cache.save_arrays`), written atomically."""

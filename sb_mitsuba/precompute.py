@@ -30,10 +30,11 @@ from .dictionary import build_or_load, estimate_dictionary_bytes
 from .errors import InputError
 from .etf import angle_sets
 from .features import get_extractor
-from .footprint import density_matched_shape, samples_per_pixel, texels_per_pixel, widen_lines
+from .footprint import best_footprint, density_matched_shape, samples_per_pixel, texels_per_pixel, widen_lines
 from .fragments import Fragments, render_fragments
 from .guidance import (
     LINE_THRESHOLD,
+    chart_texels,
     contour_fields,
     rendered_guides,
     texture_contour_field,
@@ -43,7 +44,7 @@ from .imageio import resize_image, scaled_size
 from .memory import take_peak
 from .precision import vgg_dtype
 from .progress import Callback, Event
-from .pyramid import auto_step_sigma
+from .pyramid import auto_step_sigma, step_confidence
 from .render import wrap_index
 from .scene import SceneInput
 from .seams import seam_samples
@@ -192,6 +193,14 @@ class ScaleData:
     # The blur of each Adam step at this scale in texels (Config.step_sigma, or its automatic
     # value: :func:`step_blur`); 0 = none.
     step_sigma: float = 0.0
+    # How far each texel's step is its own, (H, W) float32 in [0, 1] (pyramid.step_confidence
+    # of the views' counts, Config.confident_views > 0), else None; and the texels a blurred
+    # step may move, (H, W) bool: the used ones and the chart texels between them.
+    confidence: np.ndarray | None = None
+    step_mask: np.ndarray | None = None
+    # Per-texel step blur (H, W) float32 texels, max(step_sigma, Config.footprint_blur ×
+    # footprint.best_footprint) when footprint_blur > 0, else None (step_sigma everywhere).
+    sigma_map: np.ndarray | None = None
     # Points along the UV seams at tex_shape, (uv_a, uv_b) float32 tensors (K, 2) of the same
     # surface points in the two islands (seams.seam_samples), when Config.seam_weight > 0.
     seams: tuple | None = None
@@ -423,9 +432,16 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         # Colour matching fitted on the used texels (paper §3.4), per style region if several;
         # applied to every texel (the paper's leaves unseen ones as they were: color.py says why).
         t0 = time.perf_counter()
-        used = frags.used_texels(*tex_shape, **scene.sampling)
+        counts = frags.view_counts(*tex_shape, **scene.sampling)
         if sub is not None:  # the sub-pixel taps get gradient: keep them off the gutter fill
-            used |= sub.used_texels(*tex_shape, **scene.sampling)
+            counts = np.maximum(counts, sub.view_counts(*tex_shape, **scene.sampling))
+        used = counts > 0
+        confidence = step_mask = None
+        if cfg.confident_views > 0:
+            confidence = step_confidence(counts, cfg.confident_views)
+            # where a view's pixel centres reach only some texels, the ones between take the
+            # (blurred) step too: a mask of the reached ones alone would stipple it again
+            step_mask = used | chart_texels(scene.mesh, tex_shape)
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":
             # drawn once at the input's size and resized, so every scale sees the same noise
@@ -440,12 +456,22 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 reg = np.round(reg).astype(np.int64)
                 content = match_colors_regions(content, used, reg, pix)
         done(f"color{tag}", t0)
+        sigma = step_blur(cfg, style_images, style_masks)
+        sigma_map = None
+        if cfg.footprint_blur > 0:
+            # per pixel, not per sub-pixel tap: the loss sees the pixels
+            fp = best_footprint(frags, tex_shape)
+            sigma_map = np.maximum(sigma, cfg.footprint_blur * fp).astype(np.float32)
+            step_mask = (used | chart_texels(scene.mesh, tex_shape) if step_mask is None
+                         else step_mask)
         spp = loop_spp(cfg, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,
                              sampling=scene.sampling, spp=spp or 4, subpixel=sub,
-                             step_sigma=step_blur(cfg, style_images, style_masks),
+                             step_sigma=sigma,
+                             confidence=confidence, step_mask=step_mask,
+                             sigma_map=sigma_map,
                              seams=seam_points(scene.mesh, tex_shape, cfg.seam_weight)))
     if cfg.step_sigma < 0:
         notices.append("step blur (step_sigma = -1, auto from the style's texel noise): σ = "

@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.ndimage import gaussian_filter
 
 _ADAM = torch.optim.Adam  # bound at import: PyramidAdam's inner optimizer is always plain Adam
 
@@ -148,13 +150,94 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     return g[:, 0].permute(1, 2, 0)
 
 
-def blur_step(tex: torch.Tensor, before: torch.Tensor, sigma: float,
-              mask: torch.Tensor) -> None:
+#: The wide blur (texels) of the step a texel takes where few views reach it (``blur_step``).
+WIDE_SIGMA = 2.0
+#: The neighbourhood (Gaussian σ, texels) over which a texel's view count is averaged.
+VISIBILITY_SMOOTH = 3.0
+
+
+def step_confidence(counts: np.ndarray, views: float) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: how far a texel's step can be its own, min(1, n̄ / ``views``),
+    n̄ = the texel's view count (``Fragments.view_counts``, (H, W) int) averaged by a Gaussian
+    of :data:`VISIBILITY_SMOOTH` texels. ``views`` > 0 (``Config.confident_views``).
+
+    Why (docs/DESIGN.md, "Rarely seen texels"): a texel that few views reach gets a gradient in
+    a few steps only, and Adam's per-texel normalisation turns each of them into a full-size
+    step; where a view's pixel centres reach every third texel or fewer (bob's head chart
+    under the chin), the texture became a stipple of such steps.
+    """
+    if not views > 0:
+        raise ValueError(f"views must be > 0, got {views}")
+    n = gaussian_filter(np.asarray(counts, np.float32), VISIBILITY_SMOOTH, mode="nearest")
+    return np.clip(n / views, 0.0, 1.0).astype(np.float32)
+
+
+#: The widest per-texel step blur (texels) of :class:`VaryingBlur`.
+MAX_VARYING_SIGMA = 4.0
+
+
+class VaryingBlur:
+    """A Gaussian blur of (H, W, C) tensors whose σ varies per texel, planned once for a σ map
+    ``sigma`` (H, W, 1) float tensor (capped at :data:`MAX_VARYING_SIGMA`).
+
+    Levels σ_0 = min σ, then doubling up to max σ; level k is level k − 1 blurred by
+    √(σ_k² − σ_{k−1}²) (Gaussians compose), so the wide levels cost little; a texel takes the
+    two levels around its σ mixed linearly in log σ (the weights are fixed at planning).
+    """
+
+    def __init__(self, sigma: torch.Tensor):
+        sigma = sigma.clamp(max=MAX_VARYING_SIGMA)
+        lo, hi = float(sigma.min()), float(sigma.max())
+        self.levels = [lo]
+        while self.levels[-1] * 2 < hi - 1e-6 and self.levels[-1] > 0:
+            self.levels.append(self.levels[-1] * 2)
+        if hi > self.levels[-1] + 1e-6:
+            self.levels.append(hi)
+        if len(self.levels) == 1:
+            self.weights = [torch.ones_like(sigma)]
+            return
+        lv = torch.tensor(self.levels, dtype=torch.float64)
+        ls = torch.log(sigma.double().clamp_min(max(lo, 1e-3)))
+        ll = torch.log(lv.clamp_min(max(lo, 1e-3)))
+        self.weights = []
+        for k in range(len(self.levels)):
+            w = torch.zeros_like(ls)
+            if k > 0:  # rising from level k − 1 to k
+                up = (ls - ll[k - 1]) / (ll[k] - ll[k - 1])
+                w = torch.where((ls > ll[k - 1]) & (ls <= ll[k]), up, w)
+            if k < len(self.levels) - 1:  # falling from level k to k + 1
+                down = (ll[k + 1] - ls) / (ll[k + 1] - ll[k])
+                w = torch.where((ls >= ll[k]) & (ls < ll[k + 1]), down, w)
+            else:
+                w = torch.where(ls >= ll[k], torch.ones_like(w), w)
+            if k == 0:
+                w = torch.where(ls <= ll[0], torch.ones_like(w), w)
+            self.weights.append(w.to(sigma.dtype))
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        b = smooth_gradient(x, self.levels[0])
+        out = self.weights[0].to(x.dtype) * b
+        for k in range(1, len(self.levels)):
+            b = smooth_gradient(b, math.sqrt(self.levels[k] ** 2 - self.levels[k - 1] ** 2))
+            out = out + self.weights[k].to(x.dtype) * b
+        return out
+
+
+def blur_step(tex: torch.Tensor, before: torch.Tensor, sigma: float | VaryingBlur,
+              mask: torch.Tensor, confidence: torch.Tensor | None = None) -> None:
     """Replace the step ``tex − before`` just taken on the (H, W, C) texture ``tex`` by that step
     blurred (:func:`smooth_gradient`, σ texels) and multiplied by ``mask`` (H, W, 1) float, in
-    place: the texels off the mask keep ``before`` (``step_sigma``; docs/DESIGN.md)."""
+    place: the texels off the mask keep ``before`` (``step_sigma``; docs/DESIGN.md); a
+    :class:`VaryingBlur` blurs each texel by its own σ. With a
+    ``confidence`` c (H, W, 1) float in [0, 1] (:func:`step_confidence`), the step is
+    c·blur_σ(step) + (1 − c)·blur_WIDE(step): a rarely seen texel takes its neighbourhood's
+    mean step, a sparse one's small mean, instead of its own."""
     with torch.no_grad():
-        tex.copy_(before + smooth_gradient(tex - before, sigma) * mask)
+        d = tex - before
+        s = sigma(d) if isinstance(sigma, VaryingBlur) else smooth_gradient(d, sigma)
+        if confidence is not None:
+            s = confidence * s + (1 - confidence) * smooth_gradient(d, WIDE_SIGMA)
+        tex.copy_(before + s * mask)
 
 
 #: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -110,3 +111,68 @@ def test_auto_step_sigma_damps_the_speckle_to_its_target():
     assert auto_step_sigma(0.005) > auto_step_sigma(0.01) > auto_step_sigma(0.02) > 0
     with pytest.raises(ValueError, match="style_noise"):
         auto_step_sigma(0.0)
+
+
+def test_step_confidence_is_the_smoothed_view_count_over_its_target():
+    from sb_mitsuba.pyramid import step_confidence
+
+    counts = np.zeros((40, 40), np.int32)
+    counts[:, :20] = 16  # seen by 16 views on the left, by 2 on the right
+    counts[:, 20:] = 2
+    c = step_confidence(counts, 8.0)
+    assert c.dtype == np.float32 and c.shape == (40, 40)
+    assert np.allclose(c[:, :8], 1.0) and np.allclose(c[:, 32:], 0.25, atol=1e-4)
+    assert 0.25 < c[5, 23] < 1.0  # smoothed across the border
+    with pytest.raises(ValueError, match="views"):
+        step_confidence(counts, 0.0)
+
+
+def test_blur_step_gives_rarely_seen_texels_their_neighbourhoods_mean_step():
+    """A stipple of steps (every third texel, as where a view's pixel centres reach every third
+    texel): kept (σ-blurred) where the confidence is 1, replaced by its wide-blurred mean where
+    it is 0; the mask still holds the texels off it."""
+    from sb_mitsuba.pyramid import WIDE_SIGMA, blur_step, smooth_gradient
+
+    before = torch.full((30, 60, 3), 0.5)
+    step = torch.zeros(30, 60, 3)
+    step[::3, ::3] = 0.3
+    conf = torch.ones(30, 60, 1)
+    conf[:, 30:] = 0.0
+    mask = torch.ones(30, 60, 1)
+    mask[:3] = 0.0
+    tex = before + step
+    blur_step(tex, before, 0.0, mask, conf)
+    d = tex - before
+    assert torch.equal(d[3:, :30], step[3:, :30])  # confident: its own step (σ = 0)
+    wide = smooth_gradient(step, WIDE_SIGMA)
+    assert torch.allclose(d[3:, 30:], wide[3:, 30:], atol=1e-6)
+    assert float(d[3:, 36:54].std()) < 0.1 * float(step[3:, 36:54].std())  # no stipple left
+    assert float(d[:3].abs().max()) == 0.0  # off the mask: unchanged
+    tex = before + step  # without a confidence: the plain σ blur, as before
+    blur_step(tex, before, 0.0, mask)
+    assert torch.equal((tex - before)[3:], step[3:])
+
+
+def test_varying_blur_takes_each_texels_own_sigma():
+    from sb_mitsuba.pyramid import MAX_VARYING_SIGMA, VaryingBlur, smooth_gradient
+
+    x = torch.rand(40, 60, 3, generator=torch.Generator().manual_seed(0))
+    sigma = torch.full((40, 60, 1), 1.0)
+    assert torch.allclose(VaryingBlur(sigma)(x), smooth_gradient(x, 1.0))
+    sigma[:, 30:] = 2.0  # levels 1 and 2 (composed: 1, then √3)
+    out = VaryingBlur(sigma)(x)
+    assert torch.allclose(out[:, :30], smooth_gradient(x, 1.0)[:, :30], atol=1e-6)
+    far = smooth_gradient(x, 2.0)[5:-5, 36:-5]  # (away from the replicated edges)
+    near = smooth_gradient(x, 1.0)[5:-5, 36:-5]
+    err = float((out[5:-5, 36:-5] - far).abs().max())  # composed sampled kernels: not exact
+    assert err < 6e-3 and err < 0.1 * float((near - far).abs().max())
+    sigma[:, 30:] = 2 ** 0.5  # halfway in log σ between the levels 1 and 2: their mean
+    sigma[:, 45:] = 2.0
+    blur = VaryingBlur(sigma)
+    assert blur.levels == [1.0, 2.0]
+    out = blur(x)[5:-5, 33:42]
+    a, b = smooth_gradient(x, 1.0)[5:-5, 33:42], smooth_gradient(x, 2.0)[5:-5, 33:42]
+    assert float((out - 0.5 * (a + b)).abs().max()) < 0.1 * float((a - b).abs().max())
+    sigma[:] = 10.0  # capped
+    sigma[0, 0] = 0.5
+    assert VaryingBlur(sigma).levels == [0.5, 1.0, 2.0, MAX_VARYING_SIGMA]
