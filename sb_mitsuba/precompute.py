@@ -30,7 +30,13 @@ from .dictionary import build_or_load, estimate_dictionary_bytes
 from .errors import InputError
 from .etf import angle_sets
 from .features import get_extractor
-from .footprint import best_footprint, density_matched_shape, samples_per_pixel, texels_per_pixel, widen_lines
+from .footprint import (
+    best_footprint,
+    density_matched_shape,
+    samples_per_pixel,
+    texels_per_pixel,
+    widen_lines,
+)
 from .fragments import Fragments, render_fragments
 from .guidance import (
     LINE_THRESHOLD,
