@@ -48,8 +48,9 @@ CONTRAST_WINDOW = 9
 #: ``style_min_contrast = -1`` (auto): a painting whose flat ground (luma std below
 #: AUTO_MIN_CONTRAST) covers at least AUTO_FLAT_SHARE of it becomes a partial style of its
 #: textured part, if that part also covers AUTO_FLAT_SHARE or more. Measured at the preview
-#: preset's 384 px: flat below 0.03 are 32 % of The Great Wave, 1.2 % of The Starry Night, 0.8 % of The Scream, 0.2 % of Irises and 5.7 % of
-#: Composition VII, whose flat colour fields belong to its style.
+#: preset's 384 px: flat below 0.03 are 32 % of The Great Wave, 1.2 % of The Starry Night,
+#: 0.8 % of The Scream, 0.2 % of Irises and 5.7 % of Composition VII, whose flat colour
+#: fields belong to its style.
 AUTO_MIN_CONTRAST = 0.03
 AUTO_FLAT_SHARE = 0.15
 #: Radius (style pixels at ``style_size``) of the disc that closes and opens the textured

@@ -57,3 +57,26 @@ def test_widen_lines_makes_every_line_at_least_the_footprint_wide():
     w = widen_lines(g, 3.2)  # ceil → 4 → odd → a 5-texel erosion: each line 2 + 4 wide
     assert (dark == 4 * 2).all() and ((w < 0.4).sum(0) == 4 * 6).all()
     assert widen_lines(g, 1.2) is not None and (widen_lines(g, 1.2) == g).all()
+
+
+def test_best_footprint_scales_with_the_texture_and_stays_under_the_median_view(spot):
+    from sb_mitsuba.footprint import best_footprint, texels_per_pixel
+    from sb_mitsuba.fragments import Fragments, render_fragments
+    from sb_mitsuba.texture_metrics import chart_mask
+    from sb_mitsuba.views import make_views
+
+    views = make_views(spot.mesh.vertices, n=16, resolution=96)
+    frags = render_fragments(spot.mesh, views)
+    small, large = best_footprint(frags, (128, 128)), best_footprint(frags, (256, 256))
+    assert small.dtype == np.float32 and small.shape == (128, 128)
+    chart = chart_mask(spot.mesh, (128, 128))
+    # twice the texels per side: twice the footprint, texel for texel
+    from sb_mitsuba.imageio import resize_image
+
+    ratio = resize_image(large, (128, 128))[chart] / small[chart]
+    assert abs(float(np.median(ratio)) - 2.0) < 0.2  # (the minimum of fewer splats at 256²)
+    # a minimum over views: half the views see the texels coarser (on the median texel)
+    half = Fragments(frags.uv_q[::2], frags.mask_bits[::2], frags.resolution)
+    fewer = best_footprint(half, (128, 128))
+    assert float(np.median(fewer[chart] / small[chart])) > 1.05
+    assert 0.3 < texels_per_pixel(frags, (128, 128)) < float(small[chart].max())

@@ -92,24 +92,3 @@ def test_view_counts_count_the_views_that_reach_each_texel(spot):
     assert np.array_equal(counts, want)
     assert counts.max() >= 4  # some texels are seen by several views
 
-
-def test_best_footprint_scales_with_the_texture_and_stays_under_the_median_view(spot):
-    from sb_mitsuba.footprint import best_footprint, texels_per_pixel
-    from sb_mitsuba.fragments import Fragments
-    from sb_mitsuba.texture_metrics import chart_mask
-
-    views = make_views(spot.mesh.vertices, n=16, resolution=96)
-    frags = render_fragments(spot.mesh, views)
-    small, large = best_footprint(frags, (128, 128)), best_footprint(frags, (256, 256))
-    assert small.dtype == np.float32 and small.shape == (128, 128)
-    chart = chart_mask(spot.mesh, (128, 128))
-    # twice the texels per side: twice the footprint, texel for texel
-    from sb_mitsuba.imageio import resize_image
-
-    ratio = resize_image(large, (128, 128))[chart] / small[chart]
-    assert abs(float(np.median(ratio)) - 2.0) < 0.2  # (the minimum of fewer splats at 256²)
-    # a minimum over views: half the views see the texels coarser (on the median texel)
-    half = Fragments(frags.uv_q[::2], frags.mask_bits[::2], frags.resolution)
-    fewer = best_footprint(half, (128, 128))
-    assert float(np.median(fewer[chart] / small[chart])) > 1.05
-    assert 0.3 < texels_per_pixel(frags, (128, 128)) < float(small[chart].max())

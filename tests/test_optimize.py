@@ -84,6 +84,37 @@ def test_the_blurs_keep_unseen_texels_unchanged(spot, blur):
     assert (diff[r.used] > 1e-4).mean() > 0.3
 
 
+@pytest.mark.parametrize("opts", [{"footprint_blur": 0.35}, {"confident_views": 8.0}])
+def test_rarely_seen_texel_blurs_keep_the_gutter_unchanged(spot, opts):
+    """``footprint_blur`` and ``confident_views`` let the chart texels between the used ones
+    take the blurred step (a mask of the used ones alone would stipple it again), but never a
+    gutter texel; the seen texels still move."""
+    from sb_mitsuba.guidance import chart_texels
+
+    cfg = make_config("tiny", iterations=3, scales=1, **opts)
+    r = stylize(spot, [Style(load_image(STYLE))], cfg)
+    diff = np.abs(r.texture - r.original).sum(-1)
+    gutter = ~(r.used | chart_texels(spot.mesh, r.texture.shape[:2]))
+    assert gutter.mean() > 0.1 and diff[gutter].max() == 0.0
+    assert (diff[r.used] > 1e-4).mean() > 0.3
+
+
+def test_footprint_blur_smooths_the_steps_on_magnified_charts(spot):
+    """A texture four times denser than the tiny views resolve (footprint ≈ 3–5 texels): with
+    the steps blurred over each texel's footprint the result is far less speckled."""
+    from sb_mitsuba.texture_metrics import chart_mask, texel_noise
+
+    cfg = make_config("tiny", iterations=4, scales=1, texture_size=512, texel_density=False,
+                      lr=0.05)
+    style = [Style(load_image(STYLE))]
+    plain = stylize(spot, style, cfg)
+    blurred = stylize(spot, style, cfg.replace(footprint_blur=0.5))
+    chart = chart_mask(spot.mesh, plain.texture.shape[:2])
+    n0 = texel_noise(plain.texture - plain.original, chart)
+    n1 = texel_noise(blurred.texture - blurred.original, chart)
+    assert n1 < 0.5 * n0, (n0, n1)
+
+
 def test_fixed_seed_reproduces(tiny_run):
     _, r1, r2 = tiny_run
     np.testing.assert_array_equal(r1.texture, r2.texture)
