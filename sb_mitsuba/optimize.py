@@ -33,7 +33,7 @@ from .memory import release_free_memory, take_peak
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .progress import Callback, Event
-from .pyramid import VaryingBlur, blur_step, cosine_lr, make_optimizer, set_lr, smooth_gradient
+from .pyramid import StepBlur, cosine_lr, make_optimizer, set_lr, smooth_gradient
 from .render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from .scene import SceneInput
 from .seams import seam_loss
@@ -170,17 +170,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 raise ValueError("renderer='mitsuba' needs the mesh")
             renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
         objective = make_objective(cfg, data, device)
-        blur = (data.step_sigma > 0 or data.confidence is not None
-                or data.sigma_map is not None)  # blur_step after Adam
-        used = (torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
-                if cfg.grad_sigma > 0 or blur else None)  # the blurs' mask
-        step_mask, confidence, sigma = used, None, data.step_sigma
-        if data.step_mask is not None:  # the chart texels between the used ones move too
-            step_mask = torch.from_numpy(data.step_mask.astype(np.float32)[..., None]).to(device)
-        if data.confidence is not None:  # rarely seen texels take a wider-blurred step
-            confidence = torch.from_numpy(data.confidence[..., None]).to(device)
-        if data.sigma_map is not None:  # magnified charts: each texel over its footprint
-            sigma = VaryingBlur(torch.from_numpy(data.sigma_map[..., None]).to(device))
+        used = torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
+        blur = StepBlur.plan(data.step_sigma, data.used, device, step_mask=data.step_mask,
+                             sigma_map=data.sigma_map, confidence=data.confidence)
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds
         # references to the live Adam moments, so the snapshot must be a deep copy.
         good = tex.detach().clone()
@@ -226,10 +218,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if cfg.grad_sigma > 0 and tex.grad is not None:
                 # blurred, but kept off the texels no view sees (they stay the original's)
                 tex.grad = smooth_gradient(tex.grad, cfg.grad_sigma) * used
-            before = tex.detach().clone() if blur else None
+            before = tex.detach().clone() if blur is not None else None
             opt.step()
             if before is not None:  # the step blurred, after Adam's per-texel scaling
-                blur_step(tex, before, sigma, step_mask, confidence)
+                blur(tex, before)
             with torch.no_grad():
                 tex.clamp_(0.0, 1.0)
             history.append({"scale": s, "iteration": it, **terms_sum})

@@ -240,6 +240,36 @@ def blur_step(tex: torch.Tensor, before: torch.Tensor, sigma: float | VaryingBlu
         tex.copy_(before + s * mask)
 
 
+class StepBlur:
+    """The blur of each Adam step of a scale (:func:`blur_step`), its tensors made once.
+
+    ``StepBlur.plan(...)`` returns None when nothing blurs (σ = 0, no σ map, no confidence).
+    """
+
+    def __init__(self, sigma, mask: torch.Tensor, confidence: torch.Tensor | None):
+        self.sigma, self.mask, self.confidence = sigma, mask, confidence
+
+    @classmethod
+    def plan(cls, sigma: float, used: np.ndarray, device, *, step_mask: np.ndarray | None = None,
+             sigma_map: np.ndarray | None = None, confidence: np.ndarray | None = None
+             ) -> StepBlur | None:
+        """σ texels everywhere, or per texel ``sigma_map`` (H, W) float32; the texels that may
+        move: ``step_mask`` (H, W) bool, default ``used`` (H, W) bool; ``confidence`` (H, W)
+        float32 in [0, 1] or None (:func:`step_confidence`)."""
+        if not (sigma > 0 or sigma_map is not None or confidence is not None):
+            return None
+
+        def t(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.asarray(a, np.float32)[..., None]).to(device)
+
+        s = VaryingBlur(t(sigma_map)) if sigma_map is not None else sigma
+        return cls(s, t(used if step_mask is None else step_mask),
+                   None if confidence is None else t(confidence))
+
+    def __call__(self, tex: torch.Tensor, before: torch.Tensor) -> None:
+        blur_step(tex, before, self.sigma, self.mask, self.confidence)
+
+
 #: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with
 #: unblurred steps, in units of the style image's own pixels: the product of the result's noise
 #: ratio and the painting's texel noise at ``style_size`` was 0.039, 0.036 and 0.038 for The

@@ -1,0 +1,64 @@
+"""The same 100 % crop of several runs' textures (or any images) side by side, for a figure.
+
+    python benchmarks/compare_crops.py A/texture.png B/texture.png --box 350 700 750 1100 \\
+        --out docs/images/rarely_seen.png [--zoom 1]
+
+``--box x0 y0 x1 y1`` in pixels of the first image (the others are resized to its size first,
+nearest, so the crop shows the same texels); ``--zoom`` magnifies the crops (nearest) so a
+texel is visible as such. A 4-pixel white gap separates the crops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def crops(images: list[np.ndarray], box: tuple[int, int, int, int], zoom: int = 1,
+          gap: int = 4) -> np.ndarray:
+    """(h, n·w + gaps, 3) float: ``box`` of each (H, W, 3) image, the others resized (nearest)
+    to the first's size, magnified ``zoom`` times (nearest), side by side."""
+    from sb_mitsuba.imageio import resize_image
+
+    x0, y0, x1, y1 = box
+    first = images[0].shape[:2]
+    if not (0 <= x0 < x1 <= first[1] and 0 <= y0 < y1 <= first[0]):
+        raise SystemExit(f"error: --box {box} is not inside the first image ({first[1]}x"
+                         f"{first[0]})")
+    parts = []
+    for img in images:
+        if img.shape[:2] != first:
+            img = resize_image(img, first, nearest=True)
+        c = img[y0:y1, x0:x1]
+        parts.append(np.repeat(np.repeat(c, zoom, 0), zoom, 1))
+    h = parts[0].shape[0]
+    white = np.ones((h, gap, 3), np.float32)
+    out = [parts[0]]
+    for p in parts[1:]:
+        out += [white, p]
+    return np.concatenate(out, 1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("images", nargs="+", type=Path)
+    p.add_argument("--box", nargs=4, type=int, required=True, metavar=("X0", "Y0", "X1", "Y1"))
+    p.add_argument("--zoom", type=int, default=1)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args(argv)
+    from sb_mitsuba.imageio import load_image, save_image
+
+    imgs = [load_image(f) for f in a.images]
+    save_image(a.out, crops(imgs, tuple(a.box), a.zoom))
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
