@@ -37,33 +37,27 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: (issue 11: ``lr_end = 0.1``).
 #: Recorded with torch's default threads on the 2-core CI machine (2): another thread count
 #: changes the order of float reductions, and so the hashes (OMP_NUM_THREADS=1 fails them all).
-#: This first set is of the Intel CPU with AVX-512 and AMX the project began on.
-GOLDEN_AVX512 = {
-    "gram": ("8e2804cd3119e2f8e59f96e46645bacb3bb0afc02f3e7c6513c871c9d244b7ad",
-            "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "nnfm": ("de444ee8e341dbba4ca8de4e650431eb3685f63d9e24cf2741ea8c95ef9a1320",
-            "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "stylebrush": ("2472b0cb17064696426bc59775dd6e79dc56ce8337d3cbaf7f392f86124d5bb7",
-                  "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "wu2019": ("cb22cfbbf2090dfde2664b195181fc2d14743482bb475b1c1cf41fed90678fa5",
-              "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-}
-#: The same code on an AVX2 CPU without AVX-512 (AMD EPYC, 2 cores, 2 threads): torch's and
-#: numpy's kernels take other SIMD paths there, so the float sums round differently. Recorded
-#: on the unmodified code of the previous entry (commit 628e3ce); the originals are equal.
+#: This first set was of the Intel CPU with AVX-512 and AMX the project began on; it went stale
+#: with the colour match of every texel (commit ddc6e9c: the originals' unseen texels are
+#: matched too, so every hash changed) and no such CPU was at hand to record it again: those
+#: CPUs skip the test until someone records it there (``python tests/test_reproducible.py``).
+GOLDEN_AVX512: dict[str, tuple[str, str]] = {}
+#: The AVX2 CPU without AVX-512 (AMD EPYC, 2 cores, 2 threads; torch's and numpy's kernels take
+#: other SIMD paths than on AVX-512, so the float sums round differently), recorded at commit
+#: ddc6e9c + the step blurs of issue 11 (off in the tiny preset).
 GOLDEN_AVX2 = {
-    "gram": ("bebe1cdd18d278fb3184b3914baea2347482aac74a704642c8faeaff58b8afe7",
-             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "nnfm": ("5a10559a42a64c55d45859cbf374bbc822346527b841578adaca35194c436524",
-             "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "stylebrush": ("ece537b4348f1fd6c89a26f28270d0748ad3a83b4ebb759616cf5c268c325f47",
-                   "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
-    "wu2019": ("c495509a3bdee03e489abe5cc1362f866ce69283d8e6539e7a31cde001b1087b",
-               "851d9c381e1268989d3b1e76c564a904985a8a4e64f529945f56b878991cfe1c"),
+    "gram": ("9b9b0fbb00e4703ddb78e7ea7f7f2c792f35193b38c2ffc7b4d70ee4d032fc2f",
+             "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "nnfm": ("ca683934aad1ad67e749451492c5d25a42688883f2fb8d23bcba826c83934b15",
+             "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "stylebrush": ("1990e7db3f847ca18ad66e975efbe064c3e43afe60f861e6b132e29f1f17d02f",
+                   "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "wu2019": ("9e2e1d93729cd0227f491bb8a440b8471f13eb8cdc23e0f7ded1ee7d6d599eac",
+               "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
 }
 #: CPU family (torch's SIMD capability) → method → hashes.
 GOLDEN_BY_CPU = {"avx512": GOLDEN_AVX512, "avx2": GOLDEN_AVX2}
-GOLDEN = GOLDEN_AVX512  # the method list
+GOLDEN = GOLDEN_AVX2  # the method list
 
 
 def cpu_family() -> str:
@@ -95,7 +89,7 @@ CI_METHODS = ("stylebrush", "wu2019")
                                     for m in sorted(GOLDEN)])
 def test_tiny_run_matches_the_golden_hash(spot, method, tmp_path):
     family = cpu_family()
-    if family not in GOLDEN_BY_CPU:
+    if method not in GOLDEN_BY_CPU.get(family, {}):
         pytest.skip(f"no golden hashes recorded for a {family} CPU: record them with "
                     "`python tests/test_reproducible.py` on unmodified code")
     r = golden_run(spot, method, tmp_path)
