@@ -119,7 +119,7 @@ def main() -> None:
     from sb_mitsuba.objectives import make_objective
     from sb_mitsuba.optimize import view_loss
     from sb_mitsuba.precompute import loop_spp, prepare
-    from sb_mitsuba.pyramid import blur_step
+    from sb_mitsuba.pyramid import StepBlur, blur_step
     from sb_mitsuba.render import TextureRenderer
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.window import full_window
@@ -145,6 +145,9 @@ def main() -> None:
         "mitsuba": (base.replace(renderer="mitsuba"), True),
         # the same without the orientation term (orient_weight = 0, the paper's loss)
         "no orient": (base.replace(renderer="mitsuba", orient_weight=0.0), True),
+        # the default with the one-σ step blur only (no footprint blur, no confidence)
+        "σ blur": (base.replace(renderer="mitsuba", footprint_blur=0.0, confident_views=0.0),
+                   True),
     }
     for s, data in enumerate(scales):
         r = data.fragments.resolution
@@ -164,20 +167,26 @@ def main() -> None:
             if cfg.renderer == "mitsuba":
                 d = dataclasses.replace(d, spp=loop_spp(cfg, d.fragments, d.tex_shape))
                 rend = TextureRenderer(scene.mesh, d.views, d.original, **d.sampling)
+            # the step blur after Adam (optimize.py): the defaults' maps unless switched off
+            rare = cfg.footprint_blur > 0 or cfg.confident_views > 0
+            blur = StepBlur.plan(d.step_sigma, d.used, "cpu",
+                                 step_mask=d.step_mask if rare else None,
+                                 sigma_map=d.sigma_map if cfg.footprint_blur > 0 else None,
+                                 confidence=d.confidence if cfg.confident_views > 0 else None)
             state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
-                           make_objective(cfg, d), wins, {}, rend)
+                           make_objective(cfg, d), wins, {}, rend, blur)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
 
         def step(name: str, v: int, state=state, used=used) -> tuple[float, float]:
-            cfg, d, tex, opt, obj, wins, weights, rend = state[name]
+            cfg, d, tex, opt, obj, wins, weights, rend, blur = state[name]
             t, c = time.perf_counter(), time.process_time()
             opt.zero_grad(set_to_none=True)
             loss, _ = view_loss(cfg, d, tex, v, 0, rend, obj, wins, weights)
             loss.backward()
-            before = tex.detach().clone() if d.step_sigma > 0 else None
+            before = tex.detach().clone() if blur is not None else None
             opt.step()
             if before is not None:  # the default's blurred step (optimize.py)
-                blur_step(tex, before, d.step_sigma, used)
+                blur(tex, before)
             return time.perf_counter() - t, time.process_time() - c
 
         for i, v in enumerate(map(int, order)):

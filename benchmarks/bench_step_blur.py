@@ -1,0 +1,76 @@
+"""Seconds per step of the step blurs after Adam (``pyramid.StepBlur``) at a scene's preview scales.
+
+For each scene: the scale's texture shape (density-matched, as ``precompute`` makes it), the
+plain σ blur alone (``footprint_blur = confident_views = 0``) and the defaults' blur (σ per texel
+over its footprint, the confidence of rarely seen texels), median of 20 calls, and the levels of
+the per-texel blur. Compare with the seconds per step of a run's progress bar.
+
+    python benchmarks/bench_step_blur.py [scenes/spot/spot.xml scenes/bob/bob.xml]
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def median_seconds(fn, n: int = 20) -> float:
+    fn()
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def main(argv: list[str]) -> int:
+    from sb_mitsuba.config import make_config, scale_factors
+    from sb_mitsuba.footprint import best_footprint, density_matched_shape
+    from sb_mitsuba.fragments import render_fragments
+    from sb_mitsuba.guidance import chart_texels
+    from sb_mitsuba.imageio import scaled_size
+    from sb_mitsuba.pyramid import StepBlur, step_confidence
+    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.views import make_views
+
+    choose_variant("llvm_ad_rgb")
+    cfg = make_config("preview")
+    sigma = 0.5  # about what auto step_sigma gives (0.31-0.9 for the bundled paintings)
+    for path in argv or ["scenes/spot/spot.xml", "scenes/bob/bob.xml"]:
+        scene = load_scene(path)
+        full = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
+        long = cfg.texture_size or max(scene.texture.shape[:2])
+        for s, f in enumerate(scale_factors(cfg.scales)):
+            views = full.with_resolution(max(32, int(round(full.resolution * f))))
+            frags = render_fragments(scene.mesh, views)
+            shape = scaled_size(scene.texture.shape[:2], max(8, int(round(long * f))))
+            shape = density_matched_shape(shape, frags)
+            counts = frags.view_counts(*shape, **scene.sampling)
+            used = counts > 0
+            mask = used | chart_texels(scene.mesh, shape)
+            smap = np.maximum(sigma, cfg.footprint_blur * best_footprint(frags, shape))
+            plain = StepBlur.plan(sigma, used, "cpu")
+            full_blur = StepBlur.plan(sigma, used, "cpu", step_mask=mask, sigma_map=smap,
+                                      confidence=step_confidence(counts, cfg.confident_views))
+            tex = torch.rand(*shape, 3)
+            before = tex.clone()
+            t_plain = median_seconds(lambda b=plain, t=tex, o=before: b(t.clone(), o))
+            t_full = median_seconds(lambda b=full_blur, t=tex, o=before: b(t.clone(), o))
+            levels = ", ".join(f"{v:.2f}" for v in full_blur.sigma.levels)
+            print(f"{Path(path).stem} scale {s + 1}: texture {shape[0]}x{shape[1]}, "
+                  f"plain blur {t_plain * 1e3:.1f} ms, defaults {t_full * 1e3:.1f} ms "
+                  f"(levels {levels} texels)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
