@@ -33,11 +33,11 @@ def median_seconds(fn, n: int = 20) -> float:
 
 def main(argv: list[str]) -> int:
     from sb_mitsuba.config import make_config, scale_factors
-    from sb_mitsuba.footprint import best_footprint, density_matched_shape
+    from sb_mitsuba.footprint import density_matched_shape
     from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.guidance import chart_texels
     from sb_mitsuba.imageio import scaled_size
-    from sb_mitsuba.pyramid import StepBlur, step_confidence
+    from sb_mitsuba.precompute import rare_texel_blurs
+    from sb_mitsuba.pyramid import StepBlur
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.variant import choose_variant
     from sb_mitsuba.views import make_views
@@ -56,11 +56,10 @@ def main(argv: list[str]) -> int:
             shape = density_matched_shape(shape, frags)
             counts = frags.view_counts(*shape, **scene.sampling)
             used = counts > 0
-            mask = used | chart_texels(scene.mesh, shape)
-            smap = np.maximum(sigma, cfg.footprint_blur * best_footprint(frags, shape))
+            conf, mask, smap = rare_texel_blurs(cfg, scene.mesh, frags, counts, shape, sigma)
             plain = StepBlur.plan(sigma, used, "cpu")
             full_blur = StepBlur.plan(sigma, used, "cpu", step_mask=mask, sigma_map=smap,
-                                      confidence=step_confidence(counts, cfg.confident_views))
+                                      confidence=conf)
             tex = torch.rand(*shape, 3)
             before = tex.clone()
             t_plain = median_seconds(lambda b=plain, t=tex, o=before: b(t.clone(), o))

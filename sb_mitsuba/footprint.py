@@ -40,12 +40,18 @@ import math
 
 import numpy as np
 import torch
-from scipy.ndimage import distance_transform_edt, grey_erosion
+from scipy.ndimage import distance_transform_edt, gaussian_filter, grey_erosion
 
 #: Pixels seen more obliquely than this (cos̃ below it, ≈ 73° from the normal) get no gradient.
 COS_MIN = 0.3
 #: A UV step over this many times the view's median texel density is a seam, not a derivative.
 SEAM_FACTOR = 8.0
+
+
+def _measured(mask: np.ndarray) -> np.ndarray:
+    """(R−1, R−1) bool: the pixels of an (R, R) coverage mask whose right and lower neighbours
+    are covered too, the ones :func:`pixel_texel_density` measures (in that order)."""
+    return mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1]
 
 
 def pixel_texel_density(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarray,
@@ -58,7 +64,7 @@ def pixel_texel_density(uv: torch.Tensor | np.ndarray, mask: torch.Tensor | np.n
     uv = np.asarray(uv, np.float64)
     m = np.asarray(mask, bool)
     h, w = tex_shape
-    ok = m[:-1, :-1] & m[:-1, 1:] & m[1:, :-1]
+    ok = _measured(m)
     dx = uv[:-1, 1:] - uv[:-1, :-1]
     dy = uv[1:, :-1] - uv[:-1, :-1]
     det = np.abs(dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0]) * (w * h)
@@ -82,12 +88,11 @@ def best_footprint(frags, tex_shape: tuple[int, int], smooth: float = 3.0) -> np
     for i in range(len(frags)):
         uv = np.asarray(frags.uv(i), np.float64)
         m = np.asarray(frags.mask(i), bool)
-        ok = m[:-1, :-1] & m[:-1, 1:] & m[1:, :-1]
         rho = pixel_texel_density(uv, m, tex_shape)
         if not len(rho):
             continue
         keep = rho <= SEAM_FACTOR * np.median(rho)
-        centre = uv[:-1, :-1][ok][keep]
+        centre = uv[:-1, :-1][_measured(m)][keep]
         col = np.clip(np.floor((centre[:, 0] % 1.0) * w), 0, w - 1).astype(np.int64)
         row = np.clip(np.floor((centre[:, 1] % 1.0) * h), 0, h - 1).astype(np.int64)
         np.minimum.at(best, row * w + col, rho[keep])
@@ -95,8 +100,6 @@ def best_footprint(frags, tex_shape: tuple[int, int], smooth: float = 3.0) -> np
     have = np.isfinite(best)
     if not have.any():
         return np.ones(tex_shape, np.float32)
-    from scipy.ndimage import gaussian_filter
-
     num = gaussian_filter(np.where(have, best, 0.0), smooth, mode="nearest")
     den = gaussian_filter(have.astype(np.float64), smooth, mode="nearest")
     out = np.where(den > 1e-3, num / np.maximum(den, 1e-12), 1.0)

@@ -313,6 +313,27 @@ def seam_points(mesh, tex_shape: tuple[int, int], weight: float) -> tuple | None
     return (torch.from_numpy(ua), torch.from_numpy(ub)) if len(ua) else None
 
 
+def rare_texel_blurs(cfg: Config, mesh, frags: Fragments, counts: np.ndarray,
+                     tex_shape: tuple[int, int], sigma: float
+                     ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """The step blurs of rarely seen texels and magnified charts at one scale (docs/DESIGN.md
+    "Rarely seen texels and magnified charts"): ``(confidence, step_mask, sigma_map)`` of
+    :class:`ScaleData`, each None when its option is off. ``counts`` (H, W) int: the views
+    reaching each texel (``Fragments.view_counts``); ``sigma``: the scale's step blur."""
+    confidence = step_mask = sigma_map = None
+    if cfg.confident_views > 0:
+        confidence = step_confidence(counts, cfg.confident_views)
+    if cfg.footprint_blur > 0:
+        # per pixel, not per sub-pixel tap: the loss sees the pixels
+        fp = best_footprint(frags, tex_shape)
+        sigma_map = np.maximum(sigma, cfg.footprint_blur * fp).astype(np.float32)
+    if confidence is not None or sigma_map is not None:
+        # where a view's pixel centres reach only some texels, the ones between take the
+        # (blurred) step too: a mask of the reached ones alone would stipple it again
+        step_mask = (counts > 0) | chart_texels(mesh, tex_shape)
+    return confidence, step_mask, sigma_map
+
+
 def step_blur(cfg: Config, style_images: list, style_masks: list) -> float:
     """The step blur σ (texels) of one scale: ``Config.step_sigma``, or (−1) the largest
     :func:`pyramid.auto_step_sigma` of the scale's style images (H, W, 3) float32 [0, 1], each
@@ -442,12 +463,6 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         if sub is not None:  # the sub-pixel taps get gradient: keep them off the gutter fill
             counts = np.maximum(counts, sub.view_counts(*tex_shape, **scene.sampling))
         used = counts > 0
-        confidence = step_mask = None
-        if cfg.confident_views > 0:
-            confidence = step_confidence(counts, cfg.confident_views)
-            # where a view's pixel centres reach only some texels, the ones between take the
-            # (blurred) step too: a mask of the reached ones alone would stipple it again
-            step_mask = used | chart_texels(scene.mesh, tex_shape)
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":
             # drawn once at the input's size and resized, so every scale sees the same noise
@@ -463,13 +478,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 content = match_colors_regions(content, used, reg, pix)
         done(f"color{tag}", t0)
         sigma = step_blur(cfg, style_images, style_masks)
-        sigma_map = None
-        if cfg.footprint_blur > 0:
-            # per pixel, not per sub-pixel tap: the loss sees the pixels
-            fp = best_footprint(frags, tex_shape)
-            sigma_map = np.maximum(sigma, cfg.footprint_blur * fp).astype(np.float32)
-            step_mask = (used | chart_texels(scene.mesh, tex_shape) if step_mask is None
-                         else step_mask)
+        confidence, step_mask, sigma_map = rare_texel_blurs(cfg, scene.mesh, frags, counts,
+                                                            tex_shape, sigma)
         spp = loop_spp(cfg, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
