@@ -49,6 +49,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--zoom", type=float, default=1.0, help="> 1: a close-up of the stylized "
                    "mesh alone (e.g. 4 for seams between UV islands), the camera this many "
                    "times closer, aimed at its centre")
+    p.add_argument("--height", type=float, default=0.35, help="camera height over its target "
+                   "as a fraction of its distance (negative: from below, e.g. -0.6 to look "
+                   "under a head)")
     p.add_argument("--texture", type=Path, default=None, help="show the stylized mesh with "
                    "this image instead of its own texture (e.g. the seam overlay of "
                    "benchmarks/seams.py --overlay), or 'grey' for a uniform grey")
@@ -92,7 +95,7 @@ def main(argv: list[str]) -> int:
         bpy.data.objects.remove(before)
         target = center + Vector((gap / 2, 0, 0))
     cam.location = target + Vector((dist * math.sin(az) * 0.35, -dist * math.cos(az),
-                                    0.35 * dist))
+                                    a.height * dist))
     direction = target - cam.location
     cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
     scene.camera = cam

@@ -425,3 +425,20 @@ def test_render_example_zoom_is_a_close_up(tmp_path):
         px = pixels(img)[..., :3]
         cover[zoom] = float((np.abs(px - px[0, 0]).max(-1) > 0.02).mean())
     assert cover[3] > 2 * cover[1] > 0, cover
+
+
+def test_render_example_height_moves_the_camera(tmp_path):
+    """``--height`` sets the camera's height over its target: the default (0.35) gives the same
+    picture as before the option, a camera below (-0.6) another one (Cycles with a fixed seed
+    renders the same camera identically)."""
+    run = Path(bpy.context.scene.stylebrush.last_run)
+    px = {}
+    for name, extra in (("default", []), ("same", ["--height", "0.35"]),
+                        ("below", ["--height", "-0.6"])):
+        out = tmp_path / f"{name}.png"
+        subprocess.run([sys.executable, str(ROOT / "blender" / "render_example.py"), str(run),
+                        str(out), "--size", "32", "--samples", "1", *extra],
+                       capture_output=True, text=True, check=True)
+        px[name] = pixels(bpy.data.images.load(str(out)))[..., :3]
+    assert np.abs(px["default"] - px["same"]).max() < 1e-6
+    assert np.abs(px["default"] - px["below"]).mean() > 0.01
