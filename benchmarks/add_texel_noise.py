@@ -16,10 +16,9 @@ import argparse
 import shutil
 from pathlib import Path
 
-import imageio.v3 as iio
 import numpy as np
 
-from sb_mitsuba.imageio import load_image
+from sb_mitsuba.imageio import load_image, save_image
 
 
 def main(argv=None) -> int:
@@ -38,7 +37,7 @@ def main(argv=None) -> int:
     t = load_image(a.out / "texture.png", what="texture")
     rng = np.random.default_rng(a.seed)
     n = np.clip(t + rng.normal(0.0, a.sigma, t.shape).astype(np.float32), 0.0, 1.0)
-    iio.imwrite(a.out / "texture.png", (n * 255 + 0.5).astype(np.uint8))
+    save_image(a.out / "texture.png", n)
     print(f"wrote {a.out / 'texture.png'} (σ = {a.sigma}, seed {a.seed})")
     return 0
 

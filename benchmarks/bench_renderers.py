@@ -71,10 +71,10 @@ def main() -> None:
     res = cfg0.render_size or 512
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, variant {variant}, "
           f"preset {a.preset}, {a.iterations} iterations/scale")
-    from sb_mitsuba.imageio import resize_image, scaled_size
+    from sb_mitsuba.imageio import resize_image
+    from sb_mitsuba.precompute import scale_sizes
 
-    tex_long = cfg0.texture_size or max(scene.texture.shape[:2])
-    tex = resize_image(scene.texture, scaled_size(scene.texture.shape[:2], tex_long))
+    tex = resize_image(scene.texture, scale_sizes(cfg0, res, scene.texture.shape[:2], 1.0)[1])
     tex = np.asarray(tex, np.float32)
     print(f"texture {a.scene}: {tex.shape[1]}x{tex.shape[0]} (preset {a.preset})")
     for kind in ("fragments", "mitsuba"):

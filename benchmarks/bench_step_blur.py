@@ -35,8 +35,7 @@ def main(argv: list[str]) -> int:
     from sb_mitsuba.config import make_config, scale_factors
     from sb_mitsuba.footprint import density_matched_shape
     from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.imageio import scaled_size
-    from sb_mitsuba.precompute import rare_texel_blurs
+    from sb_mitsuba.precompute import rare_texel_blurs, scale_sizes
     from sb_mitsuba.pyramid import StepBlur
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.variant import choose_variant
@@ -48,12 +47,11 @@ def main(argv: list[str]) -> int:
     for path in argv or ["scenes/spot/spot.xml", "scenes/bob/bob.xml"]:
         scene = load_scene(path)
         full = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
-        long = cfg.texture_size or max(scene.texture.shape[:2])
         for s, f in enumerate(scale_factors(cfg.scales)):
-            views = full.with_resolution(max(32, int(round(full.resolution * f))))
-            frags = render_fragments(scene.mesh, views)
-            shape = scaled_size(scene.texture.shape[:2], max(8, int(round(long * f))))
-            shape = density_matched_shape(shape, frags)
+            res, shape = scale_sizes(cfg, full.resolution, scene.texture.shape[:2], f)
+            frags = render_fragments(scene.mesh, full.with_resolution(res))
+            if cfg.texel_density:  # as prepare does
+                shape = density_matched_shape(shape, frags)
             counts = frags.view_counts(*shape, **scene.sampling)
             used = counts > 0
             conf, mask, smap = rare_texel_blurs(cfg, scene.mesh, frags, counts, shape, sigma)

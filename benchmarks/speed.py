@@ -118,7 +118,7 @@ def main() -> None:
     from sb_mitsuba.imageio import load_image
     from sb_mitsuba.objectives import make_objective
     from sb_mitsuba.optimize import view_loss
-    from sb_mitsuba.precompute import loop_spp, prepare
+    from sb_mitsuba.precompute import loop_spp, prepare, rare_texel_blurs, texel_counts
     from sb_mitsuba.pyramid import StepBlur, blur_step
     from sb_mitsuba.render import TextureRenderer
     from sb_mitsuba.scene import load_scene
@@ -167,12 +167,15 @@ def main() -> None:
             if cfg.renderer == "mitsuba":
                 d = dataclasses.replace(d, spp=loop_spp(cfg, d.fragments, d.tex_shape))
                 rend = TextureRenderer(scene.mesh, d.views, d.original, **d.sampling)
-            # the step blur after Adam (optimize.py): the defaults' maps unless switched off
-            rare = cfg.footprint_blur > 0 or cfg.confident_views > 0
-            blur = StepBlur.plan(d.step_sigma, d.used, "cpu",
-                                 step_mask=d.step_mask if rare else None,
-                                 sigma_map=d.sigma_map if cfg.footprint_blur > 0 else None,
-                                 confidence=d.confidence if cfg.confident_views > 0 else None)
+            # the step blur after Adam (optimize.py), its maps made as prepare makes them
+            if (cfg.footprint_blur, cfg.confident_views) != (base.footprint_blur,
+                                                               base.confident_views):
+                counts = texel_counts(d.fragments, d.subpixel, d.tex_shape, d.sampling)
+                conf, mask, smap = rare_texel_blurs(cfg, scene.mesh, d.fragments, counts,
+                                                    d.tex_shape, d.step_sigma)
+                d = dataclasses.replace(d, confidence=conf, step_mask=mask, sigma_map=smap)
+            blur = StepBlur.plan(d.step_sigma, d.used, "cpu", step_mask=d.step_mask,
+                                 sigma_map=d.sigma_map, confidence=d.confidence)
             state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
                            make_objective(cfg, d), wins, {}, rend, blur)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}

@@ -313,6 +313,36 @@ def seam_points(mesh, tex_shape: tuple[int, int], weight: float) -> tuple | None
     return (torch.from_numpy(ua), torch.from_numpy(ub)) if len(ua) else None
 
 
+def scale_sizes(cfg: Config, render_size: int, texture_shape: tuple[int, int],
+                factor: float) -> tuple[int, tuple[int, int]]:
+    """The view resolution and texture shape of one scale, before the density match.
+
+    Args:
+        cfg: the run's config (``texture_size``: the long side at the last scale, 0 = the
+            input's).
+        render_size: the full-resolution views' side, pixels.
+        texture_shape: the input texture's (H, W).
+        factor: the scale's factor from :func:`config.scale_factors`, in (0, 1].
+
+    Returns:
+        ``(resolution, (H, W))``: at least 32 px and 8 texels on the long side.
+    """
+    tex_long = cfg.texture_size or max(texture_shape)
+    res = max(32, int(round(render_size * factor)))
+    return res, scaled_size(texture_shape, max(8, int(round(tex_long * factor))))
+
+
+def texel_counts(frags: Fragments, sub: Fragments | None, tex_shape: tuple[int, int],
+                 sampling: dict) -> np.ndarray:
+    """(H, W) int: the views whose pixels reach each texel (``Fragments.view_counts``), the
+    sub-pixel fragments' taps included when ``sub`` is given (they get gradient too: this keeps
+    them off the gutter fill)."""
+    counts = frags.view_counts(*tex_shape, **sampling)
+    if sub is not None:
+        counts = np.maximum(counts, sub.view_counts(*tex_shape, **sampling))
+    return counts
+
+
 def rare_texel_blurs(cfg: Config, mesh, frags: Fragments, counts: np.ndarray,
                      tex_shape: tuple[int, int], sigma: float
                      ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -385,7 +415,6 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                        "one was given")
 
     full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
-    tex_long = cfg.texture_size or max(scene.texture.shape[:2])
     # The dictionary's features in the precision of the render's (precision.py).
     extractor = get_extractor(device, cfg.feature_downsample, vgg_dtype(cfg.vgg_precision, device))
     tau = cfg.tau if cfg.method in ("stylebrush", "wu2019") else 180.0
@@ -420,9 +449,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
     for s, f in enumerate(scale_factors(cfg.scales)):
         tag = f" {s + 1}/{cfg.scales}"
         dicts = dictionaries[s]
-        res = max(32, int(round(full_views.resolution * f)))
+        res, tex_shape = scale_sizes(cfg, full_views.resolution, scene.texture.shape[:2], f)
         views = full_views.with_resolution(res)
-        tex_shape = scaled_size(scene.texture.shape[:2], max(8, int(round(tex_long * f))))
 
         t0 = time.perf_counter()
         k = cfg.supersample
@@ -459,9 +487,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         # Colour matching fitted on the used texels (paper §3.4), per style region if several;
         # applied to every texel (the paper's leaves unseen ones as they were: color.py says why).
         t0 = time.perf_counter()
-        counts = frags.view_counts(*tex_shape, **scene.sampling)
-        if sub is not None:  # the sub-pixel taps get gradient: keep them off the gutter fill
-            counts = np.maximum(counts, sub.view_counts(*tex_shape, **scene.sampling))
+        counts = texel_counts(frags, sub, tex_shape, scene.sampling)
         used = counts > 0
         content = resize_image(scene.texture, tex_shape)
         if cfg.init == "random":

@@ -8,7 +8,7 @@ import pytest
 from sb_mitsuba.config import make_config, scale_factors
 from sb_mitsuba.imageio import load_image, scaled_size
 from sb_mitsuba.optimize import stylize
-from sb_mitsuba.precompute import prepare, style_regions
+from sb_mitsuba.precompute import prepare, scale_sizes, style_regions
 from sb_mitsuba.style import Style
 
 STYLE = "scenes/styles/starry_night.jpg"
@@ -18,6 +18,11 @@ def test_scale_factors_and_sizes():
     assert scale_factors(2) == [0.5, 1.0]
     assert scale_factors(3) == [0.25, 0.5, 1.0]
     assert scaled_size((1024, 512), 256) == (256, 128)
+    cfg = make_config("preview")  # texture_size 1024: the long side at the last scale
+    assert scale_sizes(cfg, 256, (512, 256), 0.5) == (128, (512, 256))
+    assert scale_sizes(cfg, 256, (512, 256), 1.0) == (256, (1024, 512))
+    assert scale_sizes(make_config("preview", texture_size=0), 40, (300, 600), 0.5) == (
+        32, (150, 300))  # 0 = the input's size; 32 px at least
 
 
 def test_style_regions_order_by_luminance():
