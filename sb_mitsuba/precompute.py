@@ -315,18 +315,10 @@ def seam_points(mesh, tex_shape: tuple[int, int], weight: float) -> tuple | None
 
 def scale_sizes(cfg: Config, render_size: int, texture_shape: tuple[int, int],
                 factor: float) -> tuple[int, tuple[int, int]]:
-    """The view resolution and texture shape of one scale, before the density match.
-
-    Args:
-        cfg: the run's config (``texture_size``: the long side at the last scale, 0 = the
-            input's).
-        render_size: the full-resolution views' side, pixels.
-        texture_shape: the input texture's (H, W).
-        factor: the scale's factor from :func:`config.scale_factors`, in (0, 1].
-
-    Returns:
-        ``(resolution, (H, W))``: at least 32 px and 8 texels on the long side.
-    """
+    """``(resolution, (H, W))`` of one scale before the density match: the views' side (px, at
+    least 32) and the texture's shape (long side ``cfg.texture_size`` or the input's, at least
+    8) for ``render_size`` (px), the input ``texture_shape`` (H, W) and ``factor`` in (0, 1]
+    (:func:`config.scale_factors`)."""
     tex_long = cfg.texture_size or max(texture_shape)
     res = max(32, int(round(render_size * factor)))
     return res, scaled_size(texture_shape, max(8, int(round(tex_long * factor))))
