@@ -19,16 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
-import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from then_and_now import METRICS, metrics  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
+from suite import eval_command, run_child, run_command  # noqa: E402
+from then_and_now import METRICS, cell, metrics  # noqa: E402
 
 
 def evaluated(run: Path) -> bool:
@@ -43,18 +40,14 @@ def run_variant(a: argparse.Namespace, name: str, flags: str) -> Path:
     if evaluated(d):
         return d
     py = sys.executable
-    cmd = [py, "-m", "sb_mitsuba.cli", "run", a.scene, "--style", a.style, "--preset", a.preset,
-           "--method", "stylebrush", "--seed", str(a.seed), "--out", str(d), "--force",
-           "--no-previews", "--cache", a.cache, *shlex.split(flags)]
-    for what, c in (("run", cmd), ("eval", [py, "-m", "sb_mitsuba.cli", "eval", str(d),
-                                             "--views", "16", "--train-views", "0"])):
+    for what, cmd in (("run", run_command(py, a.scene, a.style, a.preset, "stylebrush", a.seed,
+                                          d, a.cache, shlex.split(flags))),
+                      ("eval", eval_command(py, d, 16))):
         print(f"{name}: {what} …", flush=True)
-        with open(a.out / f"{d.name}.{what}.log", "w") as log:
-            rc = subprocess.call(c, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
-                                 env=dict(os.environ, PYTHONPATH=str(ROOT)))
+        log = a.out / f"{d.name}.{what}.log"
+        rc = run_child(cmd, log)[0]
         if rc != 0:
-            raise SystemExit(f"error: {name}: `{shlex.join(c)}` failed ({rc}); "
-                             f"see {a.out / f'{d.name}.{what}.log'}")
+            raise SystemExit(f"error: {name}: `{shlex.join(cmd)}` failed ({rc}); see {log}")
     return d
 
 
@@ -78,17 +71,16 @@ def main(argv=None) -> int:
     rows = [("defaults", a.base)] if a.base is not None else []
     rows += [(v.split("=", 1)[0], run_variant(a, *v.split("=", 1))) for v in a.variants]
     base = metrics(a.base) if a.base is not None else None
-    print("| variant | " + " | ".join(m[0] for m in METRICS) + " |")
+    print("| variant | " + " | ".join(m[1] for m in METRICS) + " |")
     print("| --- |" + " ---: |" * len(METRICS))
     for name, d in rows:
         m, cells = metrics(d), []
-        for label, sec, key in METRICS:
-            digits = 1 if "°" in label or "relu" in label else 3
-            v = m[sec].get(key)
-            cell = "—" if v is None else f"{v:.{digits}f}"
-            if v is not None and base is not None and d != a.base and key in base[sec]:
-                cell += f" ({v - base[sec][key]:+.{digits}f})"
-            cells.append(cell)
+        for key, label in METRICS:
+            v = m.get(key)
+            c = "—" if v is None else cell(label, v)
+            if v is not None and base is not None and d != a.base and key in base:
+                c += f" ({cell(label, v - base[key], sign=True)})"
+            cells.append(c)
         print(f"| {name} | " + " | ".join(cells) + " |")
     return 0
 

@@ -35,7 +35,7 @@ def main(argv: list[str]) -> int:
     from sb_mitsuba.config import make_config, scale_factors
     from sb_mitsuba.footprint import density_matched_shape
     from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.precompute import rare_texel_blurs, scale_sizes
+    from sb_mitsuba.precompute import rare_texel_blurs, scale_sizes, texel_counts
     from sb_mitsuba.pyramid import StepBlur
     from sb_mitsuba.scene import load_scene
     from sb_mitsuba.variant import choose_variant
@@ -52,7 +52,7 @@ def main(argv: list[str]) -> int:
             frags = render_fragments(scene.mesh, full.with_resolution(res))
             if cfg.texel_density:  # as prepare does
                 shape = density_matched_shape(shape, frags)
-            counts = frags.view_counts(*shape, **scene.sampling)
+            counts = texel_counts(frags, None, shape, scene.sampling)
             used = counts > 0
             conf, mask, smap = rare_texel_blurs(cfg, scene.mesh, frags, counts, shape, sigma)
             plain = StepBlur.plan(sigma, used, "cpu")

@@ -362,13 +362,27 @@ def tradeoff_plot(rows: list[dict], path: Path,
     return True
 
 
+def run_command(py: str, scene: str, style: str, preset: str, method: str, seed: int,
+                run_dir: Path, cache: str, extra: list[str]) -> list[str]:
+    """The ``stylebrush run`` of one suite cell (no previews, ``run_dir`` overwritten), with the
+    ``extra`` flags last."""
+    return [py, "-m", "sb_mitsuba.cli", "run", scene, "--style", style, "--preset", preset,
+            "--method", method, "--seed", str(seed), "--out", str(run_dir), "--force",
+            "--no-previews", "--cache", cache, *extra]
+
+
+def eval_command(py: str, run_dir: Path, views: int) -> list[str]:
+    """The ``stylebrush eval`` of one run on ``views`` held-out views (no training views)."""
+    return [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views", str(views),
+            "--train-views", "0"]
+
+
 def _run_one(args, py: str, out: Path, scene: str, style: str, method: str, seed: int) -> dict:
     """Stylize and evaluate one (scene, style, method, seed), or reuse a finished one."""
     name = f"{Path(scene).stem}-{Path(style).stem}-{method}-s{seed}"
     run_dir = out / name
     print(f"== {name}", flush=True)
-    eval_cmd = [py, "-m", "sb_mitsuba.cli", "eval", str(run_dir), "--views",
-                str(args.eval_views), "--train-views", "0"]
+    eval_cmd = eval_command(py, run_dir, args.eval_views)
     done = run_dir / "suite.json"
     if args.reuse and done.exists():
         row = json.loads(done.read_text())
@@ -382,9 +396,8 @@ def _run_one(args, py: str, out: Path, scene: str, style: str, method: str, seed
                 done.write_text(json.dumps({k: v for k, v in row.items() if k != "run_dir"},
                                            default=str))
         return row
-    cmd = [py, "-m", "sb_mitsuba.cli", "run", scene, "--style", style, "--preset", args.preset,
-           "--method", method, "--seed", str(seed), "--out", str(run_dir), "--force",
-           "--no-previews", "--cache", args.cache, *shlex.split(args.extra)]
+    cmd = run_command(py, scene, style, args.preset, method, seed, run_dir, args.cache,
+                      shlex.split(args.extra))
     rc, secs, peak = run_child(cmd, out / f"{name}.run.log")
     row = {"name": name, "scene": Path(scene).stem, "scene_path": scene,
            "style": Path(style).stem, "style_path": style, "method": method, "seed": seed,

@@ -16,28 +16,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-METRICS = (  # (label, section, key)
-    ("align DT guide °", "heldout", "align_dt_mean_deg"),
-    ("align ETF guide °", "heldout", "align_mean_deg"),
-    ("align ETF of render °", "heldout", "align_etf_mean_deg"),
-    ("SWD relu4_1", "heldout", "swd_relu4_1"),
-    ("SWD relu5_1", "heldout", "swd_relu5_1"),
-    ("NNFM", "heldout", "nnfm"),
-    ("Gram", "heldout", "gram"),
-    ("texel noise ratio", "texture", "noise_ratio"),
-    ("structure ratio", "texture", "structure_ratio"),
-)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from suite import METRICS as SUITE_METRICS  # noqa: E402
+from suite import _held  # noqa: E402
+
+#: The suite's metrics (key, label) but the content terms.
+METRICS = tuple((key, label) for key, label, _ in SUITE_METRICS if not key.startswith("content"))
 
 
 def metrics(run: Path) -> dict:
-    m = json.loads((run / "run.json").read_text()).get("metrics")
+    """The held-out views' and the texture's metrics of an evaluated run, in one dict."""
+    m = _held(json.loads((run / "run.json").read_text()))
     if not m:
         raise SystemExit(f"error: {run} has no metrics: run `stylebrush eval` on it first")
     return m
+
+
+def cell(label: str, v: float, sign: bool = False) -> str:
+    """``v`` as a table cell: 1 decimal for angles and SWD, 3 for the rest (``sign``: +/−)."""
+    return f"{v:{'+' if sign else ''}.{1 if '°' in label or 'relu' in label else 3}f}"
 
 
 def main(argv=None) -> int:
@@ -50,7 +52,7 @@ def main(argv=None) -> int:
     olds = [d for d in olds if d.is_dir()]
     if not olds:
         raise SystemExit(f"error: no eval-<scene>-<style> runs in {a.old}")
-    print("| scene × style | run | " + " | ".join(m[0] for m in METRICS) + " |")
+    print("| scene × style | run | " + " | ".join(m[1] for m in METRICS) + " |")
     print("| --- | --- |" + " ---: |" * len(METRICS))
     for old in olds:
         pair = old.name[len("eval-"):]
@@ -58,18 +60,17 @@ def main(argv=None) -> int:
         then = metrics(old)
         now = [metrics(n.parent) for n in news]
         t_cells, n_cells = [], []
-        for label, sec, key in METRICS:
-            t = then[sec].get(key)
-            v = np.array([m[sec][key] for m in now if key in m[sec]], float)
-            digits = 1 if "°" in label or "relu" in label else 3
-            t_cells.append("—" if t is None else f"{t:.{digits}f}")
+        for key, label in METRICS:
+            t = then.get(key)
+            v = np.array([m[key] for m in now if key in m], float)
+            t_cells.append("—" if t is None else cell(label, t))
             if t is None or not len(v):
                 n_cells.append("—")
                 continue
             mean, sd = v.mean(), (v.std(ddof=1) if len(v) > 1 else 0.0)
             better = abs(mean - 1) < abs(t - 1) if key == "structure_ratio" else mean < t
             mark = "**" if better else ""
-            n_cells.append(f"{mark}{mean:.{digits}f}{mark} ± {sd:.{digits}f}")
+            n_cells.append(f"{mark}{cell(label, mean)}{mark} ± {cell(label, sd)}")
         name = pair.replace("-", " × ")
         print(f"| {name} | then (1 seed) | " + " | ".join(t_cells) + " |")
         print(f"| {name} | now ({len(now)} seeds) | " + " | ".join(n_cells) + " |")
