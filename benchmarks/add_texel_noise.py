@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb_mitsuba.imageio import load_image, save_image
+from sb_mitsuba.scene.imageio import load_image, save_image
 
 
 def main(argv=None) -> int:

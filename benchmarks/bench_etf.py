@@ -6,7 +6,7 @@
    iterations (paper §3.1), default (FFT) method; ``--direct`` also times the literal per-offset sum
    (2 iterations, extrapolated to 10).
 2. ``contour_fields`` of 250 views at 512² (radius 5, 5 iterations, paper §3.2). The views are the
-   guidance texture of ``scenes/spot`` sampled with ``sb_mitsuba.fragments.render_fragments``
+   guidance texture of ``scenes/spot`` sampled with ``sb_mitsuba.render.fragments.render_fragments``
    (Mitsuba, CPU); when that is not available, or with ``--synthetic``, synthetic guides (lines in
    a disk) are used instead, and the printout says so.
 """
@@ -26,8 +26,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sb_mitsuba.etf import edge_tangent_flow  # noqa: E402
-from sb_mitsuba.guidance import contour_fields  # noqa: E402
+from sb_mitsuba.flow.etf import edge_tangent_flow  # noqa: E402
+from sb_mitsuba.guidance.guidance import contour_fields  # noqa: E402
 
 
 def style_gray(size: int) -> np.ndarray:
@@ -72,11 +72,11 @@ def synthetic_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray]:
 def spot_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Guides of scenes/spot seen through n Fibonacci views; raises if fragments are unusable."""
     os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.guidance import rendered_guides
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.variant import choose_variant
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.guidance.guidance import rendered_guides
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.scene.views import make_views
 
     choose_variant("llvm_ad_rgb")
     scene = load_scene(ROOT / "scenes/spot/spot.xml")

@@ -11,7 +11,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from sb_mitsuba.variant import choose_variant
+from sb_mitsuba.render.variant import choose_variant
 
 
 def main() -> None:
@@ -21,9 +21,9 @@ def main() -> None:
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
     a = ap.parse_args()
     variant = choose_variant()
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.scene.views import make_views
 
     scene = load_scene(a.scene)
     views = make_views(scene.mesh.vertices, a.views, a.res)

@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sb_mitsuba.dictionary import build_dictionary, estimate_dictionary_bytes
-from sb_mitsuba.etf import angle_sets, edge_tangent_flow
-from sb_mitsuba.features import feature_grid_labels, feature_grid_mask, get_extractor
-from sb_mitsuba.loss import nnfm_loss
+from sb_mitsuba.flow.etf import angle_sets, edge_tangent_flow
+from sb_mitsuba.style.dictionary import build_dictionary, estimate_dictionary_bytes
+from sb_mitsuba.style.features import feature_grid_labels, feature_grid_mask, get_extractor
+from sb_mitsuba.style.loss import nnfm_loss
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -34,11 +34,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_etf import synthetic_views  # noqa: E402
 
 from sb_mitsuba.config import make_config, scale_factors  # noqa: E402
-from sb_mitsuba.dictionary import build_dictionary  # noqa: E402
-from sb_mitsuba.features import get_extractor  # noqa: E402
-from sb_mitsuba.guidance import contour_fields, rendered_guides  # noqa: E402
-from sb_mitsuba.imageio import load_image  # noqa: E402
-from sb_mitsuba.style import Style, prepare_style  # noqa: E402
+from sb_mitsuba.guidance.guidance import contour_fields, rendered_guides  # noqa: E402
+from sb_mitsuba.scene.imageio import load_image  # noqa: E402
+from sb_mitsuba.style.dictionary import build_dictionary  # noqa: E402
+from sb_mitsuba.style.features import get_extractor  # noqa: E402
+from sb_mitsuba.style.style import Style, prepare_style  # noqa: E402
 
 STYLE = ROOT / "scenes/styles/starry_night.jpg"
 
@@ -46,10 +46,10 @@ STYLE = ROOT / "scenes/styles/starry_night.jpg"
 def spot_views(n: int, resolution: int):
     """(guides (n, R, R), masks) of scenes/spot's guidance texture through n views, and R."""
     os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.variant import choose_variant
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.scene.views import make_views
 
     choose_variant("llvm_ad_rgb")
     scene = load_scene(ROOT / "scenes/spot/spot.xml")

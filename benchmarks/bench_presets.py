@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from sb_mitsuba.variant import choose_variant
+from sb_mitsuba.render.variant import choose_variant
 
 
 def main() -> None:
@@ -33,8 +33,8 @@ def main() -> None:
 
     from sb_mitsuba import Event, Style, stylize
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.imageio import load_image
+    from sb_mitsuba.scene.scene import load_scene
 
     scene = load_scene(a.scene)
     style = Style(load_image(a.style))

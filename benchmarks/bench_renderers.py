@@ -3,7 +3,7 @@
 Runs the same stylization (same seed, views, iterations) with ``renderer=fragments`` and
 ``renderer=mitsuba`` and prints, side by side: seconds per optimization step (render +
 backward only, and whole step), and the quality of the result measured on held-out views
-(sb_mitsuba.metrics.evaluate_run: direction-alignment error, undirected NNFM and Gram style
+(sb_mitsuba.evaluate.metrics.evaluate_run: direction-alignment error, undirected NNFM and Gram style
 distances, content distance).
 
     .venv/bin/python benchmarks/bench_renderers.py [--preset preview] [--iterations 100]
@@ -25,14 +25,14 @@ import time
 import numpy as np
 import torch
 
-from sb_mitsuba.variant import choose_variant
+from sb_mitsuba.render.variant import choose_variant
 
 
 def time_render(renderer_kind: str, scene, tex: np.ndarray, res: int, spp: int,
                 n: int = 20) -> float:
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.render import TextureRenderer, render_from_fragments
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.render import TextureRenderer, render_from_fragments
+    from sb_mitsuba.scene.views import make_views
 
     views = make_views(scene.mesh.vertices, 16, res)
     r = TextureRenderer(scene.mesh, views, tex)
@@ -63,16 +63,16 @@ def main() -> None:
     variant = choose_variant()
     from sb_mitsuba import cli
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.metrics import evaluate_run
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.evaluate.metrics import evaluate_run
+    from sb_mitsuba.scene.scene import load_scene
 
     scene = load_scene(a.scene)
     cfg0 = make_config(a.preset, iterations=a.iterations)
     res = cfg0.render_size or 512
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, variant {variant}, "
           f"preset {a.preset}, {a.iterations} iterations/scale")
-    from sb_mitsuba.imageio import resize_image
-    from sb_mitsuba.precompute import scale_sizes
+    from sb_mitsuba.optim.precompute import scale_sizes
+    from sb_mitsuba.scene.imageio import resize_image
 
     tex = resize_image(scene.texture, scale_sizes(cfg0, res, scene.texture.shape[:2], 1.0)[1])
     tex = np.asarray(tex, np.float32)

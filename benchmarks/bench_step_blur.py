@@ -33,13 +33,13 @@ def median_seconds(fn, n: int = 20) -> float:
 
 def main(argv: list[str]) -> int:
     from sb_mitsuba.config import make_config, scale_factors
-    from sb_mitsuba.footprint import density_matched_shape
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.precompute import rare_texel_blurs, scale_sizes, texel_counts
-    from sb_mitsuba.pyramid import StepBlur
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.variant import choose_variant
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.optim.precompute import rare_texel_blurs, scale_sizes, texel_counts
+    from sb_mitsuba.optim.pyramid import StepBlur
+    from sb_mitsuba.render.footprint import density_matched_shape
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.scene.views import make_views
 
     choose_variant("llvm_ad_rgb")
     cfg = make_config("preview")

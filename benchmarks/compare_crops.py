@@ -24,7 +24,7 @@ def crops(images: list[np.ndarray], box: tuple[int, int, int, int], zoom: int = 
           gap: int = 4) -> np.ndarray:
     """(h, n·w + gaps, 3) float: ``box`` of each (H, W, 3) image, the others resized (nearest)
     to the first's size, magnified ``zoom`` times (nearest), side by side."""
-    from sb_mitsuba.imageio import resize_image
+    from sb_mitsuba.scene.imageio import resize_image
 
     x0, y0, x1, y1 = box
     first = images[0].shape[:2]
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--zoom", type=int, default=1)
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
-    from sb_mitsuba.imageio import load_image, save_image
+    from sb_mitsuba.scene.imageio import load_image, save_image
 
     imgs = [load_image(f) for f in a.images]
     save_image(a.out, crops(imgs, tuple(a.box), a.zoom))

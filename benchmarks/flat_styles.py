@@ -27,7 +27,7 @@ def prepared(path: str, size: int, min_contrast: float = 0.0):  # 0: the whole p
     """``style.prepare_style`` of the style at ``style_size = size`` (and ``style_min_contrast``):
     the style (its ``mask`` the partial style a run would use) and the per-scale images."""
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.style import load_style, prepare_style
+    from sb_mitsuba.style.style import load_style, prepare_style
 
     return prepare_style(load_style(path), make_config("preview", style_size=size,
                                                         style_min_contrast=min_contrast))
@@ -41,8 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mask-out", default="", help="write the first style's textured mask here")
     p.add_argument("--mask-threshold", type=float, default=0.03)
     a = p.parse_args(argv)
-    from sb_mitsuba.color import to_gray
-    from sb_mitsuba.style import AUTO_MIN_CONTRAST, textured, textured_part
+    from sb_mitsuba.scene.color import to_gray
+    from sb_mitsuba.style.style import AUTO_MIN_CONTRAST, textured, textured_part
 
     print("fraction of pixels with 9x9 luma std >= t:  t = "
           + "  ".join(f"{t:.2f}" for t in THRESHOLDS) + "   flat ground   default (auto) takes")
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{Path(s).stem:>40s}  " + "  ".join(f"{f:.2f}" for f in fr)
               + f"   {flat:10.1%}    {takes}")
     if a.mask_out:
-        from sb_mitsuba.imageio import save_image
+        from sb_mitsuba.scene.imageio import save_image
 
         full = prepared(a.styles[0], a.size, a.mask_threshold)[0].mask  # the run's own mask
         save_image(Path(a.mask_out), np.repeat(full[..., None], 3, 2).astype(np.float32))

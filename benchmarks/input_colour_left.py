@@ -37,10 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", type=Path)
     p.add_argument("--tol", type=float, default=0.06)
     a = p.parse_args(argv)
-    from sb_mitsuba.imageio import load_image, resize_image
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.texture_metrics import chart_mask
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.evaluate.texture_metrics import chart_mask
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.imageio import load_image, resize_image
+    from sb_mitsuba.scene.scene import load_scene
 
     choose_variant()
 

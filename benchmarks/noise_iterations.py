@@ -36,15 +36,15 @@ def _value(text: str):
 
 
 def main(argv=None) -> int:
-    import sb_mitsuba.optimize as opt_mod
-    from sb_mitsuba import texture_metrics as tm
+    import sb_mitsuba.optim.optimize as opt_mod
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.imageio import save_image
-    from sb_mitsuba.outputs import final_texture
-    from sb_mitsuba.precompute import prepare
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.style import load_style
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.evaluate import texture_metrics as tm
+    from sb_mitsuba.optim.precompute import prepare
+    from sb_mitsuba.outputs.outputs import final_texture
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.imageio import save_image
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.style.style import load_style
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("scene")

@@ -1,11 +1,11 @@
 """Stroke direction and texel noise on a flat UV plane with an analytic guide.
 
-The plane is a square with UVs = xy (``sb_mitsuba.synthetic.plane_scene``), the guide straight
+The plane is a square with UVs = xy (``sb_mitsuba.scene.synthetic.plane_scene``), the guide straight
 parallel lines at angle a (image frame: from +u towards +v, v down the texture; or concentric
 circles), the style a bundled painting or a synthetic one with strokes at a known angle. Each run
 prints, for the texture as written (``outputs.final_texture``):
 
-* texel noise and structure (``sb_mitsuba.texture_metrics``) over the chart texels, beside the
+* texel noise and structure (``evaluate.texture_metrics``) over the chart texels, beside the
   same figures of the style image magnified as much as its strokes are on the texture, and their
   ratios;
 * the UV structure-tensor stroke orientation against the guide's analytic line direction
@@ -37,9 +37,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sb_mitsuba import synthetic  # noqa: E402
-from sb_mitsuba import texture_metrics as tm  # noqa: E402
 from sb_mitsuba.config import make_config  # noqa: E402
-from sb_mitsuba.imageio import load_image, save_image  # noqa: E402
+from sb_mitsuba.evaluate import texture_metrics as tm  # noqa: E402
+from sb_mitsuba.scene.imageio import load_image, save_image  # noqa: E402
 
 CROP = 128
 
@@ -55,7 +55,7 @@ def load_style(spec: str) -> tuple[np.ndarray, str]:
 def _crop(img: np.ndarray, size: int, inside: np.ndarray | None = None) -> np.ndarray:
     """The centre ``size``² crop of ``img``, or the one inside the ``inside`` (h, w) bool mask
     nearest the centre (``outputs.crop_origin``, as the close-up sheet crops a partial style)."""
-    from sb_mitsuba.outputs import crop_origin
+    from sb_mitsuba.outputs.outputs import crop_origin
 
     s = min(size, *img.shape[:2])
     y, x = crop_origin(img.shape[:2], s, inside)
@@ -79,11 +79,11 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
     """Noise and alignment figures of a result texture on a scene (see the module docstring),
     the reference painting at the texture's magnification and, for a partial style, the
     reference texels it is measured over (else None)."""
-    from sb_mitsuba.style import Style, prepare_style
+    from sb_mitsuba.style.style import Style, prepare_style
 
     mask = tm.chart_mask(scene.mesh, texture.shape[:2])
     if used is not None:
-        from sb_mitsuba.imageio import resize_image
+        from sb_mitsuba.scene.imageio import resize_image
 
         mask &= resize_image(used, texture.shape[:2], nearest=True)
     m = tm.texels_per_pixel(frags, texture.shape[:2])
@@ -109,9 +109,9 @@ def run_one(method: str, angle: float | None, style: np.ndarray, cfg, out: Path,
     """One run (or, for ``nnfm`` when ``undirected`` holds an earlier nnfm run of this
     invocation, that run's texture measured against this angle: nnfm ignores the guide, so its
     texture is the same at every angle; ``undirected`` is filled on the first nnfm run)."""
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.optimize import Style, stylize
-    from sb_mitsuba.outputs import final_texture
+    from sb_mitsuba.optim.optimize import Style, stylize
+    from sb_mitsuba.outputs.outputs import final_texture
+    from sb_mitsuba.render.fragments import render_fragments
 
     if angle is None:
         guide = synthetic.circle_guide(guide_size, period)
@@ -158,7 +158,7 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
     screen's pixel axes are not the texture's axes in every view (the training cameras all
     have world y up: on the plane, screen x always runs along u).
     """
-    from sb_mitsuba import optimize as O
+    from sb_mitsuba.optim import optimize as O
 
     base_render = O._render
     sscache: dict = {}
@@ -166,8 +166,8 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
     def render(cfg, data, tex, view, step, renderer, win=None):
         if "ss2" not in names:
             return base_render(cfg, data, tex, view, step, renderer, win)
-        from sb_mitsuba.fragments import render_fragments
-        from sb_mitsuba.render import render_from_fragments
+        from sb_mitsuba.render.fragments import render_fragments
+        from sb_mitsuba.render.render import render_from_fragments
 
         key = id(data)
         if key not in sscache:
@@ -185,8 +185,9 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
     if "ss2" in names:
         O._render = render
     if "frontal" in names or "roll" in names:
-        from sb_mitsuba import precompute as P
-        from sb_mitsuba.views import Views, _rolled_ups
+        from sb_mitsuba.optim import precompute as P
+
+        from sb_mitsuba.scene.views import Views, _rolled_ups
 
         base_views = P.make_views
 

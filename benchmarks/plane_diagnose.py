@@ -47,18 +47,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sb_mitsuba import synthetic  # noqa: E402
-from sb_mitsuba import texture_metrics as tm  # noqa: E402
-from sb_mitsuba.color import to_gray  # noqa: E402
 from sb_mitsuba.config import make_config  # noqa: E402
-from sb_mitsuba.dictionary import (  # noqa: E402
+from sb_mitsuba.evaluate import texture_metrics as tm  # noqa: E402
+from sb_mitsuba.flow.etf import angle_sets, edge_tangent_flow, set_angles  # noqa: E402
+from sb_mitsuba.scene.color import to_gray  # noqa: E402
+from sb_mitsuba.scene.imageio import load_image, resize_image  # noqa: E402
+from sb_mitsuba.style.dictionary import (  # noqa: E402
     STROKE_SIGMA,
     _rotation,
     cell_labels,
     rotate_image,
     stroke_agreement,
 )
-from sb_mitsuba.etf import angle_sets, edge_tangent_flow, set_angles  # noqa: E402
-from sb_mitsuba.imageio import load_image, resize_image  # noqa: E402
 
 
 def style_angles(img: np.ndarray, radius: int, iterations: int) -> torch.Tensor:
@@ -122,15 +122,15 @@ def dictionary_stroke_angles(img_s: np.ndarray, d, cfg) -> np.ndarray:
 
 
 def neighbours(texture: str, angle: float, style_path: str, preset: str, over: dict) -> None:
-    from sb_mitsuba.features import feature_grid_labels, feature_grid_mask, get_extractor
-    from sb_mitsuba.footprint import footprint_cosine
-    from sb_mitsuba.loss import nnfm_loss
-    from sb_mitsuba.optimize import Style
+    from sb_mitsuba.optim.optimize import Style
+    from sb_mitsuba.optim.precompute import prepare
     from sb_mitsuba.precision import vgg_dtype
-    from sb_mitsuba.precompute import prepare
-    from sb_mitsuba.render import BACKGROUND, render_from_fragments
-    from sb_mitsuba.style import prepare_style
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.render.footprint import footprint_cosine
+    from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.style.features import feature_grid_labels, feature_grid_mask, get_extractor
+    from sb_mitsuba.style.loss import nnfm_loss
+    from sb_mitsuba.style.style import prepare_style
 
     choose_variant()
     cfg = make_config(preset, **over)
@@ -175,10 +175,10 @@ def neighbours(texture: str, angle: float, style_path: str, preset: str, over: d
 
 
 def guide(angle: float, preset: str, over: dict, period: float = 24.0) -> None:
-    from sb_mitsuba.footprint import footprint_cosine, uv_jacobian
-    from sb_mitsuba.optimize import Style
-    from sb_mitsuba.precompute import prepare
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.optim.optimize import Style
+    from sb_mitsuba.optim.precompute import prepare
+    from sb_mitsuba.render.footprint import footprint_cosine, uv_jacobian
+    from sb_mitsuba.render.variant import choose_variant
 
     choose_variant()
     # wu2019 prepares the same guidance as stylebrush without building a style dictionary.
@@ -215,7 +215,7 @@ def guide(angle: float, preset: str, over: dict, period: float = 24.0) -> None:
 
 
 def regions(texture: str, angle: float, sigma: float) -> None:
-    from sb_mitsuba.imageio import load_image
+    from sb_mitsuba.scene.imageio import load_image
 
     t = load_image(texture)[..., :3]
     m = np.zeros(t.shape[:2], bool)

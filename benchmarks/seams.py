@@ -1,7 +1,7 @@
 """How well the two sides of each UV seam agree in finished runs' textures (issue 11).
 
 For each run folder: the RMS RGB difference across the scene's UV seams
-(``sb_mitsuba.seams.seam_difference``) of ``texture.png`` as written, looked up on the border
+(``sb_mitsuba.render.seams.seam_difference``) of ``texture.png`` as written, looked up on the border
 itself and 1, 2 and 4 texels into each island (the two lookups are then 2, 4, 8 texels apart on
 the surface, so even a smooth texture differs a little there), beside the same figures of the
 run's ``texture_color_matched.png`` (the optimizer's starting point, continuous up to that
@@ -34,9 +34,9 @@ INSETS = (0.0, 1.0, 2.0, 4.0)
 
 
 def overlay(run: Path, scene_path: str | None, out: Path) -> int:
-    from sb_mitsuba.imageio import load_image, save_image
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.seams import seam_samples
+    from sb_mitsuba.render.seams import seam_samples
+    from sb_mitsuba.scene.imageio import load_image, save_image
+    from sb_mitsuba.scene.scene import load_scene
 
     scene = load_scene(scene_path or json.loads((run / "run.json").read_text())["scene"])
     tex = load_image(run / "texture.png")[..., :3]
@@ -55,8 +55,8 @@ def overlay(run: Path, scene_path: str | None, out: Path) -> int:
 def time_term(mesh, size: int) -> int:
     import torch
 
-    from sb_mitsuba.precompute import seam_points
-    from sb_mitsuba.seams import seam_loss
+    from sb_mitsuba.optim.precompute import seam_points
+    from sb_mitsuba.render.seams import seam_loss
 
     ua, ub = seam_points(mesh, (size, size), 1.0)
     tex = torch.rand(size, size, 3, requires_grad=True)
@@ -79,10 +79,10 @@ def main(argv=None) -> int:
     p.add_argument("--time", type=int, default=0, metavar="S",
                    help="time the seam term on an SxS texture of --scene")
     a = p.parse_args(argv)
-    from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.seams import seam_difference, seam_edges
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.render.seams import seam_difference, seam_edges
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.imageio import load_image
+    from sb_mitsuba.scene.scene import load_scene
 
     choose_variant("llvm_ad_rgb")
     if a.time:

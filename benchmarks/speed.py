@@ -34,11 +34,11 @@ def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
     """CPU seconds of each part of a default step, timed separately (median over ``views``)."""
     import torch
 
-    from sb_mitsuba.features import feature_grid_labels, feature_grid_mask, get_extractor
-    from sb_mitsuba.loss import _search_in_sets, nonempty_set_map
     from sb_mitsuba.precision import search_dtype, vgg_dtype
-    from sb_mitsuba.render import BACKGROUND, render_from_fragments
-    from sb_mitsuba.window import foreground_window
+    from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
+    from sb_mitsuba.render.window import foreground_window
+    from sb_mitsuba.style.features import feature_grid_labels, feature_grid_mask, get_extractor
+    from sb_mitsuba.style.loss import _search_in_sets, nonempty_set_map
 
     ex = get_extractor("cpu", cfg.feature_downsample, vgg_dtype(cfg.vgg_precision, "cpu"))
     d = data.dictionaries[0]
@@ -72,7 +72,7 @@ def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
         size = tuple(keep.shape)
 
         def hyper(cut=cut, keep=keep, size=size):
-            from sb_mitsuba.features import hypercolumns
+            from sb_mitsuba.style.features import hypercolumns
 
             f = hypercolumns(cut, size, keep)
             f.sum().backward()
@@ -103,7 +103,7 @@ def main() -> None:
                          "and the CPU-time column are the stable figures")
     a = ap.parse_args()
 
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.render.variant import choose_variant
 
     variant = choose_variant()
     import torch
@@ -114,15 +114,15 @@ def main() -> None:
     from sb_mitsuba import Style
     from sb_mitsuba.cache import default_cache_dir
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.footprint import texels_per_pixel
-    from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.objectives import make_objective
-    from sb_mitsuba.optimize import view_loss
-    from sb_mitsuba.precompute import loop_spp, prepare, rare_texel_blurs, texel_counts
-    from sb_mitsuba.pyramid import StepBlur, blur_step
-    from sb_mitsuba.render import TextureRenderer
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.window import full_window
+    from sb_mitsuba.optim.objectives import make_objective
+    from sb_mitsuba.optim.optimize import view_loss
+    from sb_mitsuba.optim.precompute import loop_spp, prepare, rare_texel_blurs, texel_counts
+    from sb_mitsuba.optim.pyramid import StepBlur, blur_step
+    from sb_mitsuba.render.footprint import texels_per_pixel
+    from sb_mitsuba.render.render import TextureRenderer
+    from sb_mitsuba.render.window import full_window
+    from sb_mitsuba.scene.imageio import load_image
+    from sb_mitsuba.scene.scene import load_scene
 
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} "
           f"({torch.get_num_threads()} threads), {variant}; load average "

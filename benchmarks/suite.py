@@ -3,7 +3,7 @@
 One command stylizes every bundled scene that has guidance with every method (stylebrush, nnfm,
 gram, wu2019), a few styles and several seeds (default 3), with a named preset, evaluates each
 run (``stylebrush eval``: held-out views that share no camera with training, see
-``sb_mitsuba.views.heldout_view_groups``) and writes
+``sb_mitsuba.scene.views.heldout_view_groups``) and writes
 
 * ``docs/RESULTS.md``: per run and per (scene, style, method) mean ± standard deviation over the
   seeds of every metric, each labelled with the methods that optimize it; verdict sentences
@@ -53,7 +53,7 @@ GRID_GROUP = "far"
 
 #: The metrics of the tables and verdicts: (key in run.json's metrics, label, lower is better
 #: (None: no better direction, no verdict)). Which methods optimize each:
-#: ``sb_mitsuba.metrics.OPTIMIZED_BY`` (:func:`optimized_by`).
+#: ``sb_mitsuba.evaluate.metrics.OPTIMIZED_BY`` (:func:`optimized_by`).
 METRICS = (
     ("align_dt_mean_deg", "align, DT guide °", True),
     ("align_mean_deg", "align, ETF guide °", True),
@@ -73,7 +73,7 @@ METRICS = (
 
 def optimized_by(key: str) -> str:
     """The methods whose loss optimizes metric ``key`` (``none`` when no entry says so)."""
-    from sb_mitsuba.metrics import OPTIMIZED_BY
+    from sb_mitsuba.evaluate.metrics import OPTIMIZED_BY
 
     return OPTIMIZED_BY.get(key, "none")
 
@@ -106,7 +106,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def guided_scenes(candidates) -> list[str]:
     """The candidate scene files that exist and have a guidance texture."""
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.scene import load_scene
 
     out = []
     for s in candidates:
@@ -157,7 +157,7 @@ _N_VIEWS = 64
 
 @functools.lru_cache(maxsize=4)
 def _scene(path: str):
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.scene import load_scene
 
     return load_scene(path)
 
@@ -166,10 +166,10 @@ def render_cell(scene_path: str, texture: Path | None, cache: str) -> np.ndarray
     """One held-out view (GRID_VIEW) of the scene's mesh with ``texture``, unlit, on white."""
     import torch
 
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.imageio import load_image
-    from sb_mitsuba.render import render_from_fragments
-    from sb_mitsuba.views import heldout_view_groups, make_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.render import render_from_fragments
+    from sb_mitsuba.scene.imageio import load_image
+    from sb_mitsuba.scene.views import heldout_view_groups, make_views
 
     scene = _scene(scene_path)
     train = make_views(scene.mesh.vertices, _N_VIEWS, GRID_CELL)
@@ -183,7 +183,7 @@ def render_cell(scene_path: str, texture: Path | None, cache: str) -> np.ndarray
 
 
 def style_cell(style: str) -> np.ndarray:
-    from sb_mitsuba.imageio import load_image, resize_image, scaled_size
+    from sb_mitsuba.scene.imageio import load_image, resize_image, scaled_size
 
     img = load_image(style)
     h, w = scaled_size(img.shape[:2], GRID_CELL)
@@ -198,7 +198,7 @@ def label(img: np.ndarray, text: str) -> np.ndarray:
     """Write ``text`` in the top-left corner (PIL's default font), black on a white box."""
     from PIL import Image, ImageDraw
 
-    from sb_mitsuba.imageio import to_uint8
+    from sb_mitsuba.scene.imageio import to_uint8
 
     im = Image.fromarray(to_uint8(img))
     d = ImageDraw.Draw(im)
@@ -442,9 +442,9 @@ def main(argv: list[str] | None = None) -> int:
                                                  *(sys.argv[1:] if argv is None else argv)])
     from sb_mitsuba.cache import atomic_write_text
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.imageio import save_image
-    from sb_mitsuba.outputs import machine
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.outputs.outputs import machine
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.imageio import save_image
 
     variant = choose_variant()
     _N_VIEWS = make_config(args.preset).n_views
@@ -514,8 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{total / 60:.1f} min"
         + (f" ({n_reused} of {len(rows)} runs reused from an earlier invocation with "
            "`--reuse`; their seconds are their own)" if n_reused else "") + ".", "",
-        f"Metrics on {_held_out_description(rows)} (`sb_mitsuba/views.py`, "
-        "`sb_mitsuba/metrics.py`). Alignment: axial angle in degrees between the pattern "
+        f"Metrics on {_held_out_description(rows)} (`sb_mitsuba/scene/views.py`, "
+        "`sb_mitsuba/evaluate/metrics.py`). Alignment: axial angle in degrees between the pattern "
         "orientation of the render and a guidance field, coherence- or magnitude-weighted mean "
         "(random = 45, lower is better): **DT guide** = structure tensor of the render against "
         "the structure tensor of the distance to the rendered guide lines (no ETF anywhere); "

@@ -35,13 +35,13 @@ def best_window(mask: np.ndarray, size: int, stride: int = 16) -> tuple[int, int
 
 
 def main(argv=None) -> int:
-    from sb_mitsuba import texture_metrics as tm
     from sb_mitsuba.config import Config
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.imageio import load_image, save_image
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.variant import choose_variant
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.evaluate import texture_metrics as tm
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.imageio import load_image, save_image
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.scene.views import make_views
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("run_dir")

@@ -49,7 +49,7 @@ def main() -> None:
     out = Path(a.out)
     tex = final_texture(result.texture, result.used, scene.texture.shape[:2], scene)
     save_image(out / "texture.png", tex)
-    from sb_mitsuba.export import export_mesh
+    from sb_mitsuba.outputs.export import export_mesh
 
     export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
     lit_previews(scene, {"after": tex}, out, cfg)

@@ -25,15 +25,16 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 #: Public name → module that defines it.
 _API = {
-    "stylize": "optimize", "optimize": "optimize", "Result": "optimize",
+    "stylize": "optim.optimize", "optimize": "optim.optimize", "Result": "optim.optimize",
     "Event": "progress", "Callback": "progress",
-    "Style": "style", "load_style": "style", "prepare_style": "style",
+    "Style": "style.style", "load_style": "style.style", "prepare_style": "style.style",
     "Config": "config", "make_config": "config", "PRESETS": "config",
-    "load_scene": "scene", "SceneInput": "scene",
-    "load_image": "imageio", "load_mask": "imageio", "save_image": "imageio",
-    "load_checkpoint": "checkpoint", "evaluate_run": "metrics",
-    "export_mesh": "export", "final_texture": "outputs", "lit_previews": "outputs",
-    "choose_variant": "variant", "InputError": "errors", "SetupError": "errors",
+    "load_scene": "scene.scene", "SceneInput": "scene.scene",
+    "load_image": "scene.imageio", "load_mask": "scene.imageio", "save_image": "scene.imageio",
+    "load_checkpoint": "optim.checkpoint", "evaluate_run": "evaluate.metrics",
+    "export_mesh": "outputs.export",
+    "final_texture": "outputs.outputs", "lit_previews": "outputs.outputs",
+    "choose_variant": "render.variant", "InputError": "errors", "SetupError": "errors",
 }
 
 __all__ = sorted(_API)

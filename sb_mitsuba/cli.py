@@ -28,19 +28,18 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from .batch import add_arguments as batch_args
-from .batch import cmd_batch
+from .batch.batch import add_arguments as batch_args
+from .batch.batch import cmd_batch
 from .cache import atomic_write_text, default_cache_dir
-from .checkpoint import load_checkpoint
 from .config import PRESETS, Config, make_config
 from .errors import InputError, OutputError, SetupError
-from .export import export_mesh
-from .fragments import render_fragments
-from .guidance import generate_guidance, guidance_preview
-from .imageio import save_image
-from .metrics import evaluate_run
-from .optimize import stylize
-from .outputs import (
+from .evaluate.metrics import evaluate_run
+from .guidance.guidance import generate_guidance, guidance_preview
+from .optim.checkpoint import load_checkpoint
+from .optim.optimize import stylize
+from .optim.precompute import preflight
+from .outputs.export import export_mesh
+from .outputs.outputs import (
     closeup_sheet,
     contact_sheet,
     final_texture,
@@ -50,13 +49,14 @@ from .outputs import (
     scene_views,
     write_run_json,
 )
-from .precompute import preflight
 from .progress import Event
-from .scene import SceneInput, load_scene
-from .seams import gutter_map
-from .style import load_style
-from .variant import choose_variant
-from .views import make_views
+from .render.fragments import render_fragments
+from .render.seams import gutter_map
+from .render.variant import choose_variant
+from .scene.imageio import save_image
+from .scene.scene import SceneInput, load_scene
+from .scene.views import make_views
+from .style.style import load_style
 
 EXIT_OUTPUT = 1  # an output could not be written (disk full, read-only): nothing else is lost
 EXIT_INPUT = 2

@@ -1,7 +1,7 @@
 """User-facing errors.
 
 Everything the user can get wrong raises :class:`InputError` at the entry point (the CLI, or
-``sb_mitsuba.stylize``, i.e. :func:`sb_mitsuba.optimize.stylize`). The CLI prints its message
+``sb_mitsuba.stylize``, i.e. :func:`sb_mitsuba.optim.optimize.stylize`). The CLI prints its message
 on one line and exits with status 2; ``--debug`` shows the traceback.
 
 Owns the error types; it must not import anything of the package.

@@ -20,14 +20,14 @@ os.environ.setdefault("SB_MITSUBA_CACHE", str(ROOT / ".cache" / "sb_mitsuba"))
 
 @pytest.fixture(scope="session")
 def variant() -> str:
-    from sb_mitsuba.variant import choose_variant
+    from sb_mitsuba.render.variant import choose_variant
 
     return choose_variant("llvm_ad_rgb")
 
 
 @pytest.fixture(scope="session")
 def spot(variant):
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.scene import load_scene
 
     return load_scene(SCENES / "spot" / "spot.xml")
 
@@ -37,10 +37,10 @@ def spot_rendering(spot):
     """A factory ``res -> (tex, views, renderer, frags)``, cached per resolution: spot's
     texture at 64², 6 Fibonacci views at ``res`` px, their :class:`TextureRenderer` (holding
     ``tex``) and fragments (the set-up of the renderer tests)."""
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.imageio import resize_image
-    from sb_mitsuba.render import TextureRenderer
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.render import TextureRenderer
+    from sb_mitsuba.scene.imageio import resize_image
+    from sb_mitsuba.scene.views import make_views
 
     made: dict[int, tuple] = {}
 

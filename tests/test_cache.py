@@ -147,7 +147,7 @@ import json, os, sys, time
 from pathlib import Path
 
 cache, go, log = map(Path, sys.argv[1:4])
-from sb_mitsuba import dictionary
+from sb_mitsuba.style import dictionary
 
 real = dictionary.build_dictionary
 
@@ -161,7 +161,7 @@ def counting(*a, **k):  # records every real build; slow, so the two processes o
 
 dictionary.build_dictionary = counting
 import numpy as np
-from sb_mitsuba.features import get_extractor
+from sb_mitsuba.style.features import get_extractor
 
 style = np.random.default_rng(0).random((64, 64, 3)).astype(np.float32)
 extractor = get_extractor("cpu", 4)
@@ -183,7 +183,7 @@ def test_two_processes_build_one_dictionary_once(tmp_path):
     import subprocess
     import sys
 
-    from sb_mitsuba.dictionary import StyleDictionary
+    from sb_mitsuba.style.dictionary import StyleDictionary
 
     cache, go, log = tmp_path / "cache", tmp_path / "go", tmp_path / "builds.log"
     script = tmp_path / "builder.py"

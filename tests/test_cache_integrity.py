@@ -39,14 +39,14 @@ CORRUPTIONS = {"truncated": truncate, "flipped": flip_middle,
 
 @pytest.fixture(scope="module")
 def views(spot):
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.scene.views import make_views
 
     return make_views(spot.mesh.vertices, CFG["n_views"], CFG["render_size"])
 
 
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_fragment_cache_rebuilt(spot, views, tmp_path, how):
-    from sb_mitsuba.fragments import Fragments, render_fragments
+    from sb_mitsuba.render.fragments import Fragments, render_fragments
 
     a = render_fragments(spot.mesh, views, cache_dir=tmp_path)
     (path,) = tmp_path.glob("fragments-*.npz")
@@ -61,8 +61,8 @@ def test_fragment_cache_rebuilt(spot, views, tmp_path, how):
 
 
 def test_fragment_key_changes_with_mesh_and_views(spot, views):
-    from sb_mitsuba.fragments import cache_key
-    from sb_mitsuba.scene import MeshData
+    from sb_mitsuba.render.fragments import cache_key
+    from sb_mitsuba.scene.scene import MeshData
 
     k = cache_key(spot.mesh, views)
     moved = MeshData(spot.mesh.vertices + np.float32(1e-3), spot.mesh.faces, spot.mesh.uvs)
@@ -73,8 +73,8 @@ def test_fragment_key_changes_with_mesh_and_views(spot, views):
 
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_contour_cache_rebuilt(spot, views, tmp_path, how):
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.precompute import _contour_sets
+    from sb_mitsuba.optim.precompute import _contour_sets
+    from sb_mitsuba.render.fragments import render_fragments
 
     cfg = make_config("tiny", **CFG)
     frags = render_fragments(spot.mesh, views)
@@ -91,8 +91,8 @@ def test_contour_cache_rebuilt(spot, views, tmp_path, how):
 def test_contour_key_changes_with_guide_and_parameters(spot, views, tmp_path):
     import dataclasses
 
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.precompute import _contour_sets
+    from sb_mitsuba.optim.precompute import _contour_sets
+    from sb_mitsuba.render.fragments import render_fragments
 
     cfg = make_config("tiny", **CFG)
     frags = render_fragments(spot.mesh, views)
@@ -105,14 +105,14 @@ def test_contour_key_changes_with_guide_and_parameters(spot, views, tmp_path):
 
 @pytest.fixture(scope="module")
 def extractor():
-    from sb_mitsuba.features import get_extractor
+    from sb_mitsuba.style.features import get_extractor
 
     return get_extractor("cpu", 4)
 
 
 @pytest.fixture(scope="module")
 def small_style():
-    from sb_mitsuba.imageio import load_image, resize_image
+    from sb_mitsuba.scene.imageio import load_image, resize_image
 
     return resize_image(load_image(STYLE), (20, 32))
 
@@ -120,7 +120,7 @@ def small_style():
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_dictionary_cache_rebuilt(small_style, extractor, tmp_path, how):
     from sb_mitsuba.cache import CorruptCacheError
-    from sb_mitsuba.dictionary import StyleDictionary, build_or_load
+    from sb_mitsuba.style.dictionary import StyleDictionary, build_or_load
 
     kw = {"tau": 45.0, "etf_radius": 2, "etf_iterations": 1, "extractor": extractor}
     a = build_or_load(small_style, cache_dir=tmp_path, **kw)
@@ -135,7 +135,7 @@ def test_dictionary_cache_rebuilt(small_style, extractor, tmp_path, how):
 
 
 def test_dictionary_key_changes_with_style_and_parameters(small_style):
-    from sb_mitsuba.dictionary import cache_key
+    from sb_mitsuba.style.dictionary import cache_key
 
     k = cache_key(small_style, tau=45.0)
     other = small_style.copy()

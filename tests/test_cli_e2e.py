@@ -33,9 +33,9 @@ def rgb(path: Path) -> np.ndarray:
 
 def used_texels(scene_xml: Path, shape: tuple[int, int]) -> np.ndarray:
     """Texels of the full-resolution texture that the run's views (MICRO) look up."""
-    from sb_mitsuba.fragments import render_fragments
-    from sb_mitsuba.scene import load_scene
-    from sb_mitsuba.views import make_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.scene.scene import load_scene
+    from sb_mitsuba.scene.views import make_views
 
     scene = load_scene(scene_xml)
     frags = render_fragments(scene.mesh, make_views(scene.mesh.vertices, 4, 48))
@@ -61,7 +61,7 @@ def test_two_styles_by_style_mask_texture_land_in_their_regions(tmp_path, cache,
     """Spot's head (bright in the mask) gets the second style, the body the first: each
     region's colours are those of its own painting (The Starry Night: blue; The Scream:
     orange), not the other's."""
-    from sb_mitsuba.precompute import style_regions
+    from sb_mitsuba.optim.precompute import style_regions
 
     out = tmp_path / "two"
     first, second = STYLES / "starry_night.jpg", STYLES / "the_scream.jpg"

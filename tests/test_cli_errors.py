@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sb_mitsuba import precompute
 from sb_mitsuba.cli import COMMANDS, main
+from sb_mitsuba.optim import precompute
 
 #: A micro run: one scale, one step, two views.
 MICRO = ["--preset", "tiny", "--no-previews", "--iterations", "1", "--scales", "1",
@@ -222,7 +222,7 @@ def test_mesh_without_uvs_suggests_unwrap(run, assets):
 
 def test_unwrap_gives_uvs(assets):
     pytest.importorskip("xatlas")
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.scene import load_scene
 
     scene = load_scene(assets / "nouv.obj", texture=assets / "tex.png", unwrap=True)
     m = scene.mesh
@@ -258,7 +258,7 @@ def test_degenerate_geometry(run, assets):
 
 @pytest.mark.parametrize("kind", ["gray", "rgba", "16bit", "palette", "non_square"])
 def test_texture_formats_load(assets, tmp_path, kind):
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.scene import load_scene
 
     rng = np.random.default_rng(1)
     p = tmp_path / f"{kind}.png"
@@ -288,7 +288,7 @@ def test_texture_formats_load(assets, tmp_path, kind):
 
 
 def test_guide_and_mask_resampled_to_texture(assets, tmp_path):
-    from sb_mitsuba.scene import load_scene
+    from sb_mitsuba.scene.scene import load_scene
 
     save(tmp_path / "g.png", stripes(40, 40))
     mask = np.zeros((96, 96))
@@ -467,7 +467,7 @@ def _png_header_only(path: Path, width: int, height: int) -> Path:
 
 @pytest.mark.parametrize("flag", ["--texture", "--style", "--guide"])
 def test_image_too_large_to_decode_is_refused_from_its_header(run, tmp_path, flag):
-    from sb_mitsuba.imageio import MAX_PIXELS
+    from sb_mitsuba.scene.imageio import MAX_PIXELS
 
     big = _png_header_only(tmp_path / "huge.png", 40000, 30000)  # 1.2 Gpx: 13 GiB as float32
     t0 = time.perf_counter()
@@ -577,7 +577,7 @@ def test_output_folder_on_a_read_only_filesystem(run, tmpfs):
 def test_disk_full_keeps_the_last_checkpoint_then_resumes(assets, tmp_path, tmpfs):
     """The output folder's filesystem fills up mid-run: a clear error, exit 1, the last
     checkpoint intact (and loadable); with space freed, --resume finishes the run."""
-    from sb_mitsuba.checkpoint import load_checkpoint
+    from sb_mitsuba.optim.checkpoint import load_checkpoint
 
     disk = tmpfs("disk", "size=4m")
     out = disk / "run"

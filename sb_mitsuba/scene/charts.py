@@ -1,0 +1,86 @@
+"""UV charts in texture space: which texels lie inside the mesh's UV triangles, and the
+surface point under each.
+
+Pure numpy on a trimesh with per-vertex UVs; used by the guidance generator, the seams, the
+step blurs and the texture metrics. Owns UV rasterisation; it must not render.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .imageio import resize_image
+
+__all__ = ["chart_texels", "texel_surface_points"]
+
+_RASTER_CHUNK = 1 << 22  # candidate (triangle, texel) pairs per chunk
+
+
+def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Surface point under every texel centre of a size × size texture.
+
+    mesh: trimesh.Trimesh with per-vertex UVs ``mesh.visual.uv`` (OBJ convention, v up).
+    Texel (i, j) has its centre at uv = ((j + 0.5)/S, 1 − (i + 0.5)/S): row 0 is v = 1, as OBJ
+    texture images are stored. Triangles are rasterised in UV space (texel centres inside or on the
+    edge of a triangle) and 3D positions interpolated barycentrically; where UV islands overlap the
+    later triangle wins.
+    Returns (points (S, S, 3) float32, 0 outside islands; mask (S, S) bool texels inside an island).
+    """
+    uv = getattr(mesh.visual, "uv", None)
+    if uv is None or len(uv) != len(mesh.vertices):
+        raise ValueError("mesh needs one UV per vertex (load OBJ with process=False)")
+    s = int(size)
+    verts = np.asarray(mesh.vertices, np.float64)
+    faces = np.asarray(mesh.faces, np.int64)
+    uv = np.asarray(uv, np.float64)
+    # Continuous texel coordinates: texel (i, j) centre sits at (x, y) = (j, i).
+    xy = np.stack([uv[:, 0] * s - 0.5, (1.0 - uv[:, 1]) * s - 0.5], axis=1)
+    tri = xy[faces]  # (F, 3, 2)
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    lo = np.clip(np.ceil(tri.min(axis=1)), 0, s - 1).astype(np.int64)
+    hi = np.clip(np.floor(tri.max(axis=1)), 0, s - 1).astype(np.int64)
+    inside_img = (tri.max(axis=1) >= 0).all(1) & (tri.min(axis=1) <= s - 1).all(1)
+    wh = np.maximum(hi - lo + 1, 0)
+    counts = np.where((np.abs(det) > 1e-12) & inside_img, wh[:, 0] * wh[:, 1], 0)
+
+    points = np.zeros((s, s, 3), np.float32)
+    mask = np.zeros((s, s), bool)
+    order = np.flatnonzero(counts)
+    csum = np.cumsum(counts[order])
+    start = 0
+    while start < len(order):
+        base = csum[start - 1] if start else 0
+        stop = max(start + 1, int(np.searchsorted(csum, base + _RASTER_CHUNK, side="right")))
+        fids = order[start:stop]
+        cnt = counts[fids]
+        fid = np.repeat(fids, cnt)
+        k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        w = wh[fid, 0]
+        jj = lo[fid, 0] + k % w
+        ii = lo[fid, 1] + k // w
+        px, py = jj - a[fid, 0], ii - a[fid, 1]
+        d = det[fid]
+        l1 = (px * e2[fid, 1] - py * e2[fid, 0]) / d
+        l2 = (e1[fid, 0] * py - e1[fid, 1] * px) / d
+        l0 = 1.0 - l1 - l2
+        eps = -1e-9
+        ok = (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
+        f, ii, jj = fid[ok], ii[ok], jj[ok]
+        bary = np.stack([l0[ok], l1[ok], l2[ok]], axis=1)  # (n, 3)
+        p = np.einsum("nk,nkc->nc", bary, verts[faces[f]])
+        points[ii, jj] = p
+        mask[ii, jj] = True
+        start = stop
+    return points, mask
+
+
+def chart_texels(mesh, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the texels of a texture of ``shape`` whose centres lie in one of the
+    mesh's UV triangles (:func:`texel_surface_points`). ``mesh``: a
+    :class:`sb_mitsuba.scene.scene.MeshData` (or anything with ``to_trimesh()``). Square textures
+    are rasterised directly; others at their long side and resampled (nearest)."""
+    h, w = shape
+    s = max(h, w)
+    _, m = texel_surface_points(mesh.to_trimesh(), s)
+    return resize_image(m, (h, w), nearest=True) if (h, w) != (s, s) else m

@@ -1,0 +1,111 @@
+"""Fixed-seed golden run: the tiny preset on the bundled Spot scene gives the same texture bit for
+bit as the reference recorded when the code was restructured (issue 10). A refactor that changes
+any number in the pipeline (views, fragments, contour sets, dictionaries, colour matching, the
+objective, Adam) changes the hash.
+
+The reference values come from this repository's pinned CPU stack (x86_64, llvm_ad_rgb, torch
+CPU) with ``renderer="fragments"`` (Mitsuba's differentiable render uses LLVM atomics and is
+not bit-reproducible), ``search_precision="fp32"`` and ``vgg_precision="fp32"`` ("auto" picks
+bf16 on CPUs with native bf16).
+On another CPU family or library version the floats may legitimately differ; regenerate with
+``python tests/test_reproducible.py`` on the unmodified code first, then compare.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+
+import numpy as np
+import pytest
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.optim.optimize import stylize
+from sb_mitsuba.scene.imageio import load_image
+from sb_mitsuba.style.style import Style
+
+STYLE = "scenes/styles/starry_night.jpg"
+
+#: method → (sha256 of result.texture, sha256 of result.original), float32 C-order bytes.
+#: Regenerated deliberately for the clean-texture defaults (issue 11: view_weight_cos = 0.3,
+#: widen_guide, texel_density; the dictionary's cell labels), which change every method's result,
+#: and again for the hypercolumns by resize matrices (issue 13), which change the NNFM methods'
+#: features by float rounding only (the stylebrush texture moved by at most 1.0e-5); stylebrush
+#: again for the style dictionary's stroke check (``style_stroke_check`` = 15°, issue 12), which
+#: drops the features whose strokes do not run along their set (nnfm, tau = 180°, is
+#: unchanged); all four again for the cosine decay of the learning rate over each scale
+#: (issue 11: ``lr_end = 0.1``).
+#: Recorded with torch's default threads on the 2-core CI machine (2): another thread count
+#: changes the order of float reductions, and so the hashes (OMP_NUM_THREADS=1 fails them all).
+#: This first set was of the Intel CPU with AVX-512 and AMX the project began on; it went stale
+#: with the colour match of every texel (commit ddc6e9c: the originals' unseen texels are
+#: matched too, so every hash changed) and no such CPU was at hand to record it again: those
+#: CPUs skip the test until someone records it there (``python tests/test_reproducible.py``).
+GOLDEN_AVX512: dict[str, tuple[str, str]] = {}
+#: The AVX2 CPU without AVX-512 (AMD EPYC, 2 cores, 2 threads; torch's and numpy's kernels take
+#: other SIMD paths than on AVX-512, so the float sums round differently), recorded at commit
+#: ddc6e9c + the step blurs of issue 11 (off in the tiny preset).
+GOLDEN_AVX2 = {
+    "gram": ("9b9b0fbb00e4703ddb78e7ea7f7f2c792f35193b38c2ffc7b4d70ee4d032fc2f",
+             "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "nnfm": ("ca683934aad1ad67e749451492c5d25a42688883f2fb8d23bcba826c83934b15",
+             "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "stylebrush": ("1990e7db3f847ca18ad66e975efbe064c3e43afe60f861e6b132e29f1f17d02f",
+                   "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "wu2019": ("9e2e1d93729cd0227f491bb8a440b8471f13eb8cdc23e0f7ded1ee7d6d599eac",
+               "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+}
+#: CPU family (torch's SIMD capability) → method → hashes.
+GOLDEN_BY_CPU = {"avx512": GOLDEN_AVX512, "avx2": GOLDEN_AVX2}
+GOLDEN = GOLDEN_AVX2  # the method list
+
+
+def cpu_family() -> str:
+    """``avx512`` or ``avx2`` (or another of torch's CPU capabilities, lower-case)."""
+    import torch
+
+    cap = torch.backends.cpu.get_cpu_capability().lower()
+    return "avx512" if cap.startswith("avx512") else cap
+
+
+def sha(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a, np.float32)
+    return hashlib.sha256(f"{a.shape}".encode() + a.tobytes()).hexdigest()
+
+
+def golden_run(spot, method: str, cache_dir):
+    cfg = make_config("tiny", method=method, renderer="fragments", search_precision="fp32",
+                      vgg_precision="fp32")
+    return stylize(spot, [Style(load_image(STYLE))], cfg, cache_dir=cache_dir, device="cpu")
+
+
+#: stylebrush and wu2019 (a GramObjective subclass) run every objective path in CI; the other
+#: two are the same code with other switches, kept for `pytest -m slow`.
+CI_METHODS = ("stylebrush", "wu2019")
+
+
+@pytest.mark.parametrize("method", [m if m in CI_METHODS else
+                                    pytest.param(m, marks=pytest.mark.slow)
+                                    for m in sorted(GOLDEN)])
+def test_tiny_run_matches_the_golden_hash(spot, method, tmp_path):
+    family = cpu_family()
+    if method not in GOLDEN_BY_CPU.get(family, {}):
+        pytest.skip(f"no golden hashes recorded for a {family} CPU: record them with "
+                    "`python tests/test_reproducible.py` on unmodified code")
+    r = golden_run(spot, method, tmp_path)
+    assert (sha(r.texture), sha(r.original)) == GOLDEN_BY_CPU[family][method]
+
+
+if __name__ == "__main__":  # print the reference values of the code as it is now
+    import tempfile
+    from pathlib import Path
+
+    from sb_mitsuba.render.variant import choose_variant
+    from sb_mitsuba.scene.scene import load_scene
+
+    choose_variant("llvm_ad_rgb")
+    scene = load_scene(Path(__file__).resolve().parents[2] / "scenes" / "spot" / "spot.xml")
+    for m in sys.argv[1:] or sorted(GOLDEN):
+        with tempfile.TemporaryDirectory() as d:
+            r = golden_run(scene, m, Path(d))
+        print(f'    "{m}": ("{sha(r.texture)}",\n{" " * 8}"{sha(r.original)}"),')

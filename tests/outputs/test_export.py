@@ -1,0 +1,207 @@
+"""Tests of export: OBJ / GLB round-trips through trimesh (padding: test_outputs)."""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from sb_mitsuba.errors import InputError
+from sb_mitsuba.outputs.export import export_mesh, write_glb, write_obj
+
+# --------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------
+
+
+QUADRANT_COLOURS = {  # (top/bottom, left/right) of the *image* -> colour
+    ("top", "left"): (1.0, 0.0, 0.0),
+    ("top", "right"): (0.0, 1.0, 0.0),
+    ("bottom", "left"): (0.0, 0.0, 1.0),
+    ("bottom", "right"): (1.0, 1.0, 0.0),
+}
+
+
+def _quadrant_texture(n: int = 16) -> np.ndarray:
+    t = np.zeros((n, n, 3), np.float32)
+    h = n // 2
+    t[:h, :h] = QUADRANT_COLOURS["top", "left"]
+    t[:h, h:] = QUADRANT_COLOURS["top", "right"]
+    t[h:, :h] = QUADRANT_COLOURS["bottom", "left"]
+    t[h:, h:] = QUADRANT_COLOURS["bottom", "right"]
+    return t
+
+
+def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Nearest texel of ``image`` (H, W, C) at OBJ-convention ``uv`` (K, 2) (v up)."""
+    H, W = image.shape[:2]
+    col = np.clip((uv[:, 0] * W).astype(int), 0, W - 1)
+    row = np.clip(((1.0 - uv[:, 1]) * H).astype(int), 0, H - 1)
+    return image[row, col]
+
+
+def _quad_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Four vertices of a unit square; each vertex's UV lies inside a different quadrant."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0.25, 0.25], [0.75, 0.25], [0.75, 0.75], [0.2, 0.8]])
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    return v, f, uv, n
+
+
+# Vertex -> expected colour with OBJ's v-up convention (v = 0.25 is the bottom half of the image).
+EXPECTED = np.array(
+    [
+        QUADRANT_COLOURS["bottom", "left"],
+        QUADRANT_COLOURS["bottom", "right"],
+        QUADRANT_COLOURS["top", "right"],
+        QUADRANT_COLOURS["top", "left"],
+    ]
+)
+
+
+def _material_image(mesh: trimesh.Trimesh) -> np.ndarray:
+    mat = mesh.visual.material
+    img = getattr(mat, "image", None)
+    if img is None:
+        img = mat.baseColorTexture
+    return np.asarray(img.convert("RGB"), dtype=np.float64) / 255.0
+
+
+def _glb_texcoords(path: Path) -> np.ndarray:
+    """TEXCOORD_0 of the first primitive, parsed straight from the GLB container."""
+    data = path.read_bytes()
+    magic, _version, _length = struct.unpack_from("<4sII", data, 0)
+    assert magic == b"glTF"
+    json_len, json_type = struct.unpack_from("<I4s", data, 12)
+    assert json_type == b"JSON"
+    gltf = json.loads(data[20 : 20 + json_len])
+    bin_off = 20 + json_len
+    _bin_len, bin_type = struct.unpack_from("<I4s", data, bin_off)
+    assert bin_type == b"BIN\x00"
+    blob = data[bin_off + 8 :]
+    acc = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"]]
+    assert acc["componentType"] == 5126 and acc["type"] == "VEC2"  # float32 vec2
+    view = gltf["bufferViews"][acc["bufferView"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    return np.frombuffer(blob, np.float32, acc["count"] * 2, start).reshape(-1, 2)
+
+
+# --------------------------------------------------------------------------------------------
+# OBJ / GLB
+# --------------------------------------------------------------------------------------------
+
+
+def test_obj_roundtrip_uv_orientation(tmp_path):
+    v, f, uv, n = _quad_mesh()
+    tex = _quadrant_texture()
+    paths = write_obj(tmp_path / "out" / "bunny.obj", v, f, uv, n, tex)
+    assert [p.name for p in paths] == ["bunny.obj", "bunny.mtl", "bunny_texture.png"]
+    assert all(p.exists() for p in paths)
+    assert "map_Kd bunny_texture.png" in paths[1].read_text()
+    assert "mtllib bunny.mtl" in paths[0].read_text()
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in paths)
+
+    # Sampling our own texture at our own UVs gives the quadrant colours (sanity of EXPECTED).
+    np.testing.assert_allclose(_sample(tex, uv), EXPECTED)
+    m = trimesh.load(paths[0], force="mesh", process=False)
+    assert len(m.vertices) == 4 and len(m.faces) == 2
+    np.testing.assert_allclose(m.vertices, v)
+    np.testing.assert_allclose(m.visual.uv, uv, atol=1e-7)
+    np.testing.assert_allclose(m.vertex_normals, n, atol=1e-6)
+    img = _material_image(m)
+    np.testing.assert_allclose(_sample(img, np.asarray(m.visual.uv)), EXPECTED, atol=1 / 255)
+
+
+def test_obj_without_normals_and_custom_names(tmp_path):
+    v, f, uv, _ = _quad_mesh()
+    paths = write_obj(
+        tmp_path / "m.obj", v, f, uv, None, _quadrant_texture(), "paint", texture_name="albedo.jpg"
+    )
+    text = paths[0].read_text()
+    assert "vn " not in text and "f 1/1 2/2 3/3" in text and "usemtl paint" in text
+    assert paths[2].name == "albedo.jpg" and "map_Kd albedo.jpg" in paths[1].read_text()
+    m = trimesh.load(paths[0], force="mesh", process=False)
+    np.testing.assert_allclose(
+        _sample(_material_image(m), np.asarray(m.visual.uv)), EXPECTED, atol=0.1
+    )
+
+
+def test_obj_rejects_bad_input(tmp_path):
+    v, f, uv, n = _quad_mesh()
+    tex = _quadrant_texture()
+    with pytest.raises(ValueError, match="faces index"):
+        write_obj(tmp_path / "a.obj", v, f + 2, uv, n, tex)
+    with pytest.raises(ValueError, match="per-vertex"):
+        write_obj(tmp_path / "a.obj", v, f, uv[:3], n, tex)
+    with pytest.raises(ValueError, match="texture"):
+        write_obj(tmp_path / "a.obj", v, f, uv, n, tex[..., 0])
+    with pytest.raises(InputError, match=r"\.obj"):
+        write_obj(tmp_path / "a.ply", v, f, uv, n, tex)
+    with pytest.raises(InputError, match="spaces"):
+        write_obj(tmp_path / "a.obj", v, f, uv, n, tex, texture_name="my tex.png")
+    assert list(tmp_path.iterdir()) == []  # nothing written before validation failed
+
+
+def test_glb_roundtrip_uv_orientation(tmp_path):
+    v, f, uv, n = _quad_mesh()
+    p = write_glb(tmp_path / "g" / "bunny.glb", v, f, uv, _quadrant_texture(), normals=n)
+    assert p == tmp_path / "g" / "bunny.glb" and p.read_bytes()[:4] == b"glTF"
+    assert [q.name for q in p.parent.iterdir()] == ["bunny.glb"]
+    # glTF stores v downwards: the file itself holds 1 - v.
+    np.testing.assert_allclose(_glb_texcoords(p), np.c_[uv[:, 0], 1 - uv[:, 1]], atol=1e-6)
+    m = trimesh.load(p, force="mesh", process=False)
+    assert len(m.vertices) == 4
+    np.testing.assert_allclose(m.vertices, v, atol=1e-6)
+    np.testing.assert_allclose(m.visual.uv, uv, atol=1e-6)
+    np.testing.assert_allclose(_sample(_material_image(m), np.asarray(m.visual.uv)), EXPECTED)
+
+
+def test_export_mesh_writes_both(tmp_path):
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box()
+    uv = rng.random((len(box.vertices), 2))
+    mesh = trimesh.Trimesh(
+        box.vertices, box.faces, visual=trimesh.visual.TextureVisuals(uv=uv), process=False
+    )
+    tex = _quadrant_texture(32)
+    out = export_mesh(tmp_path / "run", "result", mesh, tex)
+    assert set(out) == {"obj", "mtl", "texture", "glb"}
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [
+        "result.glb", "result.mtl", "result.obj", "result_texture.png"
+    ]
+    expected = _sample(tex, uv)
+    for key in ("obj", "glb"):
+        m = trimesh.load(out[key], force="mesh", process=False)
+        assert len(m.vertices) == len(box.vertices)
+        np.testing.assert_allclose(m.visual.uv, uv, atol=1e-6)
+        np.testing.assert_allclose(_sample(_material_image(m), np.asarray(m.visual.uv)), expected)
+
+    with pytest.raises(InputError, match="no per-vertex UVs"):
+        export_mesh(tmp_path / "x", "bare", box, tex)
+
+
+@pytest.mark.parametrize("filter_type,wrap_mode,gl", [("bilinear", "repeat", (9729, 10497)),
+                                                      ("nearest", "mirror", (9728, 33648)),
+                                                      ("nearest", "clamp", (9728, 33071))])
+def test_glb_keeps_the_scene_bitmap_lookup(tmp_path, filter_type, wrap_mode, gl):
+    """The GLB's texture sampler says the scene bitmap's filter and wrap (glTF constants), and
+    the file stays a valid GLB that trimesh reads back with the same UVs."""
+    v, f, uv, n = _quad_mesh()
+    p = write_glb(tmp_path / "q.glb", v, f, uv, _quadrant_texture(), normals=n,
+                  filter_type=filter_type, wrap_mode=wrap_mode)
+    data = p.read_bytes()
+    assert struct.unpack_from("<I", data, 8)[0] == len(data)
+    json_len = struct.unpack_from("<I", data, 12)[0]
+    assert json_len % 4 == 0
+    gltf = json.loads(data[20 : 20 + json_len])
+    assert gltf["samplers"] == [{"magFilter": gl[0], "minFilter": gl[0], "wrapS": gl[1],
+                                 "wrapT": gl[1]}]
+    assert gltf["textures"] and all(t["sampler"] == 0 for t in gltf["textures"])
+    np.testing.assert_allclose(_glb_texcoords(p), np.c_[uv[:, 0], 1 - uv[:, 1]], atol=1e-6)
+    m = trimesh.load(p, force="mesh", process=False)
+    np.testing.assert_allclose(m.visual.uv, uv, atol=1e-6)

@@ -1,0 +1,97 @@
+"""The view window (window.py): the loss, its value and its gradient to the texture, are those
+of the whole view when the render is cropped to the object's window."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.optim.objectives import make_objective
+from sb_mitsuba.optim.precompute import prepare
+from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
+from sb_mitsuba.render.window import (
+    RECEPTIVE_RADIUS,
+    SIZE_BUCKET,
+    alignment,
+    foreground_window,
+    full_window,
+)
+from sb_mitsuba.scene.imageio import load_image
+from sb_mitsuba.style.style import Style
+
+STYLE = "scenes/styles/starry_night.jpg"
+
+
+def test_window_covers_the_object_plus_the_margin_on_the_grid():
+    m = torch.zeros(256, 320, dtype=torch.bool)
+    m[100:103, 150:152] = True
+    ys, xs = foreground_window(m, 4, margin=8)
+    for sl in (ys, xs):
+        assert sl.start % 4 == 0 and sl.stop % 4 == 0
+        assert (sl.stop - sl.start) % SIZE_BUCKET == 0  # few distinct shapes
+    assert ys.start <= 100 - 8 and ys.stop >= 103 + 8 and xs.start <= 150 - 8 and xs.stop >= 152 + 8
+    assert ys.start > 100 - 8 - 4 and ys.stop - ys.start == SIZE_BUCKET  # not grown further
+    m[250, 310] = True  # the far edge: grown towards the near side, inside the image
+    ys, xs = foreground_window(m, 4, margin=8)
+    assert ys.stop == 256 and xs.stop == 320 and (ys.stop - ys.start) % SIZE_BUCKET == 0
+    assert alignment(3) == 12
+    assert foreground_window(torch.zeros(64, 96, dtype=torch.bool), 4) == full_window((64, 96))
+    assert foreground_window(m[:62], 4) == full_window((62, 320))  # off the pooling grid
+
+
+@pytest.fixture(scope="module")
+def scale(spot):
+    cfg = make_config("tiny", render_size=256, scales=1, vgg_precision="fp32",
+                      search_precision="fp32")
+    return cfg, prepare(spot, [Style(load_image(STYLE))], cfg)[0][-1]
+
+
+@pytest.mark.parametrize("method", ["stylebrush", "wu2019"])
+def test_cropped_loss_and_gradient_equal_the_whole_views(spot, scale, method):
+    cfg, data = scale
+    cfg = cfg.replace(method=method)
+    objective = make_objective(cfg, data)
+    tex0 = torch.tensor(np.asarray(data.original, np.float32))
+    r = data.fragments.resolution
+    checked = 0
+    for v in range(len(data.views)):
+        mask = data.fragments.mask(v)
+        win = foreground_window(mask, cfg.feature_downsample)
+        if win == full_window((r, r)):
+            continue
+        out = []
+        for w in (full_window((r, r)), win):
+            tex = tex0.clone().requires_grad_(True)
+            img = render_from_fragments(tex, data.fragments.uv(v)[w], mask[w], BACKGROUND)
+            loss, _ = objective(img, v, w)
+            loss.backward()
+            out.append((float(loss.detach()), tex.grad))
+        (l_full, g_full), (l_win, g_win) = out
+        assert l_win == pytest.approx(l_full, rel=1e-5, abs=1e-7)
+        scale_g = float(g_full.abs().max())
+        assert scale_g > 0
+        assert float((g_win - g_full).abs().max()) < 1e-4 * scale_g, v
+        checked += 1
+    assert checked >= 2  # the windows really were crops
+
+
+def test_a_margin_below_vggs_reach_changes_the_loss(scale):
+    """The check above can fail: a window without VGG's margin gives another loss."""
+    cfg, data = scale
+    objective = make_objective(cfg, data)
+    tex = torch.tensor(np.asarray(data.original, np.float32))
+    r = data.fragments.resolution
+    diffs = []
+    for v in range(len(data.views)):
+        mask = data.fragments.mask(v)
+        tight = foreground_window(mask, cfg.feature_downsample, margin=0)
+        if tight == full_window((r, r)):
+            continue
+        full = objective(render_from_fragments(tex, data.fragments.uv(v), mask, BACKGROUND), v)
+        cut = objective(render_from_fragments(tex, data.fragments.uv(v)[tight], mask[tight],
+                                              BACKGROUND), v, tight)
+        diffs.append(abs(full[1]["style"] - cut[1]["style"]))
+    assert diffs and max(diffs) > 1e-4
+    assert RECEPTIVE_RADIUS >= 20

@@ -1,0 +1,192 @@
+"""Tests of sb_mitsuba.scene.scene: scene XML with bitmap references, bare meshes, missing UVs and
+several shapes (the inputs a user can get wrong, each refused with one clear message)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sb_mitsuba.errors import InputError
+from sb_mitsuba.scene.scene import load_scene
+
+QUAD_OBJ = """v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+{vt}f {f1}
+f {f2}
+"""
+
+
+def write_quad(path, uvs: bool = True, mtl: str | None = None) -> None:
+    vt = "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n" if uvs else ""
+    f1, f2 = ("1/1 2/2 3/3", "1/1 3/3 4/4") if uvs else ("1 2 3", "1 3 4")
+    head = f"mtllib {mtl}\nusemtl M\n" if mtl else ""
+    path.write_text(head + QUAD_OBJ.format(vt=vt, f1=f1, f2=f2))
+
+
+def write_png(path, rgb, size=(8, 8)) -> None:
+    Image.fromarray(np.full((*size, 3), rgb, np.uint8)).save(path)
+
+
+@pytest.fixture()
+def assets(tmp_path):
+    write_quad(tmp_path / "quad.obj")
+    write_png(tmp_path / "tex.png", (255, 0, 0))
+    write_png(tmp_path / "guide.png", (0, 0, 0), size=(4, 4))  # resampled to the texture
+    write_png(tmp_path / "mask.png", (255, 255, 255))
+    return tmp_path
+
+
+def shape_xml(name: str = "quad.obj", reflectance: str = "") -> str:
+    return (f'<shape type="obj"><string name="filename" value="{name}"/>'
+            f'<bsdf type="diffuse">{reflectance}</bsdf></shape>')
+
+
+BITMAP = ('<texture type="bitmap" name="reflectance">'
+          '<string name="filename" value="tex.png"/></texture>')
+
+
+def test_xml_with_bitmap_references(assets, variant):
+    (assets / "s.xml").write_text(
+        '<scene version="3.0.0">'
+        '<texture type="bitmap" id="albedo"><string name="filename" value="tex.png"/></texture>'
+        '<texture type="bitmap" id="guide"><string name="filename" value="guide.png"/></texture>'
+        '<texture type="bitmap" id="style_mask"><string name="filename" value="mask.png"/>'
+        '</texture>' + shape_xml(reflectance='<ref name="reflectance" id="albedo"/>')
+        + "</scene>")
+    sc = load_scene(assets / "s.xml")
+    assert sc.texture.shape == (8, 8, 3)
+    np.testing.assert_allclose(sc.texture[0, 0], [1.0, 0.0, 0.0])
+    assert sc.guide.shape == (8, 8) and float(sc.guide.max()) == 0.0  # resampled, still black
+    assert sc.style_mask.shape == (8, 8, 3)
+    assert any("guidance texture" in n and "resampled" in n for n in sc.notices)
+    assert sc.mesh.faces.shape == (2, 3) and sc.mesh.uvs.shape[1] == 2
+    assert set(sc.hashes) == {"texture", "guide", "style_mask"}
+
+
+def test_xml_with_inline_bitmap_and_texture_override(assets, variant):
+    (assets / "s.xml").write_text('<scene version="3.0.0">' + shape_xml(reflectance=BITMAP)
+                                  + "</scene>")
+    sc = load_scene(assets / "s.xml")
+    assert sc.guide is None and sc.style_mask is None
+    np.testing.assert_allclose(sc.texture[0, 0], [1.0, 0.0, 0.0])
+    write_png(assets / "blue.png", (0, 0, 255))
+    sc = load_scene(assets / "s.xml", texture=assets / "blue.png")
+    np.testing.assert_allclose(sc.texture[0, 0], [0.0, 0.0, 1.0])
+
+
+def test_bare_mesh_finds_its_mtl_texture(assets, variant):
+    (assets / "m.mtl").write_text("newmtl M\nmap_Kd tex.png\n")
+    write_quad(assets / "withmtl.obj", mtl="m.mtl")
+    sc = load_scene(assets / "withmtl.obj")
+    np.testing.assert_allclose(sc.texture[0, 0], [1.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="--texture"):
+        load_scene(assets / "quad.obj")  # no material, no texture: says how to give one
+    assert load_scene(assets / "quad.obj", texture=assets / "tex.png").texture.shape == (8, 8, 3)
+
+
+def test_mesh_without_uvs_is_refused(assets, variant):
+    write_quad(assets / "nouv.obj", uvs=False)
+    with pytest.raises(InputError, match="(?i)uv") as e:
+        load_scene(assets / "nouv.obj", texture=assets / "tex.png")
+    assert "--unwrap" in str(e.value)
+    (assets / "s.xml").write_text('<scene version="3.0.0">'
+                                  + shape_xml("nouv.obj", BITMAP) + "</scene>")
+    with pytest.raises(InputError, match="(?i)uv"):
+        load_scene(assets / "s.xml")
+
+
+def test_several_shapes_are_refused(assets, variant):
+    write_quad(assets / "quad2.obj")
+    (assets / "s.xml").write_text('<scene version="3.0.0">' + shape_xml("quad.obj", BITMAP)
+                                  + shape_xml("quad2.obj", BITMAP) + "</scene>")
+    with pytest.raises(InputError, match="2 mesh shapes"):
+        load_scene(assets / "s.xml")
+
+
+def test_bitmap_filter_and_wrap_are_read_and_checked(assets, variant):
+    """The reflectance bitmap's ``filter_type``/``wrap_mode`` (inline, by reference, through
+    a ``$`` default) are read once; Mitsuba's defaults where absent; a value Mitsuba does not
+    know is refused with expected-vs-actual before Mitsuba sees it."""
+    def bitmap(*settings: str) -> str:
+        return BITMAP.replace("</texture>", "".join(
+            f'<string name="{k}" value="{v}"/>' for k, v in zip(settings[::2], settings[1::2],
+                                                                 strict=True)) + "</texture>")
+
+    def scene(body: str, head: str = ""):
+        (assets / "s.xml").write_text(f'<scene version="3.0.0">{head}{body}</scene>')
+        return load_scene(assets / "s.xml")
+
+    assert scene(shape_xml(reflectance=BITMAP)).sampling == {"filter_type": "bilinear",
+                                                             "wrap_mode": "repeat"}
+    assert load_scene(assets / "quad.obj", texture=assets / "tex.png").wrap_mode == "repeat"
+    sc = scene(shape_xml(reflectance=bitmap("filter_type", "nearest", "wrap_mode", "mirror")))
+    assert (sc.filter_type, sc.wrap_mode) == ("nearest", "mirror")
+    ref = ('<texture type="bitmap" id="albedo"><string name="filename" value="tex.png"/>'
+           '<string name="wrap_mode" value="$wrap"/></texture>'
+           + shape_xml(reflectance='<ref name="reflectance" id="albedo"/>'))
+    sc = scene(ref, head='<default name="wrap" value="clamp"/>')
+    assert sc.sampling == {"filter_type": "bilinear", "wrap_mode": "clamp"}
+    with pytest.raises(InputError) as e:
+        scene(shape_xml(reflectance=bitmap("filter_type", "linear")))
+    assert "filter_type is 'linear'; expected one of 'bilinear', 'nearest'" in str(e.value)
+    with pytest.raises(InputError, match="wrap_mode is 'clamp_to_edge'; expected one of "
+                                         "'repeat', 'mirror', 'clamp'"):
+        scene(shape_xml(reflectance=bitmap("wrap_mode", "clamp_to_edge")))
+
+
+# --- normals: one per position where Mitsuba computed them (welded_normals) ------------------
+
+#: Two triangles folded 90° about their shared edge on the y axis (one in z = 0, one in x = 0),
+#: each with its own UVs for the shared corners: the edge is a UV seam, as on an island border.
+FOLD_OBJ = """v 0 0 0
+v 0 1 0
+v 1 0 0
+v 0 0 1
+vt 0 0
+vt 0 0.5
+vt 0.4 0
+vt 0.6 0
+vt 0.6 0.5
+vt 1 0
+{vn}f 1/1{n1} 3/3{n1} 2/2{n1}
+f 1/4{n2} 2/5{n2} 4/6{n2}
+"""
+
+
+def test_normals_mitsuba_computes_are_welded_across_uv_seams(tmp_path, variant):
+    """Without ``vn`` the two copies of each seam vertex share one normal, the mean of the two
+    faces' (Mitsuba alone gives each copy its own face's normal: a crease in a lit render)."""
+    (tmp_path / "fold.obj").write_text(FOLD_OBJ.format(vn="", n1="", n2=""))
+    write_png(tmp_path / "tex.png", (255, 0, 0))
+    mesh = load_scene(tmp_path / "fold.obj", texture=tmp_path / "tex.png").mesh
+    assert len(mesh.vertices) == 6  # the shared corners are split by their UVs
+    origin = np.flatnonzero(np.all(mesh.vertices == [0, 0, 0], axis=1))
+    assert len(origin) == 2
+    n = mesh.normals[origin]
+    assert np.allclose(n[0], n[1], atol=1e-6)
+    assert np.allclose(np.abs(n[0]), [1 / np.sqrt(2), 0, 1 / np.sqrt(2)], atol=1e-6)
+
+
+def test_normals_the_obj_gives_are_kept(tmp_path, variant):
+    """Authored normals (a hard edge on purpose) are not welded."""
+    obj = FOLD_OBJ.format(vn="vn 0 0 1\nvn 0 -1 0\n", n1="/1", n2="/2")
+    (tmp_path / "fold.obj").write_text(obj)
+    write_png(tmp_path / "tex.png", (255, 0, 0))
+    mesh = load_scene(tmp_path / "fold.obj", texture=tmp_path / "tex.png").mesh
+    origin = np.flatnonzero(np.all(mesh.vertices == [0, 0, 0], axis=1))
+    got = sorted(np.round(np.abs(mesh.normals[origin]), 6).tolist())
+    assert got == [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
+
+
+def test_spots_seam_vertices_share_their_normals(spot):
+    pos = np.round(spot.mesh.vertices, 6)
+    _, point = np.unique(pos, axis=0, return_inverse=True)
+    point = point.reshape(-1)
+    order = np.argsort(point, kind="stable")
+    twin = np.flatnonzero(point[order][1:] == point[order][:-1])
+    assert len(twin) > 100  # spot's UV seams
+    a, b = order[twin], order[twin + 1]
+    assert np.abs(spot.mesh.normals[a] - spot.mesh.normals[b]).max() < 1e-6
