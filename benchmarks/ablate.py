@@ -1,6 +1,7 @@
-"""Which change costs what: one stylebrush run per variant (the defaults with one or more
-``stylebrush run`` flags changed), each evaluated by ``stylebrush eval`` on the suite's 16
-held-out views, then one markdown table of the suite's metrics (``then_and_now.METRICS``)::
+"""Which change of the defaults costs or buys what? One stylebrush run per variant (the defaults
+with one or more ``stylebrush run`` flags changed), each evaluated by ``stylebrush eval`` on the
+suite's 16 held-out views, then one markdown table (stdout) of the suite's metrics but the
+content terms (:data:`METRICS`)::
 
     python benchmarks/ablate.py --scene scenes/spot/spot.xml \\
         --style scenes/styles/starry_night.jpg \\
@@ -11,8 +12,10 @@ held-out views, then one markdown table of the suite's metrics (``then_and_now.M
 
 Each variant is ``NAME=FLAGS``; a run already evaluated under ``OUT/NAME`` is reused. ``--base``
 adds an evaluated run (the defaults, same seed) as the first row; the other rows give their
-difference to it. (docs/DESIGN.md "Then and now": where the 43 SWD relu4_1 points that the
-speckle does not explain come from.)
+difference to it. Writes the runs and their logs under ``--out``. For docs/DESIGN.md's
+ablation table ("What each departure costs and buys": which default moves which metric, e.g.
+where the SWD relu4_1 points the speckle does not explain come from). Run time: one preview run
+and its evaluation per variant, about 3 min each on the 2-core CPU.
 """
 
 from __future__ import annotations
@@ -24,8 +27,24 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from suite import eval_command, run_child, run_command  # noqa: E402
-from then_and_now import METRICS, cell, metrics  # noqa: E402
+from suite import METRICS as SUITE_METRICS  # noqa: E402
+from suite import _held, eval_command, run_child, run_command  # noqa: E402
+
+#: The suite's metrics (key, label) but the content terms.
+METRICS = tuple((key, label) for key, label, _ in SUITE_METRICS if not key.startswith("content"))
+
+
+def metrics(run: Path) -> dict:
+    """The held-out views' and the texture's metrics of an evaluated run, in one dict."""
+    m = _held(json.loads((run / "run.json").read_text()))
+    if not m:
+        raise SystemExit(f"error: {run} has no metrics: run `stylebrush eval` on it first")
+    return m
+
+
+def cell(label: str, v: float, sign: bool = False) -> str:
+    """``v`` as a table cell: 1 decimal for angles and SWD, 3 for the rest (``sign``: +/−)."""
+    return f"{v:{'+' if sign else ''}.{1 if '°' in label or 'relu' in label else 3}f}"
 
 
 def evaluated(run: Path) -> bool:

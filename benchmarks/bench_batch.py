@@ -1,11 +1,14 @@
-"""Jobs per hour of `stylebrush batch` on this machine, 1 vs 2 jobs at once.
+"""How many jobs per hour does `stylebrush batch` do on this machine, 1 vs 2 jobs at once?
 
 Runs the same manifest (spot × The Starry Night, bob × The Great Wave: two styles, so no
 dictionary is shared and every job does its full precomputation) with ``--max-parallel 1
 --cpus-per-job N`` (one job owns the machine; Ray gives it N threads) and ``--max-parallel 2
 --cpus-per-job N/2``, each into a fresh output and cache folder, in the order A B A B ... so a
 background load hits both alike. Prints wall seconds, jobs/hour and the per-phase seconds
-every job recorded in its run.json (the figures of docs/SCALING.md).
+every job recorded in its run.json (one JSON line per mode, then a summary; the figures of
+docs/SCALING.md "Measured here"). Writes nothing outside a temporary folder. Run time: four
+stylizations per repeat (``--preset preview --iterations 10``: ~19 min a mode on the loaded
+2-core CPU of SCALING.md, so ~40 min a repeat; less when idle).
 
     .venv/bin/python benchmarks/bench_batch.py [--preset preview] [--repeat 1] [--iterations N]
 """

@@ -1,25 +1,40 @@
-"""Timings of the precomputation (issue 13 item 4): style dictionary and contour fields.
+"""How long does the precomputation take: style dictionary, contour fields, ETF, fragments?
+
+Answers it for docs/PERFORMANCE.md (issue 13 item 4; the precomputation figures: "Fragments",
+"Edge tangent flow", the dictionary and contour timings per preset). Prints to stdout, writes
+nothing. ``--part`` picks one part; without it, the dictionary and the contours (as before):
 
     .venv/bin/python benchmarks/bench_precompute.py [--presets paper preview] [--views 16]
-        [--no-bf16] [--synthetic]
+        [--no-bf16] [--synthetic] [--part dictionary|contours]
+    .venv/bin/python benchmarks/bench_precompute.py --part etf [--views 250] [--size 512]
+        [--synthetic] [--direct]
+    .venv/bin/python benchmarks/bench_precompute.py --part fragments [--views 250] [--res 512]
+        [--scene scenes/spot/spot.xml]
 
-1. ``dictionary.build_dictionary`` of ``scenes/styles/starry_night.jpg`` at every scale of each
-   preset (the style as ``style.prepare_style`` resizes it; τ, ETF radius and iterations of the
-   preset), with the float32 VGG backbone and with the bfloat16 one
-   (``features.get_extractor(..., dtype=torch.bfloat16)``), and their ratio.
-2. ``guidance.contour_fields`` per view at each preset's render size (the preset's contour ETF
-   radius and iterations): ``--views`` views of ``scenes/spot``'s guidance texture through
-   ``fragments.render_fragments`` (rendering not timed), or synthetic guides with
-   ``--synthetic`` or when Mitsuba is unavailable (the printout says which). The time for the
-   preset's ``n_views`` is extrapolated from the per-view figure.
+``dictionary``: ``dictionary.build_dictionary`` of ``scenes/styles/starry_night.jpg`` at every
+scale of each preset (the style as ``style.prepare_style`` resizes it; τ, ETF radius and
+iterations of the preset), with the float32 VGG backbone and with the bfloat16 one
+(``features.get_extractor(..., dtype=torch.bfloat16)``), and their ratio.
+
+``contours``: ``guidance.contour_fields`` per view at each preset's render size (the preset's
+contour ETF radius and iterations): ``--views`` views of ``scenes/spot``'s guidance texture
+through ``fragments.render_fragments`` (rendering not timed), or synthetic guides with
+``--synthetic`` or when Mitsuba is unavailable (the printout says which). The time for the
+preset's ``n_views`` is extrapolated from the per-view figure.
+
+``etf`` (``benchmarks/lib/etf.py``): the ETF of the painting at r = 10, 10 iterations, and
+``contour_fields`` of 250 views at 512² (paper §3.1, §3.2). ``fragments``
+(``benchmarks/lib/fragments.py``): fragments of 250 views at 512²: seconds, memory and cache
+size. Their options: ``--part etf --help``, ``--part fragments --help``.
 
 Nothing is cached: every build is cold. Run it on a quiet machine; on a shared one compare
-only figures from the same run.
+only figures from the same run. Run time on the 2-core CPU: a few minutes per part and preset.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 import time
@@ -28,34 +43,21 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
 
-from bench_etf import synthetic_views  # noqa: E402
+from lib import pop_option, run_mode  # noqa: E402
+from lib.etf import spot_views, synthetic_views  # noqa: E402
 
 from sb_mitsuba.config import make_config, scale_factors  # noqa: E402
-from sb_mitsuba.guidance.guidance import contour_fields, rendered_guides  # noqa: E402
+from sb_mitsuba.guidance.guidance import contour_fields  # noqa: E402
 from sb_mitsuba.scene.imageio import load_image  # noqa: E402
 from sb_mitsuba.style.dictionary import build_dictionary  # noqa: E402
 from sb_mitsuba.style.features import get_extractor  # noqa: E402
 from sb_mitsuba.style.style import Style, prepare_style  # noqa: E402
 
 STYLE = ROOT / "scenes/styles/starry_night.jpg"
-
-
-def spot_views(n: int, resolution: int):
-    """(guides (n, R, R), masks) of scenes/spot's guidance texture through n views, and R."""
-    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
-    from sb_mitsuba.render.fragments import render_fragments
-    from sb_mitsuba.render.variant import choose_variant
-    from sb_mitsuba.scene.scene import load_scene
-    from sb_mitsuba.scene.views import make_views
-
-    choose_variant("llvm_ad_rgb")
-    scene = load_scene(ROOT / "scenes/spot/spot.xml")
-    views = make_views(scene.mesh.vertices, n, resolution)
-    guides, masks = rendered_guides(scene.guide, render_fragments(scene.mesh, views))
-    return guides, masks
+#: The parts: ``dictionary`` and ``contours`` are this file's; the others' bodies are in lib/.
+PARTS = ("dictionary", "contours", "etf", "fragments")
 
 
 def time_dictionary(img, cfg, dtype) -> tuple[float, int, float]:
@@ -95,7 +97,7 @@ def bench_contours(preset: str, n: int, synthetic: bool) -> None:
     guides = masks = None
     if not synthetic:
         try:
-            guides, masks = spot_views(n, cfg.render_size)
+            guides, masks, _ = spot_views(n, cfg.render_size)
             size = guides.shape[-1]
             source = "scenes/spot guidance"
         except Exception as e:  # noqa: BLE001 - any failure falls back to synthetic views
@@ -114,25 +116,33 @@ def bench_contours(preset: str, n: int, synthetic: bool) -> None:
           "(finest scale)", flush=True)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    part, rest = pop_option(argv, "--part")
+    if part in ("etf", "fragments"):
+        return run_mode(importlib.import_module(f"lib.{part}"), rest,
+                        prog=f"bench_precompute.py --part {part}")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--part", choices=PARTS, default=None,
+                    help="one part only (default: dictionary and contours); etf and fragments "
+                         "take their own options: --part etf --help")
     ap.add_argument("--presets", nargs="+", default=["paper", "preview"])
     ap.add_argument("--views", type=int, default=16, help="views timed per preset")
     ap.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 backbone")
     ap.add_argument("--synthetic", action="store_true", help="synthetic guides, no Mitsuba")
-    ap.add_argument("--skip", choices=["dictionary", "contours"], default=None)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f}")
     for dtype in (torch.float32, torch.bfloat16):  # load the backbones before any timing
         get_extractor("cpu", 4, dtype=dtype)(torch.zeros(1, 3, 16, 16))
     for preset in args.presets:
         print(f"{preset}:")
-        if args.skip != "dictionary":
+        if args.part in (None, "dictionary"):
             bench_dictionaries(preset, not args.no_bf16)
-        if args.skip != "contours":
+        if args.part in (None, "contours"):
             bench_contours(preset, args.views, args.synthetic)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
+# How long does `make demo` take from a cold cache, and what does its result score? (README's
+# demo timing and its held-out figures; docs/PERFORMANCE.md's demo runs.) Run time: ~1.5 min idle.
 # `make demo` (preview preset, scenes/spot + The Starry Night) with a cold cache (a fresh cache
 # folder), timed by /usr/bin/time; then `stylebrush eval out/demo` (held-out views, not timed);
 # writes the log to benchmarks/demo_log.txt and the run's run.json, with the evaluation, to
@@ -8,7 +10,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tag=${1:+_$1}
-source benchmarks/cold_run.sh "benchmarks/demo_log$tag.txt" out/demo "\`make demo\`" -- make demo
+source benchmarks/lib/cold_run.sh "benchmarks/demo_log$tag.txt" out/demo "\`make demo\`" -- make demo
 SB_MITSUBA_CACHE="$cache" .venv/bin/python -m sb_mitsuba.cli eval out/demo > /dev/null
 cp out/demo/run.json "benchmarks/demo_run$tag.json"
 rm -rf "$cache"

@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
+# Does the `paper` preset run end to end on one GPU within the goal? (docs/PERFORMANCE.md's GPU
+# figures; prints to stdout, writes $OUT/gpu_tiny, $OUT/gpu_paper.) Run time: a few minutes.
 # The one prepared GPU check (issue 13 item 6): the `paper` preset end to end on one CUDA GPU
 # with cuda_ad_rgb, cold caches; prints per-phase seconds and peak memory from run.json.
 # Goal: <= 4 minutes on one H100-class GPU (the paper: ~8 min on an RTX 4080).

@@ -1,4 +1,10 @@
-"""Stroke direction and texel noise on a flat UV plane with an analytic guide.
+"""Do the strokes follow the guide, and is the texture as clean as the painting, where the answer
+is known exactly? Stroke direction and texel noise on a flat UV plane with an analytic guide.
+
+For docs/DESIGN.md's plane figures (the per-angle alignment error, offset and texel-noise
+tables measured on the plane, and the plane crops). Run time: one full stylization per (angle,
+method), about 2 min each at ``--preset preview`` on the 2-core CPU (nnfm runs once: it ignores
+the guide).
 
 The plane is a square with UVs = xy (``sb_mitsuba.scene.synthetic.plane_scene``), the guide straight
 parallel lines at angle a (image frame: from +u towards +v, v down the texture; or concentric
@@ -12,7 +18,8 @@ prints, for the texture as written (``outputs.final_texture``):
   (per-texel mean error, dominant offset in the guide's frame and its coherence);
 
 and writes ``<out>/<tag>/texture.png`` and ``crop.png``: a 100 % crop of the texture beside the
-painting's crop at the same magnification (and a 3× nearest-neighbour zoom, ``crop_x3.png``).
+painting's crop at the same magnification (and a 3× nearest-neighbour zoom, ``crop_x3.png``),
+``<out>/<tag>/figures.json`` and ``<out>/summary.json``.
 
 Usage (each run is a full stylization; keep them small on a CPU):
 
@@ -36,9 +43,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sb_mitsuba import synthetic  # noqa: E402
 from sb_mitsuba.config import make_config  # noqa: E402
 from sb_mitsuba.evaluate import texture_metrics as tm  # noqa: E402
+from sb_mitsuba.scene import synthetic  # noqa: E402
 from sb_mitsuba.scene.imageio import load_image, save_image  # noqa: E402
 
 CROP = 128
@@ -186,7 +193,6 @@ def apply_variants(names: list[str], mesh_holder: dict) -> None:
         O._render = render
     if "frontal" in names or "roll" in names:
         from sb_mitsuba.optim import precompute as P
-
         from sb_mitsuba.scene.views import Views, _rolled_ups
 
         base_views = P.make_views

@@ -1,10 +1,12 @@
-"""Per-step speed of the default path against the fp32 exact-search reference, side by side.
+"""How many seconds does an optimization step take, and what does each part of it cost?
 
-One command, one machine, one process: prepares a preset's scales for real (cached in the
-default cache dir, so a rerun skips it), then times optimization steps of every variant,
-interleaved (A, B, C, A, B, C, …) so a change of machine load hits all of them alike, and
-prints seconds per step, the ratio to the reference, and (``--profile``) a torch.profiler
-breakdown of one default step by kind of work.
+Answers it for docs/PERFORMANCE.md ("Per-step speed", the per-step tables and the step's
+breakdown by part; ``make bench``'s first line). Default mode: per-step speed of the default path
+against the fp32 exact-search reference, side by side. One command, one machine, one process:
+prepares a preset's scales for real (cached in the default cache dir, so a rerun skips it), then
+times optimization steps of every variant, interleaved (A, B, C, A, B, C, …) so a change of
+machine load hits all of them alike, and prints seconds per step, the ratio to the reference, and
+(``--profile``) a torch.profiler breakdown of one default step by kind of work.
 
     .venv/bin/python benchmarks/speed.py [--preset paper] [--steps 8] [--profile]
 
@@ -16,18 +18,56 @@ Variants (on the fragment renderer but the last; the same views, the same textur
   mitsuba     the preset's config as it is: Mitsuba's antialiased render in the loop (spp from
               the texel density, the film cropped to the same window)
   no orient   mitsuba without the orientation term (orient_weight = 0): the term's cost
+  σ blur      mitsuba with the one-σ step blur only (no footprint blur, no confidence)
+
+Other modes (one at a time; each takes its own options, listed by ``speed.py MODE --help``;
+their bodies are in ``benchmarks/lib/``), all printing to stdout for docs/PERFORMANCE.md:
+
+    speed.py --renderers [--preset preview] [--iterations 100] [--timing-only]
+        fragment lookup vs Mitsuba's render in the loop: ms per render + backward, s per step
+        and held-out quality of one run each (PERFORMANCE.md "Renderer in the loop")
+    speed.py --step-blur [SCENE ...]
+        ms of the step blurs after Adam at each preview scale (plain σ vs the defaults' blur)
+    speed.py --phases [--presets preview paper] [--steps 12]
+        per-phase seconds of each preset, the optimization extrapolated from a few steps
+        (PERFORMANCE.md's per-preset table)
+    speed.py --loss [--device cuda] [--tau 5] [--reps 2] [--sizes 256 512] [--bf16-build]
+        dictionary build and NNFM loss fwd+bwd per search variant, with the recall against
+        the fp32 exact search (PERFORMANCE.md "Style dictionary and loss")
+
+Run time: the default mode at ``--preset paper`` takes ~10-20 min on the 2-core CPU (a cold
+prepare included); ``--preset tiny --steps 2`` is a smoke run of about a minute.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import os
 import platform
 import resource
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+sys.path[:0] = [str(BENCH.parent), str(BENCH)]
+
+from lib import pop_flag, run_mode  # noqa: E402
+
+#: The other modes: flag → (module in benchmarks/lib, help).
+MODES = {
+    "--renderers": ("renderers", "fragment lookup vs Mitsuba's render in the loop "
+                    "(was bench_renderers.py)"),
+    "--step-blur": ("step_blur", "seconds of the step blurs after Adam (was "
+                    "bench_step_blur.py)"),
+    "--phases": ("phases", "per-phase seconds of the presets (was bench_presets.py)"),
+    "--loss": ("loss", "dictionary build and NNFM loss per search variant (was "
+               "bench_loss.py)"),
+}
 
 
 def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
@@ -91,8 +131,16 @@ def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
     return {k: float(np.median(v)) for k, v in out.items()}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    mode, rest = pop_flag(argv, MODES)
+    if mode is not None:
+        module = importlib.import_module(f"lib.{MODES[mode][0]}")
+        return run_mode(module, rest, prog=f"speed.py {mode}")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    for flag, (_, text) in MODES.items():
+        ap.add_argument(flag, action="store_true",
+                        help=text + f"; its options: speed.py {flag} --help")
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--steps", type=int, default=8, help="timed steps per variant and scale")
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
@@ -101,7 +149,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0,
                     help="torch threads (0 = torch's default); on a shared machine 1 thread "
                          "and the CPU-time column are the stable figures")
-    a = ap.parse_args()
+    a = ap.parse_args(rest)
 
     from sb_mitsuba.render.variant import choose_variant
 
@@ -232,7 +280,8 @@ def main() -> None:
                 sort_by="self_cpu_time_total", row_limit=30, max_name_column_width=28,
                 max_shapes_column_width=70))
     print(f"\npeak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GiB")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

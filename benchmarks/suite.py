@@ -1,4 +1,5 @@
-"""Comparison suite (issues 6, 12): methods × scenes × styles × seeds, evaluated, written to docs/.
+"""Which method is best on which metric, by how much, beyond the seed spread? The comparison
+suite (issues 6, 12): methods × scenes × styles × seeds, evaluated, written to docs/.
 
 One command stylizes every bundled scene that has guidance with every method (stylebrush, nnfm,
 gram, wu2019), a few styles and several seeds (default 3), with a named preset, evaluates each

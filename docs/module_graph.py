@@ -3,9 +3,11 @@
     .venv/bin/python docs/module_graph.py
 
 Walks every module's imports with ``ast`` (tests/test_architecture.py's walker, the same one
-that fails the suite on a cycle) and lays the modules out in layers: a module sits one column
-right of the rightmost module it imports, so every arrow points right (data flows one way:
-scene → views/fragments → guidance + style dictionary → objectives → optimizer → outputs).
+that fails the suite on a cycle or on an import against the stage order), through the stage
+subpackages (``sb_mitsuba/<stage>/*.py``). Each stage is one column, in the order of
+``test_architecture.STAGES`` (scene → render → flow → guidance → style → evaluate → optim →
+outputs → batch), so every arrow between stages points right; arrows within a stage are drawn
+as arcs. The shared top-level modules (config, cache, errors, …) and the CLI are listed below.
 """
 
 from __future__ import annotations
@@ -20,19 +22,26 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from test_architecture import package_imports  # noqa: E402
-
-#: Modules that only serve the others (drawn small, in grey; arrows into them omitted).
-INFRA = {"errors", "config", "cache", "progress", "variant", "imageio", "color", "plugins"}
+from test_architecture import ENTRY, SHARED, STAGES, package_imports  # noqa: E402
 
 
-def layers(graph: dict[str, set[str]]) -> dict[str, int]:
+def stage_graph() -> dict[str, set[str]]:
+    """'stage.module' → the 'stage.module' names it imports (package faces and the shared
+    top-level modules left out: a face only describes its stage, shared modules are drawn as a
+    list)."""
+    graph = package_imports()
+    mods = {m for m in graph if "." in m and m.split(".")[0] in STAGES}
+    return {m: graph[m] & mods for m in sorted(mods)}
+
+
+def depth_in_stage(graph: dict[str, set[str]]) -> dict[str, int]:
+    """A module's row order inside its stage: after the modules of its stage it imports."""
     depth: dict[str, int] = {}
 
     def d(m: str) -> int:
         if m not in depth:
-            deps = [x for x in graph[m] if x not in INFRA]
-            depth[m] = 1 + max((d(x) for x in deps), default=-1)
+            same = [x for x in graph[m] if x.split(".")[0] == m.split(".")[0]]
+            depth[m] = 1 + max((d(x) for x in same), default=-1)
         return depth[m]
 
     for m in graph:
@@ -41,36 +50,40 @@ def layers(graph: dict[str, set[str]]) -> dict[str, int]:
 
 
 def main(out: Path = ROOT / "docs" / "images" / "modules.png") -> None:
-    graph = package_imports()
-    core = {m: deps for m, deps in graph.items() if m not in INFRA}
-    depth = layers(graph)
-    cols: dict[int, list[str]] = {}
-    for m in sorted(core, key=lambda m: (depth[m], m)):
-        cols.setdefault(depth[m], []).append(m)
-    pos = {}
-    for c, ms in cols.items():
+    graph = stage_graph()
+    depth = depth_in_stage(graph)
+    pos: dict[str, tuple[float, float]] = {}
+    for c, stage in enumerate(STAGES):
+        ms = sorted((m for m in graph if m.split(".")[0] == stage), key=lambda m: (depth[m], m))
         for i, m in enumerate(ms):
-            pos[m] = (c * 2.2, -(i - (len(ms) - 1) / 2) * 1.1)
-    fig, ax = plt.subplots(figsize=(15, 6.5), dpi=110)
-    for m, deps in core.items():
+            pos[m] = (c * 2.1, -i * 0.9)
+    fig, ax = plt.subplots(figsize=(19, 6.5), dpi=100)
+    for c, stage in enumerate(STAGES):
+        ax.text(c * 2.1, 0.9, stage + "/", ha="center", va="center", fontsize=12,
+                weight="bold", family="monospace", color="#2d4a73")
+    for m, deps in graph.items():
         for dep in deps:
-            if dep in pos:
-                (x0, y0), (x1, y1) = pos[dep], pos[m]
-                ax.annotate("", xy=(x1 - 0.78, y1), xytext=(x0 + 0.78, y0),
-                            arrowprops={"arrowstyle": "-|>", "color": "#4a6fa5", "lw": 0.8,
-                                        "alpha": 0.55, "shrinkA": 0, "shrinkB": 0})
+            (x0, y0), (x1, y1) = pos[dep], pos[m]
+            same = dep.split(".")[0] == m.split(".")[0]
+            off = 0 if same else 0.5
+            ax.annotate("", xy=(x1 - off, y1), xytext=(x0 + off, y0),
+                        arrowprops={"arrowstyle": "-|>", "color": "#4a6fa5", "lw": 0.8,
+                                    "alpha": 0.5, "shrinkA": 9, "shrinkB": 9,
+                                    "connectionstyle": "arc3,rad=0.45" if same else "arc3"})
     for m, (x, y) in pos.items():
-        ax.text(x, y, m, ha="center", va="center", fontsize=10, family="monospace",
-                bbox={"boxstyle": "round,pad=0.35", "fc": "#eef3fb", "ec": "#4a6fa5"})
-    ax.text(-0.8, min(y for _, y in pos.values()) - 1.3,
-            "used everywhere (arrows omitted): " + ", ".join(sorted(INFRA & set(graph))),
-            fontsize=9, color="#555", family="monospace")
-    ax.set_title("sb_mitsuba: module imports (an arrow a → b: b imports a); "
-                 "generated by docs/module_graph.py", fontsize=11)
-    xs = [x for x, _ in pos.values()]
+        ax.text(x, y, m.split(".", 1)[1], ha="center", va="center", fontsize=10,
+                family="monospace",
+                bbox={"boxstyle": "round,pad=0.3", "fc": "#eef3fb", "ec": "#4a6fa5"})
     ys = [y for _, y in pos.values()]
-    ax.set_xlim(min(xs) - 1.0, max(xs) + 1.0)
-    ax.set_ylim(min(ys) - 1.6, max(ys) + 0.7)
+    shared = sorted(m for m in package_imports() if m in SHARED)
+    ax.text(-0.8, min(ys) - 1.0,
+            "top level, used by every stage (arrows omitted): " + ", ".join(shared)
+            + ";  above every stage: " + ", ".join(sorted(ENTRY)),
+            fontsize=10, color="#555", family="monospace")
+    ax.set_title("sb_mitsuba: stages (folders, in import order) and module imports "
+                 "(an arrow a → b: b imports a); generated by docs/module_graph.py", fontsize=12)
+    ax.set_xlim(-1.0, (len(STAGES) - 1) * 2.1 + 1.0)
+    ax.set_ylim(min(ys) - 1.4, 1.4)
     ax.axis("off")
     fig.subplots_adjust(left=0.01, right=0.99, top=0.93, bottom=0.02)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -117,7 +117,7 @@ class Config:
     # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
     # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
     # like lr·√steps (texel noise 1.98x the painting's at --preset preview, 1.41x with this
-    # decay; alignment and SWD as before: docs/DESIGN.md, "Clean textures").
+    # decay; alignment and SWD as before: docs/DESIGN.md §7 optim).
     lr_end: float = _f(0.1, "learning rate at the last step of each scale, as a fraction of lr "
                        "(cosine decay from lr), against texel speckle (docs/DESIGN.md); "
                        "1 = constant, the paper's")
@@ -135,7 +135,7 @@ class Config:
                            "0 = off, the paper's")
     # Departure from the paper (whose texels take Adam's steps as they are): a texel that few
     # views reach takes, in proportion, its neighbourhood's mean step (pyramid.step_confidence,
-    # docs/DESIGN.md "Rarely seen texels").
+    # docs/DESIGN.md §7 optim).
     confident_views: float = _f(8.0, "a texel that fewer views than this reach (averaged over "
                                 "its neighbourhood) takes in proportion a step blurred over "
                                 "2 texels instead of its own, against stipple in rarely seen "
@@ -154,7 +154,7 @@ class Config:
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
     tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
     # Departure from the paper: nothing there ties the two copies of an island border, and the
-    # result showed them as a line where the colour changes (seams.py; docs/DESIGN.md "Seams").
+    # result showed them as a line where the colour changes (seams.py; docs/DESIGN.md §7 optim).
     seam_weight: float = _f(1.0, "weight of the seam term: the squared colour difference of "
                             "the texture's two sides of every UV seam, so that a seam does "
                             "not show as a line (docs/DESIGN.md); 0 = off, the paper's")
@@ -163,13 +163,18 @@ class Config:
     # Departure from the paper: wu2019's orientation term added to stylebrush's directional
     # NNFM (objectives.direction_term). The restricted search alone lets a weakly oriented
     # match stand; with 0.15 the held-out alignment on spot goes 12.1° -> 8.0° for +1 % SWD
-    # at relu4_1 (docs/DESIGN.md, "The pull towards the texture's axes").
+    # at relu4_1 (docs/DESIGN.md §7 optim).
     orient_weight: float = _f(0.15, "stylebrush only: weight of an orientation term (the "
                               "render's structure tensor against the guide's angle sets); "
                               "0 = off, the paper's")
     init: str = _f("content", "initial texture", ("content", "random"))
     color_match: bool = _f(True, "match texture colours to the style before optimizing")
     seed: int = _f(0, "random seed (views, random init)")
+    # --- touch-ups (stylebrush touchup: optim/touchup.py) ----------------------------------
+    touchup_steps: float = _f(0.25, "a touch-up runs this share of the iterations at each "
+                              "scale, warm-started from the previous result")
+    touchup_band: float = _f(0.5, "a touch-up blends its texels into the untouched texture "
+                             "across a band this many times the loss's reach wide")
     # --- outputs -------------------------------------------------------------------------
     preview_spp: int = _f(64, "samples per pixel of the path-traced previews")
     preview_size: int = _f(384, "resolution of the path-traced previews")
@@ -211,6 +216,10 @@ class Config:
                      "render_size", "texture_size", "search_dims", "spp"):
             if getattr(self, name) < 0:
                 bad(name, "an integer >= 0")
+        if not 0 < self.touchup_steps <= 1:
+            bad("touchup_steps", "a share of the iterations in (0, 1]")
+        if self.touchup_band < 0:
+            bad("touchup_band", "a width >= 0 (in reaches of the loss)")
         if not 1 <= self.supersample <= 8:
             bad("supersample", "an integer in [1, 8] sub-pixels per pixel side (1 = off)")
         if self.supersample > 1 and self.renderer != "fragments":

@@ -18,7 +18,7 @@ STAGES = ["scene", "render", "flow", "guidance", "style", "evaluate", "optim", "
 #: Top-level modules every stage may use (they import no stage).
 SHARED = {"errors", "config", "cache", "progress", "memory", "precision"}
 #: Top-level modules above every stage.
-ENTRY = {"cli"}
+ENTRY = {"cli", "display", "runs"}
 
 
 def module_name(path: Path, pkg: Path = PKG) -> str:
@@ -79,12 +79,12 @@ def back_arrows(graph: dict[str, set[str]]) -> list[str]:
             sd = stage_of(d)
             if sd == sm or sd in SHARED:
                 continue
+            if sm in ENTRY:  # the entry points (their own cycles: the cycle test)
+                continue
             if sm in SHARED:
                 bad.append(f"{m} → {d} (a shared module imports a stage)")
             elif sd in ENTRY:
                 bad.append(f"{m} → {d} (imports the entry point)")
-            elif sm in ENTRY:
-                continue
             elif rank[sd] > rank[sm]:
                 bad.append(f"{m} → {d} ({sm} is below {sd})")
     return bad

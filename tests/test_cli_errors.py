@@ -236,9 +236,35 @@ def test_unwrap_gives_uvs(assets):
 
 
 @pytest.mark.parametrize("scene", ["quad.obj", "quad.xml"])
-def test_non_triangle_faces(run, assets, scene):
-    rc, err, out = run("--texture", str(assets / "tex.png"), scene=scene)
-    refused(rc, err, out, "quad.obj", "4 vertices", "Triangulate")
+def test_quads_are_triangulated_and_stylized(run, assets, scene):
+    """Blender's default OBJ export (quads): triangulated on load, as Mitsuba does (issue 33)."""
+    rc, err, out = run("--texture", str(assets / "tex.png"), "--method", "nnfm", scene=scene,
+                       guide=None)
+    assert rc == 0, err
+    assert "triangulated 1 polygons" in err
+    assert (out / "texture.png").is_file() and (out / "stylized.glb").is_file()
+
+
+def test_glb_in_with_its_embedded_texture(run, assets, tmp_path):
+    """A GLB's base-colour image is the texture when no --texture is given (issue 33)."""
+    import trimesh
+
+    sphere = trimesh.load(assets / "sphere.obj", process=False)
+    sphere.visual = trimesh.visual.TextureVisuals(uv=sphere.visual.uv,
+                                                  image=Image.open(assets / "tex.png"))
+    glb = tmp_path / "sphere.glb"
+    sphere.export(glb)
+    rc, err, out = run("--method", "nnfm", scene=str(glb), guide=None)
+    assert rc == 0, err
+    assert (out / "texture.png").is_file()
+    assert Image.open(out / "texture.png").size == (64, 64)
+
+
+def test_mesh_without_faces(run, assets, tmp_path):
+    (tmp_path / "points.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n")
+    rc, err, out = run("--texture", str(assets / "tex.png"), scene=str(tmp_path / "points.obj"))
+    refused(rc, err, out, "points.obj", "has no faces", "export the mesh itself")
+    assert "texture coordinates" not in err
 
 
 def test_several_shapes(run):

@@ -1,4 +1,5 @@
-"""Operators: unwrap, New/Load guidance, styles, Preview guidance, Stylize, Cancel, Resume.
+"""Operators: unwrap, New/Load guidance, styles, Preview guidance, Stylize, Cancel, Resume,
+Install backend (the CLI's environment, see :mod:`.install`).
 
 A run is a :class:`runner.Job` (the CLI in a subprocess). The modal operators poll it from a
 timer so Blender stays responsive; ``execute`` (scripts, headless tests) runs the same
@@ -18,7 +19,7 @@ import bpy
 from bpy.props import IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from . import blendio, props, runner
+from . import blendio, install, props, runner
 
 #: The one run in flight: {"job": Job, "info": dict, "kind": "stylize" | "preview"}.
 RUN: dict = {"job": None, "info": None, "kind": None, "finish": None, "text": ""}
@@ -250,6 +251,9 @@ def tick(context) -> tuple[str, str] | None:
         text = f"Style Brush: {runner.describe(job.last)}"
         if job.cancelled:
             text += " (cancelling: saving the checkpoint)"
+    elif RUN["kind"] == "install":
+        RUN["fraction"] = job.fraction
+        text = f"Style Brush: {job.text}"
     else:
         text = "Style Brush: previewing the guidance"
     _status(context, text)
@@ -282,7 +286,7 @@ class _JobOperator:
     def _begin(self, context) -> bool:
         try:
             begin(context, self.kind, self.start, self.finish)
-        except (UserError, runner.CliNotFound, OSError) as e:
+        except (UserError, runner.CliNotFound, install.InstallError, OSError) as e:
             self.report({"ERROR"}, str(e))
             return False
         return True
@@ -374,8 +378,51 @@ class STYLEBRUSH_OT_cancel(bpy.types.Operator):
             self.report({"WARNING"}, "No Style Brush run in progress")
             return {"CANCELLED"}
         job.cancel()
-        self.report({"INFO"}, "Cancelling: the CLI saves a checkpoint")
+        self.report({"INFO"}, "Cancelling the install" if RUN["kind"] == "install" else
+                    "Cancelling: the CLI saves a checkpoint")
         return {"FINISHED"}
+
+
+def start_install(context) -> tuple[install.Install, dict]:
+    """Start Install backend: the venv in the Backend folder preference (else the extension's
+    user folder), the package from :func:`install.find_package`, then the ``--version`` check."""
+    p = props.prefs(context)
+    venv = Path(props.backend_dir(context))
+    install.check_folder(venv)
+    package = install.find_package(bpy.path.abspath(p.backend_package) if p.backend_package
+                                   else "", bpy.path.abspath(p.source) if p.source else "",
+                                   props.addon_dir())
+    steps = install.build_commands(venv, package, install.base_python())
+    job = install.Install(steps + [install.check_command(venv)], env=runner.child_env())
+    p.backend_status = f"installing {package} into {venv}"
+    return job, {"venv": str(venv), "package": package}
+
+
+def finish_install(context, job: install.Install, info: dict) -> tuple[str, str]:
+    """On success the Project Python preference is the new environment."""
+    p = props.prefs(context)
+    if not job.ok:
+        p.backend_status = f"failed: {job.error_text()}"
+        return "ERROR", f"Install backend failed: {job.error_text()}"
+    p.python = info["venv"]
+    p.backend_status = f"done: {job.version} in {info['venv']}"
+    return "INFO", f"Backend installed in {info['venv']} ({job.version}); Project Python " \
+                   "points at it"
+
+
+class STYLEBRUSH_OT_install_backend(_JobOperator, bpy.types.Operator):
+    """Make the CLI's environment: a venv with sb_mitsuba and its pinned dependencies
+    (downloads about 1 GB), checked with stylebrush --version; Project Python is set to it"""
+
+    bl_idname = "stylebrush.install_backend"
+    bl_label = "Install backend"
+    kind = "install"
+
+    def start(self, context):
+        return start_install(context)
+
+    def finish(self, context, job, info):
+        return finish_install(context, job, info)
 
 
 # ------------------------------------------------------------------------------------------
@@ -482,4 +529,5 @@ class STYLEBRUSH_OT_style_remove(bpy.types.Operator):
 
 CLASSES = (STYLEBRUSH_OT_stylize, STYLEBRUSH_OT_resume, STYLEBRUSH_OT_preview_guidance,
            STYLEBRUSH_OT_cancel, STYLEBRUSH_OT_unwrap, STYLEBRUSH_OT_new_guidance,
-           STYLEBRUSH_OT_load_guidance, STYLEBRUSH_OT_style_add, STYLEBRUSH_OT_style_remove)
+           STYLEBRUSH_OT_load_guidance, STYLEBRUSH_OT_style_add, STYLEBRUSH_OT_style_remove,
+           STYLEBRUSH_OT_install_backend)

@@ -37,6 +37,18 @@ def cli_command(context=None) -> tuple[list[str], dict, str]:
     return cmd, env, where
 
 
+def backend_dir(context=None) -> str:
+    """Where Install backend makes the environment: the Backend folder preference, else the
+    extension's user folder (``.../stylebrush/backend``)."""
+    p = prefs(context)
+    if p and p.backend_dir:
+        return bpy.path.abspath(p.backend_dir)
+    try:
+        return bpy.utils.extension_path_user(__package__, path="backend", create=False)
+    except (ValueError, AttributeError):
+        return os.path.expanduser("~/.local/share/stylebrush/backend")
+
+
 def cache_dir(context=None) -> str:
     p = prefs(context)
     if p and p.cache:
@@ -67,6 +79,15 @@ class StyleBrushPreferences(bpy.types.AddonPreferences):
     work: StringProperty(
         name="Working folder", subtype="DIR_PATH",
         description="Where runs are written (empty: the system's temporary folder)")
+    backend_dir: StringProperty(
+        name="Backend folder", subtype="DIR_PATH",
+        description="Where Install backend makes the environment (empty: the extension's user "
+                    "folder)")
+    backend_package: StringProperty(
+        name="Package", subtype="FILE_PATH",
+        description="What Install backend installs: a sb_mitsuba wheel (.whl) or checkout "
+                    "folder (empty: the Source folder, else the checkout the add-on runs from)")
+    backend_status: StringProperty(name="Install status", default="")
 
     def draw(self, context):
         col = self.layout.column()
@@ -74,11 +95,33 @@ class StyleBrushPreferences(bpy.types.AddonPreferences):
         col.prop(self, "source")
         col.prop(self, "cache")
         col.prop(self, "work")
+        self.draw_backend(col.box())
         try:
             cmd, _env, where = cli_command(context)
             col.label(text=f"CLI: {' '.join(cmd)} ({where})", icon="CHECKMARK")
         except runner.CliNotFound as e:
             col.label(text=str(e), icon="ERROR")
+
+
+    def draw_backend(self, box):
+        from . import operators  # local: operators imports this module
+
+        box.label(text="Backend: a Python environment with sb_mitsuba", icon="CONSOLE")
+        box.prop(self, "backend_dir")
+        box.prop(self, "backend_package")
+        run = operators.RUN
+        if run["job"] is not None and run["kind"] == "install":
+            text = (run.get("text") or "starting").replace("Style Brush: ", "")
+            if hasattr(box, "progress"):
+                box.progress(factor=run.get("fraction", 0.0), type="BAR", text=text)
+            else:
+                box.label(text=text)
+            box.operator("stylebrush.cancel", icon="CANCEL")
+        else:
+            box.operator("stylebrush.install_backend", icon="IMPORT")
+        if self.backend_status:
+            box.label(text=self.backend_status,
+                      icon="ERROR" if self.backend_status.startswith("failed") else "INFO")
 
 
 class StyleItem(bpy.types.PropertyGroup):

@@ -3,7 +3,7 @@
 Blender's interpreter has neither torch nor Mitsuba, so the add-on runs the CLI of the
 project's own environment. :func:`find_cli` resolves which command to run; :class:`Job` runs
 it, reads ``--progress json`` lines (one JSON object per stdout line, see
-``sb_mitsuba.cli.JsonProgress``) on a thread and keeps stderr for error messages; the caller
+``sb_mitsuba.display.JsonProgress``) on a thread and keeps stderr for error messages; the caller
 polls it from a timer, so Blender stays responsive.
 """
 
@@ -122,7 +122,7 @@ def _index(token: str) -> tuple[int, int]:
 
 def fraction(update: dict | None, scales: int) -> float:
     """Overall progress in [0, 1], rising through the CLI's phases (see
-    ``sb_mitsuba.cli.JsonProgress``) in their order: set-up 5 % (the style dictionaries
+    ``sb_mitsuba.display.JsonProgress``) in their order: set-up 5 % (the style dictionaries
     ``dictionary j/m k/N`` of every scale first, then ``fragments`` and ``contours`` per scale),
     the optimization (``scale k/N``) 90 %, ``outputs`` the rest."""
     if not update:

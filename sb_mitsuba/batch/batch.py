@@ -221,8 +221,82 @@ def add_arguments(b) -> None:
                    help="after each job, `stylebrush eval` on VIEWS held-out views; the "
                         "metrics go into batch.csv (default 0: no eval)")
     b.add_argument("--check", action="store_true",
-                   help="validate the manifest and list its jobs; run nothing")
+                   help="validate the manifest, open every file it names (missing or unreadable "
+                        "ones listed with their manifest line) and list its jobs; run nothing")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+#: What each path key of a job is, for messages; and how its file is opened by ``--check``.
+_INPUT_KINDS = {"scene": "scene", "mesh": "mesh", "texture": "texture", "guide": "guidance texture",
+                "style_mask_texture": "style-mask texture", "config": "config file",
+                "style": "style image", "style_image_mask": "style-image mask"}
+
+
+def _open_input(key: str, path: Path) -> None:
+    """Open one input file as its run would (images decoded, scene XML parsed and the files
+    it names looked for, meshes and configs read); raises InputError saying what is wrong."""
+    import xml.etree.ElementTree as ET
+
+    from ..scene.imageio import load_image
+
+    what = _INPUT_KINDS[key]
+    if key in ("scene", "mesh", "config"):
+        if not path.is_file():
+            raise InputError(f"{what} {path} does not exist" if not path.exists() else
+                             f"{what} {path} is not a file")
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise InputError(f"{what} {path} cannot be read ({e.strerror or e})") from None
+        if not data:
+            raise InputError(f"{what} {path} is empty (0 bytes)")
+        if path.suffix.lower() == ".xml":
+            try:
+                root = ET.fromstring(data)
+            except ET.ParseError as e:
+                raise InputError(f"{what} {path} is not valid XML: {e}") from None
+            for s in root.iter("string"):
+                f = path.parent / s.get("value", "")
+                if s.get("name") == "filename" and not f.is_file():
+                    raise InputError(f"{what} {path} names {s.get('value')!r}, which does not "
+                                     f"exist ({f})")
+        return
+    load_image(path, what=what, mode="gray" if key == "guide" else "rgb")
+
+
+def check_inputs(manifest: Path, jobs: list[Job]) -> None:
+    """``batch --check``: open every file the jobs name (each once); raise one InputError
+    listing every missing or unreadable one as ``MANIFEST:LINE: job NAME: key: problem``."""
+    lines = manifest.read_text(encoding="utf-8").splitlines()
+
+    def line_of(path: str, start: int | None) -> int | None:
+        """The manifest line naming ``path`` (its file name, quoted): the first at or after
+        the job's own line, else the first anywhere (a default or a [cross] entry)."""
+        name = Path(path).name
+        hits = [i + 1 for i, ln in enumerate(lines)
+                if f'{name}"' in ln or f"{name}'" in ln]
+        after = [h for h in hits if start is not None and h >= start]
+        return (after or hits or [start])[0]
+
+    seen: dict[str, str | None] = {}
+    problems: list[str] = []
+    for j in jobs:
+        for key in _INPUT_KINDS:
+            val = j.options.get(key)
+            for v in ([val] if isinstance(val, str) else val or []):
+                if v not in seen:
+                    try:
+                        _open_input(key, Path(v))
+                        seen[v] = None
+                    except InputError as e:
+                        seen[v] = str(e)
+                if seen[v] is not None:
+                    ln = line_of(v, j.line)
+                    problems.append(f"{manifest}:{ln}: job {j.name!r}: {key}: {seen[v]}"
+                                    if ln else f"{manifest}: job {j.name!r}: {key}: {seen[v]}")
+    if problems:
+        raise InputError(f"{len(problems)} input file problem(s) in the manifest; fix them "
+                         "and run --check again:\n  " + "\n  ".join(problems))
 
 
 def cmd_batch(args) -> int:
@@ -231,6 +305,7 @@ def cmd_batch(args) -> int:
     jobs = parse_manifest(args.manifest)
     out = Path(args.out)
     if args.check:
+        check_inputs(Path(args.manifest), jobs)
         for j in jobs:
             print(f"{j.name}: {j.options.get('scene') or j.options.get('mesh')} x "
                   f"{', '.join(Path(s).name for s in j.options['style'])}")

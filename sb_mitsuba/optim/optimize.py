@@ -44,25 +44,17 @@ from .pyramid import StepBlur, cosine_lr, make_optimizer, set_lr, smooth_gradien
 
 __all__ = ["Callback", "Event", "Result", "Style", "optimize", "stylize"]
 
-#: Steps between returns of the C heap's free pages to the OS (memory.release_free_memory).
-#: A 512² step frees ~0.85 GiB of temporaries that glibc keeps, and a heap that is never
-#: trimmed fragments: the paper preset's RSS grew to 4.4 GiB; trimmed, the heap re-faults
-#: its pages once per interval (~0.1 s).
+#: Steps between returns of the C heap's free pages to the OS (memory.release_free_memory):
+#: untrimmed, the paper preset's RSS grew to 4.4 GiB; a trim costs ~0.1 s of page faults.
 TRIM_EVERY = 25
 
 
 @dataclass
 class Result:
-    """Outcome of :func:`stylize`.
-
-    Attributes:
-        texture: ``(H, W, 3)`` float32 in [0, 1] at the finest optimized resolution.
-        original: the colour-matched content texture at that resolution.
-        used: ``(H, W)`` bool used-texel mask at that resolution.
-        history: one dict per step: scale, iteration, loss terms.
-        timings: seconds per phase.
-        interrupted: True when ``should_stop`` ended the run early (a checkpoint was saved).
-    """
+    """Outcome of :func:`stylize`: ``texture`` (H, W, 3) float32 in [0, 1] at the finest
+    optimized resolution, ``original`` the colour-matched content texture and ``used`` (H, W)
+    bool the used texels there; ``history`` one dict per step (scale, iteration, loss terms);
+    ``timings`` seconds per phase; ``interrupted`` when ``should_stop`` ended it early."""
 
     texture: np.ndarray
     original: np.ndarray
@@ -117,7 +109,8 @@ def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,
              should_stop: Callable[[], bool] | None = None,
              checkpoint_path: str | Path | None = None, resume: dict | None = None,
-             device: str = "cpu", mesh=None, release: bool = False) -> Result:
+             device: str = "cpu", mesh=None, release: bool = False,
+             limits: list | None = None, live: tuple[int, Callable] | None = None) -> Result:
     """Multiscale Adam (paper §3.5) over the prepared scales; see the module docstring.
 
     Args:
@@ -125,9 +118,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         should_stop: polled every step; True saves a checkpoint and returns early.
         checkpoint_path: where checkpoints go every ``cfg.checkpoint_every`` steps.
         mesh: the :class:`~sb_mitsuba.scene.scene.MeshData` (needed for ``renderer="mitsuba"``).
-        release: replace each finished scale but the last in ``scales`` by None, freeing its
-            fragments, sets and dictionaries before the next scale allocates its own
-            (:func:`stylize` does; nothing reads them again).
+        release: free each finished scale but the last (set it to None in ``scales``).
+        limits: a touch-up's :class:`~.touchup.ScaleLimit` per scale: its warm start, views,
+            windows and the texels that may move.
+        live: ``(N, fn)``: ``fn(scale, texture (H, W, 3) float32)`` every N steps.
     """
     history: list[dict[str, Any]] = list(resume["history"]) if resume else []
     timings: dict[str, float] = {}
@@ -145,10 +139,13 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         data = scales[s]
         phase = f"scale {s + 1}/{len(scales)}"
         t0 = time.perf_counter()
+        lim = limits[s] if limits else None
         if resume is not None and s == start_scale:
             tex = resume["texture"].to(device).clone().requires_grad_(True)
         else:
-            if s == 0:
+            if lim is not None:  # the previous result, and the coarser scale's where it moves
+                init = lim.start(resize_image(tex_np, data.tex_shape) if s else None, cfg.beta)
+            elif s == 0:
                 init = data.original
             else:
                 # Upsample the previous scale and blend with the colour-matched original (β).
@@ -158,9 +155,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
-        # Per view: the crop the loss needs (window.py) and the pixel weights in it
-        # (footprint.py), computed on a view's first draw.
-        windows: dict[int, Window] = {}
+        # Per view: the crop the loss needs (window.py) and its pixel weights (footprint.py).
+        windows: dict[int, Window] = dict(lim.windows) if lim is not None else {}
+        keep = torch.from_numpy(lim.start(None, cfg.beta)).to(device) if lim else None
         weights: dict[int, torch.Tensor] = {}
         if resume is not None and s == start_scale:
             opt.load_state_dict(resume["optimizer"])
@@ -185,7 +182,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                     save_checkpoint(checkpoint_path,
                                     checkpoint_state(s, it, tex, opt, rng, history, cfg))
                 break
-            views = rng.choice(len(data.views), size=cfg.views_per_iter, replace=False)
+            views = (lim.draw(rng, cfg.views_per_iter) if lim is not None else
+                     rng.choice(len(data.views), size=cfg.views_per_iter, replace=False))
             opt.zero_grad(set_to_none=True)
             set_lr(opt, cosine_lr(cfg.lr, cfg.lr_end, it, cfg.iterations))
             terms_sum: dict[str, float] = {}
@@ -196,8 +194,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 if not torch.isfinite(loss):
                     finite = False
                     break
-                # One backward per view: the Mitsuba path requires it (render.py), and the
-                # loss is a mean over views anyway.
+                # One backward per view: the Mitsuba path requires it (render.py).
                 (loss / len(views)).backward()
                 for k, val in terms.items():
                     terms_sum[k] = terms_sum.get(k, 0.0) + val / len(views)
@@ -224,6 +221,10 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 blur(tex, before)
             with torch.no_grad():
                 tex.clamp_(0.0, 1.0)
+            if lim is not None:  # the texels outside a touch-up's region do not move
+                lim.keep(tex, keep)
+            if live is not None and (it + 1) % live[0] == 0:
+                live[1](s, tex.detach().cpu().numpy())
             history.append({"scale": s, "iteration": it, **terms_sum})
             if (it + 1) % cfg.checkpoint_every == 0:
                 good = tex.detach().clone()
@@ -257,7 +258,7 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
             callback: Callback | None = None, cache_dir: str | Path | None = None,
             should_stop: Callable[[], bool] | None = None,
             checkpoint_path: str | Path | None = None, resume: dict | None = None,
-            device: str | None = None) -> Result:
+            live: tuple[int, Callable] | None = None, device: str | None = None) -> Result:
     """Stylize a scene's texture (Python API; the CLI's ``run`` calls this).
 
     Args:
@@ -266,10 +267,9 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
         config: parameters (default: the paper's, :class:`~sb_mitsuba.config.Config`).
         callback: receives :class:`Event` progress reports.
         cache_dir: on-disk cache of fragments, contour fields and style dictionaries.
-        should_stop, checkpoint_path, resume: see :func:`optimize`.
+        should_stop, checkpoint_path, resume, live: see :func:`optimize`.
 
-    Returns:
-        :class:`Result` with the texture at the finest optimized resolution.
+    Returns :class:`Result` with the texture at the finest optimized resolution.
     """
     cfg = (config or Config()).validate()
     choose_variant()
@@ -291,7 +291,7 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
                              f"({', '.join(diff)}); resume with the same config")
     result = optimize(cfg, scales, callback=callback, should_stop=should_stop,
                       checkpoint_path=checkpoint_path, resume=resume, device=dev,
-                      mesh=scene.mesh, release=True)
+                      mesh=scene.mesh, release=True, live=live)
     result.timings = {**timings, **result.timings}
     result.peak_rss_mib = {**memory, **result.peak_rss_mib}
     result.notices = notices + result.notices

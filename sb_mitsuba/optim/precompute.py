@@ -300,7 +300,7 @@ def loop_spp(cfg: Config, frags: Fragments, tex_shape: tuple[int, int]) -> int:
 
 
 #: How far into each island the seam term ties the two sides, in texels of the scale: a band
-#: two texels wide, the texels a bilinear lookup near the border reads (docs/DESIGN.md, "Seams").
+#: two texels wide, the texels a bilinear lookup near the border reads (docs/DESIGN.md §7 optim).
 SEAM_INSETS = (0.5, 1.5)
 
 

@@ -133,7 +133,7 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
 
     Blurs a gradient (``grad_sigma``) or an Adam step (``step_sigma``) alike.
 
-    Why (docs/DESIGN.md, "Clean textures"): bilinear renders barely see texel-scale
+    Why (docs/DESIGN.md §7 optim): bilinear renders barely see texel-scale
     (Nyquist) patterns, so the loss hardly constrains them and Adam's per-texel normalisation
     lets them random-walk into speckle; a blurred gradient (a preconditioner) leaves them
     alone while the strokes, several texels wide, still get their full gradient.
@@ -161,7 +161,7 @@ def step_confidence(counts: np.ndarray, views: float) -> np.ndarray:
     n̄ = the texel's view count (``Fragments.view_counts``, (H, W) int) averaged by a Gaussian
     of :data:`VISIBILITY_SMOOTH` texels. ``views`` > 0 (``Config.confident_views``).
 
-    Why (docs/DESIGN.md, "Rarely seen texels"): a texel that few views reach gets a gradient in
+    Why (docs/DESIGN.md §7 optim): a texel that few views reach gets a gradient in
     a few steps only, and Adam's per-texel normalisation turns each of them into a full-size
     step; where a view's pixel centres reach every third texel or fewer (bob's head chart
     under the chin), the texture became a stipple of such steps.
@@ -274,7 +274,7 @@ class StepBlur:
 #: unblurred steps, in units of the style image's own pixels: the product of the result's noise
 #: ratio and the painting's texel noise at ``style_size`` was 0.039, 0.036 and 0.038 for The
 #: Starry Night, The Great Wave and The Scream on spot (``--preset preview``, Mitsuba render in
-#: the loop, AMD EPYC AVX2; docs/DESIGN.md, "Clean textures").
+#: the loop, AMD EPYC AVX2; docs/DESIGN.md §7 optim).
 SPECKLE_NOISE = 0.038
 #: How a blurred step damps that speckle's texel noise: × exp(−STEP_DAMPING·σ²), fitted to
 #: The Scream on spot under the same set-up at σ = 0.9 (noise ratio 4.33 unblurred, 2.69 at
@@ -301,7 +301,7 @@ def cosine_lr(lr: float, lr_end: float, it: int, iterations: int) -> float:
     """Learning rate of step ``it`` (0-based) of ``iterations``: cosine from ``lr`` at the first
     step to ``lr · lr_end`` at the last; ``lr_end = 1`` is a constant ``lr``.
 
-    Why (docs/DESIGN.md, "Clean textures"): texels whose gradient changes sign from view to
+    Why (docs/DESIGN.md §7 optim): texels whose gradient changes sign from view to
     view random-walk under Adam (each step is about ``lr`` whatever the gradient's size), so
     the speckle grows like ``lr·√steps``; decaying the rate stops the walk once the strokes have
     formed. A pure function of the step, so a resumed run takes the same steps.

@@ -52,7 +52,7 @@ def pad_texture(texture: np.ndarray, used: np.ndarray, band: int = PAD_BAND) -> 
 
     So bilinear lookups and mipmaps at island borders show no seams (the texels next to an
     island continue its edge), and the wide gutters hold no radial mosaic of nearest-texel
-    copies (docs/DESIGN.md, "Clean textures"): past the band each gutter texel is a smooth,
+    copies (docs/DESIGN.md §7 optim): past the band each gutter texel is a smooth,
     convex blend of the nearby island colours.
 
     Args:

@@ -78,7 +78,7 @@ def best_footprint(frags, tex_shape: tuple[int, int], smooth: float = 3.0) -> np
     views, then filled between the texels so reached and smoothed by a normalised Gaussian of
     ``smooth`` texels; 1.0 where no view reaches.
 
-    Why (docs/DESIGN.md, "Magnified charts"): a UV chart drawn larger than the views resolve it
+    Why (docs/DESIGN.md §7 optim): a UV chart drawn larger than the views resolve it
     (bob's head: 2–5 texels per pixel side at its best view while the texture's density-matched
     size fits the body) carries texel patterns no render shows, and Adam's steps random-walk
     them into stipple; ``optimize`` blurs such a texel's step over its footprint.

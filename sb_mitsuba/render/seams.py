@@ -5,7 +5,7 @@ by two triangles whose UVs differ at either end (the vertex is split there). Not
 paper's loss makes the two copies agree: the renders do see both sides next to each other, but
 a break in colour or strokes along a line is a feature the nearest-neighbour search can still
 match, so the result shows the border as a line where the colour changes (issue 11: spot's
-back, in a Blender close-up of the GLB, docs/DESIGN.md "Seams").
+back, in a Blender close-up of the GLB, docs/DESIGN.md §7 optim).
 
 :func:`seam_samples` lists points along every seam edge as pairs of UVs (the same surface
 point in each island); :func:`seam_loss` is the mean squared RGB difference of the texture

@@ -3,7 +3,8 @@
 ``cuda_ad_rgb`` is used when a CUDA device is usable, else ``llvm_ad_rgb``. Dr.Jit's LLVM
 backend needs libLLVM >= 16: Debian 12's LLVM 14/15 abort the process with
 "LLVM ERROR: Cannot select fmaximum" at the first kernel, so we look for a recent libLLVM
-ourselves and point ``DRJIT_LIBLLVM_PATH`` at it *before* Mitsuba is imported.
+ourselves (:func:`find_libllvm`: ``DRJIT_LIBLLVM_PATH``, else the platform's usual places,
+:data:`SEARCH`) and point ``DRJIT_LIBLLVM_PATH`` at it *before* Mitsuba is imported.
 
 Owns the choice of Mitsuba variant and libLLVM discovery; it must not import Mitsuba
 before libLLVM is located.
@@ -14,51 +15,112 @@ from __future__ import annotations
 import glob
 import os
 import re
+import sys
+from collections.abc import Mapping
+from importlib import metadata
 
 from ..errors import SetupError
 
 MIN_LLVM = 16
-_SEARCH = (
-    "/usr/lib/x86_64-linux-gnu/libLLVM*.so*",
-    "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
-    "/usr/lib/llvm-*/lib/libLLVM*.so*",
-    "/usr/local/lib/libLLVM*.so*",
-    "/opt/homebrew/opt/llvm/lib/libLLVM*.dylib",
-    "/usr/local/opt/llvm/lib/libLLVM*.dylib",
-)
-_INSTALL_HINT = (
-    "install a recent libLLVM (Debian/Ubuntu: `apt-get install -y libllvm19`, or run `make setup`) "
-    "or set DRJIT_LIBLLVM_PATH to a libLLVM >= 16 shared library"
-)
+#: Where libLLVM is looked for when ``DRJIT_LIBLLVM_PATH`` is unset, per ``sys.platform``
+#: (glob patterns; on Windows the LLVM installer's LLVM-C.dll, whose name has no version).
+SEARCH: dict[str, tuple[str, ...]] = {
+    "linux": ("/usr/lib/*-linux-gnu/libLLVM*.so*", "/usr/lib/llvm-*/lib/libLLVM*.so*",
+              "/usr/lib64/libLLVM*.so*", "/usr/lib/libLLVM*.so*", "/usr/local/lib/libLLVM*.so*",
+              "/home/linuxbrew/.linuxbrew/opt/llvm/lib/libLLVM*.so*"),
+    "darwin": ("/opt/homebrew/opt/llvm/lib/libLLVM*.dylib",
+               "/opt/homebrew/opt/llvm@*/lib/libLLVM*.dylib",
+               "/usr/local/opt/llvm/lib/libLLVM*.dylib",
+               "/usr/local/opt/llvm@*/lib/libLLVM*.dylib"),
+    "win32": ("C:/Program Files/LLVM/bin/LLVM-C.dll",
+              "C:/Program Files (x86)/LLVM/bin/LLVM-C.dll"),
+}
+#: How to get a libLLVM >= 16, per platform (the SetupError's advice; docs/INSTALL.md).
+INSTALL_HINTS = {
+    "linux": "Linux: `sudo apt-get install libllvm19` (Debian/Ubuntu, or `make setup`), "
+             "`sudo dnf install llvm-libs` (Fedora), `sudo pacman -S llvm-libs` (Arch)",
+    "darwin": "macOS: `brew install llvm` (found in /opt/homebrew/opt/llvm/lib)",
+    "win32": "Windows: the LLVM installer (`winget install LLVM.LLVM`, into "
+             "C:\\Program Files\\LLVM)",
+}
+_SHARED = re.compile(r"\.(so(\.\d+)*|dylib|dll)$", re.I)
 _active: str | None = None
 
 
+def install_hint() -> str:
+    """How to provide libLLVM on each platform (this one first) or by DRJIT_LIBLLVM_PATH."""
+    plat = _platform()
+    hints = [INSTALL_HINTS[plat]] if plat in INSTALL_HINTS else []
+    hints += [h for p, h in INSTALL_HINTS.items() if p != plat]
+    return (f"install a libLLVM >= {MIN_LLVM} -- {'; '.join(hints)} -- or set "
+            "DRJIT_LIBLLVM_PATH to one (see docs/INSTALL.md)")
+
+
+def _platform(platform: str | None = None) -> str:
+    platform = platform or sys.platform
+    return "linux" if platform.startswith("linux") else platform
+
+
 def _llvm_major(path: str) -> int | None:
-    m = re.search(r"libLLVM[-.]?(\d+)", os.path.basename(path))
-    if m:
-        return int(m.group(1))
-    real = os.path.realpath(path)
-    m = re.search(r"libLLVM[-.]?(\d+)", os.path.basename(real))
-    return int(m.group(1)) if m else None
+    """LLVM's major version from a library's name (libLLVM-19.so, libLLVM.so.19.1), else from
+    its folders once links are resolved (/usr/lib/llvm-19/lib, Homebrew's Cellar/llvm/19.1.7,
+    llvm@18); None when neither says (Windows' LLVM-C.dll)."""
+    for p in (path, os.path.realpath(path)):
+        name = os.path.basename(p)
+        m = re.search(r"libLLVM[-.]?(\d+)", name) or re.search(r"libLLVM\.so\.(\d+)", name)
+        if m:
+            return int(m.group(1))
+    for p in (os.path.realpath(path), path):
+        found = re.findall(r"llvm(?:-|@|[/\\])(\d+)", os.path.dirname(p), re.I)
+        if found:
+            return int(found[-1])
+    return None
 
 
-def find_libllvm() -> str | None:
+def _under(root: str, pattern: str) -> str:
+    if not root:
+        return pattern
+    return os.path.join(root, re.sub(r"^[A-Za-z]:", "", pattern).lstrip("/\\"))
+
+
+def find_libllvm(environ: Mapping[str, str] | None = None, platform: str | None = None,
+                 root: str | os.PathLike = "") -> str | None:
     """Return the path of the newest libLLVM >= 16 on this machine, or None.
 
-    ``DRJIT_LIBLLVM_PATH`` wins when it names an existing file of a recent enough version.
+    ``DRJIT_LIBLLVM_PATH`` (in ``environ``, default ``os.environ``) wins when it names an
+    existing file of a recent enough (or unknown) version; else the newest library in the
+    :data:`SEARCH` places of ``platform`` (default ``sys.platform``), one whose version cannot
+    be told from its path only when none can. ``root`` prefixes those places (tests).
+    Reads only the file system: imports nothing.
     """
-    env = os.environ.get("DRJIT_LIBLLVM_PATH")
+    environ = os.environ if environ is None else environ
+    env = environ.get("DRJIT_LIBLLVM_PATH")
     if env and os.path.exists(env):
         major = _llvm_major(env)
         if major is None or major >= MIN_LLVM:
             return env
     best: tuple[int, str] | None = None
-    for pattern in _SEARCH:
-        for path in glob.glob(pattern):
+    for pattern in SEARCH.get(_platform(platform), ()):
+        for path in sorted(glob.glob(_under(os.fspath(root), pattern))):
+            if not _SHARED.search(path) or not os.path.isfile(path):
+                continue
             major = _llvm_major(path)
-            if major is not None and major >= MIN_LLVM and (best is None or major > best[0]):
-                best = (major, path)
+            rank = 0 if major is None else major  # unknown: only when nothing else is there
+            if (major is None or major >= MIN_LLVM) and (best is None or rank > best[0]):
+                best = (rank, path)
     return best[1] if best else None
+
+
+def setup_line() -> str:
+    """The pinned dependencies' versions and the libLLVM found, on one line (imports none of
+    them): what ``stylebrush --version`` prints after the package's version."""
+    parts = []
+    for dist in ("mitsuba", "drjit", "torch"):
+        try:
+            parts.append(f"{dist} {metadata.version(dist)}")
+        except metadata.PackageNotFoundError:
+            parts.append(f"{dist} missing")
+    return ", ".join(parts) + f"; libLLVM: {find_libllvm() or 'not found'}"
 
 
 def cuda_available() -> bool:
@@ -97,12 +159,19 @@ def choose_variant(variant: str | None = None) -> str:
             f"unknown Mitsuba variant {variant!r}; this build has: {', '.join(mi.variants())}"
         )
     if variant.startswith("llvm") and libllvm is None:
-        raise SetupError(f"Mitsuba variant {variant} needs libLLVM >= {MIN_LLVM}: {_INSTALL_HINT}")
+        raise SetupError(f"Mitsuba variant {variant} needs libLLVM >= {MIN_LLVM}, and none was "
+                         f"found: {install_hint()}")
     if variant.startswith("cuda") and not cuda_available():
         raise SetupError(
             f"variant {variant} needs a CUDA device and none is usable; use --variant llvm_ad_rgb"
         )
     mi.set_variant(variant)
+    if variant.startswith("llvm"):
+        import drjit as dr  # local: as mitsuba
+
+        if not dr.has_backend(dr.JitBackend.LLVM):  # the library found does not load
+            raise SetupError(f"Dr.Jit's LLVM backend did not start with {libllvm}: "
+                             f"{install_hint()}")
     _active = variant
     return variant
 

@@ -4,11 +4,12 @@ Conventions
 -----------
 * In memory an image is ``float32`` in ``[0, 1]``, shaped ``(H, W, 3)`` (RGB) or ``(H, W)``
   (grey or mask). Row 0 is the top row of the file.
-* Loading accepts whatever Pillow reads (PNG, JPEG, TIFF, BMP, WebP, GIF ...; no EXR) in the
+* 16-bit colour PNGs, OpenEXR and Radiance HDR are read (and, given their format, written)
+  at full precision through ``mi.Bitmap`` (:mod:`.bitmaps`; linear ones converted to sRGB).
+* Everything else goes through Pillow (PNG, JPEG, TIFF, BMP, WebP, GIF ...) in the
   modes ``1``, ``L``, ``LA``, ``La``, ``P``, ``PA``, ``RGB``, ``RGBA``, ``RGBa``, ``RGBX``,
   ``CMYK``, ``YCbCr``, ``LAB``, ``HSV``, ``I;16*`` (scaled by 1/65535), ``I`` (clipped to
-  ``[0, 65535]`` and scaled by 1/65535) and ``F`` (clipped to ``[0, 1]``). Pillow reads 16-bit
-  *colour* PNGs as 8-bit RGB, so those lose their low byte.
+  ``[0, 65535]`` and scaled by 1/65535) and ``F`` (clipped to ``[0, 1]``).
 * Alpha is composited, never kept: over **white** for ``mode="rgb"`` and ``mode="gray"``, and
   over **black** for ``mode="mask"`` (transparent pixels are outside the mask, so strokes
   painted on a transparent layer select what was painted).
@@ -39,15 +40,19 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 
 from ..cache import PathLike, atomic_path
 from ..errors import InputError
+from .bitmaps import ImageFormat, image_format, needs_bitmap, read_bitmap, write_bitmap
 from .color import to_gray
 
 __all__ = [
+    "ImageFormat",
     "check_image_size",
     "file_sha256",
+    "image_format",
     "load_image",
     "load_mask",
     "resize_image",
     "save_image",
+    "save_texture",
     "to_uint8",
 ]
 
@@ -219,7 +224,11 @@ def _decode(img: Image.Image, mode: str, notes: list[str], label: str) -> np.nda
         img = img.convert("RGB")
         notes.append(f"converted {m} to RGB")
         data = np.asarray(img).astype(np.float32) / 255.0
+    return _to_mode(data, mode, notes)
 
+
+def _to_mode(data: np.ndarray, mode: str, notes: list[str]) -> np.ndarray:
+    """Float (H,W) or (H,W,3) in [0, 1] -> what ``mode`` asks for (RGB or grey)."""
     if mode == "rgb" and data.ndim == 2:
         data = np.repeat(data[..., None], 3, axis=2)
         notes.append("converted grayscale to RGB")
@@ -306,6 +315,15 @@ def load_image(
     _check_file(p, what)
     notes: list[str] = []
     label = f"{what} '{p}'"
+    if needs_bitmap(p):  # 16-bit colour PNG, EXR, HDR: Pillow would lose bits or not read it
+        color, alpha = read_bitmap(p, label, notes, MAX_PIXELS)
+        if alpha is not None and not np.all(alpha >= 1.0):
+            color = _composite(color, alpha, 0.0 if mode == "mask" else 1.0)
+            notes.append("alpha composited over " + ("black" if mode == "mask" else "white"))
+        data = _to_mode(color, mode, notes)
+        if notices is not None:
+            notices.extend(f"{what} '{p.name}': {n}" for n in notes)
+        return data
     with contextlib.ExitStack() as stack:
         # Only Pillow's reading is guarded, so a bug in the conversion below is not reported
         # as a corrupt file.
@@ -376,8 +394,11 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     raise TypeError(f"save_image: expected a float, uint8 or bool array, got dtype {a.dtype}")
 
 
-def save_image(path: PathLike, img: np.ndarray, *, quality: int = 95) -> Path:
-    """Save an image as an 8-bit PNG or JPEG (picked by the suffix), atomically.
+def save_image(path: PathLike, img: np.ndarray, *, quality: int = 95,
+               fmt: ImageFormat | None = None) -> Path:
+    """Save an image as an 8-bit PNG or JPEG (picked by the suffix), atomically; with ``fmt``
+    (an input's :func:`image_format`) a 16-bit PNG or a linear EXR/HDR is written at its
+    depth through :func:`~.bitmaps.write_bitmap` (``path``'s suffix must match it).
 
     Args:
         path: destination ending in ``.png``, ``.jpg`` or ``.jpeg``; parent folders are made.
@@ -393,6 +414,10 @@ def save_image(path: PathLike, img: np.ndarray, *, quality: int = 95) -> Path:
         ValueError / TypeError: bad shape, dtype or non-finite values (programming errors).
     """
     p = Path(path)
+    if fmt is not None and fmt.high:
+        if p.suffix.lower() != fmt.suffix:
+            raise ValueError(f"save_image: {p} does not end in {fmt.suffix}")
+        return write_bitmap(p, img, fmt)
     fmt = _SAVE_FORMATS.get(p.suffix.lower())
     if fmt is None:
         raise InputError(
@@ -412,4 +437,15 @@ def save_image(path: PathLike, img: np.ndarray, *, quality: int = 95) -> Path:
             pil.save(tmp, format=fmt, quality=quality)
         else:
             pil.save(tmp, format=fmt)
+    return p
+
+
+def save_texture(path: PathLike, img: np.ndarray, fmt: ImageFormat | None) -> Path:
+    """Save a texture as ``path`` (a ``.png``) at the depth of the input's ``fmt`` (16 bits
+    for a 16-bit PNG, else 8); for a linear input (EXR, HDR) also as ``path`` with the input's
+    suffix, linear again, at its precision. Returns ``path``."""
+    p = Path(path)
+    save_image(p, img, fmt=fmt if fmt is not None and fmt.suffix == ".png" else None)
+    if fmt is not None and fmt.linear:
+        save_image(p.with_suffix(fmt.suffix), img, fmt=fmt)
     return p

@@ -22,7 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .imageio import check_image_size, file_sha256, load_image, resize_image
+from .imageio import (
+    ImageFormat,
+    check_image_size,
+    file_sha256,
+    image_format,
+    load_image,
+    resize_image,
+)
+from .meshfiles import check_obj_faces, check_ply_faces, no_faces, obj_texture, ply_texture
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 #: The bitmap plugin's ``filter_type`` and ``wrap_mode`` values (Mitsuba's spelling) that every
@@ -80,6 +88,8 @@ class SceneInput:
             :data:`WRAP_MODES`; Mitsuba's defaults ``bilinear`` and
             ``repeat`` for a bare mesh or where the XML names none). Every render of the
             texture (fragments, Mitsuba, lit previews) looks it up this way.
+        texture_format: the texture file's format (suffix, bit depth, linear or sRGB), the
+            format the stylized texture is written in too.
     """
 
     mesh: MeshData
@@ -92,6 +102,7 @@ class SceneInput:
     hashes: dict[str, str] = field(default_factory=dict)
     filter_type: str = FILTER_TYPES[0]
     wrap_mode: str = WRAP_MODES[0]
+    texture_format: ImageFormat = field(default_factory=lambda: ImageFormat(".png"))
 
     @property
     def sampling(self) -> dict[str, str]:
@@ -101,14 +112,14 @@ class SceneInput:
 
 
 def _check_mesh(mesh: MeshData, src: Path) -> MeshData:
+    if len(mesh.faces) == 0:
+        raise InputError(no_faces(src, len(mesh.vertices)))
     if mesh.uvs is None or len(mesh.uvs) != len(mesh.vertices):
         raise InputError(
             f"mesh {src} has no texture coordinates (UVs); the texture cannot be stylized "
             "without them. Unwrap it first (e.g. Blender's Smart UV Project), or pass "
             "--unwrap to unwrap it automatically with xatlas"
         )
-    if len(mesh.faces) == 0:
-        raise InputError(f"mesh {src} has no faces")
     v = mesh.vertices[mesh.faces]
     area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
     if not np.isfinite(mesh.vertices).all():
@@ -147,27 +158,32 @@ def dr_width(x) -> int:
     return int(dr.width(x))
 
 
-def _load_mesh_file(path: Path, unwrap: bool = False) -> tuple[MeshData, Path | None]:
+def _load_mesh_file(path: Path, unwrap: bool, notices: list[str]
+                    ) -> tuple[MeshData, Path | np.ndarray | None]:
     """Load OBJ/PLY with Mitsuba's own loaders (GLB/glTF with trimesh).
 
-    Returns the mesh and the texture named by its material, if any.
+    Returns the mesh and the texture its material names (a file, or for GLB/glTF the
+    embedded image as float32 sRGB ``(H, W, 3)``), if any.
     """
     import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
     suffix = path.suffix.lower()
     tex_path = None
     if suffix in (".obj", ".ply"):
+        # (a PLY keeps Mitsuba's normals, as before)
+        has_normals = (check_obj_faces(path, notices) if suffix == ".obj"
+                       else check_ply_faces(path) or True)
         try:
             shape = mi.load_dict({"type": suffix[1:], "filename": str(path)})
         except RuntimeError as e:
-            raise InputError(f"mesh {path}: Mitsuba cannot load it: {_short(e)}") from None
+            raise InputError(f"mesh {path}: Mitsuba cannot load it: {_short(e)}; re-export it "
+                             "(triangles or quads, with UVs)") from None
         mesh = _mesh_from_mitsuba(shape)
-        if suffix == ".obj":
-            if not _check_obj_faces(path):  # Mitsuba's normals crease at the UV seams
-                mesh = _weld(mesh)
-            tex_path = _obj_texture(path)
+        if not has_normals:  # Mitsuba's normals crease at the UV seams
+            mesh = _weld(mesh)
+        tex_path = obj_texture(path) if suffix == ".obj" else ply_texture(path)
     else:
-        mesh, tex_path = _load_with_trimesh(path)
+        mesh, tex_path = _load_with_trimesh(path, notices)
     if mesh.uvs is None and unwrap:
         mesh = unwrap_mesh(mesh)
     return _check_mesh(mesh, path), tex_path
@@ -188,7 +204,7 @@ def welded_normals(vertices: np.ndarray, faces: np.ndarray, decimals: int = 6) -
     Why: Mitsuba computes an OBJ's missing normals per vertex *as split at UV seams*, so the
     two copies of a seam vertex get different normals (on spot up to 67°, median 13°) and a
     lit render's shading steps along every seam (up to 3 % of the brightness in a Cycles
-    close-up of spot's GLB; issue 11, docs/DESIGN.md "Seams").
+    close-up of spot's GLB; issue 11, docs/DESIGN.md §7 optim).
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
@@ -210,53 +226,33 @@ def _weld(mesh: MeshData) -> MeshData:
                     welded_normals(mesh.vertices, mesh.faces))
 
 
-def _check_obj_faces(path: Path) -> bool:
-    """Mitsuba triangulates polygons silently; we refuse them (UV seams of quads split badly).
-    Returns whether the OBJ has normals of its own (``vn`` lines)."""
-    has_normals = False
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, 1):
-            has_normals = has_normals or line.startswith("vn ")
-            if line.startswith("f ") and len(line.split()) > 4:
-                raise InputError(
-                    f"mesh {path}:{lineno} has a face with {len(line.split()) - 1} vertices; "
-                    "only triangles are supported. Triangulate it first (Blender: Triangulate "
-                    "Faces; trimesh: load and re-export)"
-                )
-    return has_normals
-
-
-def _obj_texture(path: Path) -> Path | None:
-    mtllibs = []
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for line in fh:
-            if line.startswith("mtllib"):
-                mtllibs.append(line.split(maxsplit=1)[1].strip())
-    for lib in mtllibs:
-        mtl = path.parent / lib
-        if not mtl.exists():
-            continue
-        for line in mtl.read_text(errors="replace").splitlines():
-            parts = line.split()
-            if parts and parts[0] == "map_Kd" and len(parts) > 1:
-                return mtl.parent / parts[-1]
-    return None
-
-
-def _load_with_trimesh(path: Path) -> tuple[MeshData, Path | None]:
+def _load_with_trimesh(path: Path, notices: list[str]
+                       ) -> tuple[MeshData, np.ndarray | None]:
+    """A glTF/GLB mesh (all its primitives as one) and its material's base-colour image."""
     import trimesh  # local: ~0.3 s to import
 
     try:
         tm = trimesh.load(str(path), force="mesh", process=False)
     except Exception as e:  # trimesh raises many kinds
-        raise InputError(f"mesh {path} cannot be read: {e}") from None
+        raise InputError(f"mesh {path} cannot be read: {e}; re-export it as glTF 2.0 "
+                         "(.glb/.gltf), OBJ or PLY") from None
+    if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
+        raise InputError(no_faces(path, len(getattr(tm, "vertices", []))))
+    material = getattr(tm.visual, "material", None)
+    image = (getattr(material, "baseColorTexture", None)
+             or getattr(material, "image", None))
+    texture = None
+    if image is not None:
+        if image.mode not in ("RGB", "L"):
+            notices.append(f"texture of {path.name}: dropped its {image.mode} alpha")
+        texture = np.asarray(image.convert("RGB"), np.float32) / 255.0
     uv = getattr(tm.visual, "uv", None)
     if uv is not None:
         uv = np.asarray(uv, dtype=np.float32).copy()
         uv[:, 1] = 1.0 - uv[:, 1]
     mesh = MeshData(np.asarray(tm.vertices, np.float32), np.asarray(tm.faces, np.int32), uv,
                     np.asarray(tm.vertex_normals, np.float32))
-    return mesh, None
+    return mesh, texture
 
 
 def unwrap_mesh(mesh: MeshData) -> MeshData:
@@ -324,15 +320,26 @@ def _xml_bitmaps(path: Path) -> tuple[Path | None, dict[str, Path], int, dict[st
 _MESH_TYPES = ("obj", "ply", "serialized", "rectangle", "cube")
 
 
-def _load_xml(path: Path, unwrap: bool
+def _load_xml(path: Path, unwrap: bool, notices: list[str]
               ) -> tuple[MeshData, Path | None, dict[str, Path], dict[str, str]]:
     import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
 
+    authored = True  # normals as Mitsuba gives them, unless an OBJ had none of its own
     with contextlib.suppress(ET.ParseError):  # huge bitmaps: refused before Mitsuba decodes them
         reflectance, named, _, _ = _xml_bitmaps(path)  # (checks filter_type and wrap_mode)
         for what, p in [("texture", reflectance), *named.items()]:
             if p is not None and Path(p).is_file():
                 check_image_size(p, f"{what} of scene {path.name}")
+        # Meshes without faces or with folding polygons: refused before Mitsuba loads them.
+        for shape in ET.parse(path).getroot().iter("shape"):
+            for s in shape.findall("string"):  # the shape's own, not its textures'
+                f = path.parent / s.get("value", "")
+                if s.get("name") != "filename" or not f.is_file():
+                    continue
+                if shape.get("type") == "obj":
+                    authored = check_obj_faces(f, notices)
+                elif shape.get("type") == "ply":
+                    check_ply_faces(f)
     try:
         scene = mi.load_file(str(path))
     except Exception as e:
@@ -343,13 +350,6 @@ def _load_xml(path: Path, unwrap: bool
         n_xml = sum(s.get("type") in _MESH_TYPES for s in ET.parse(path).getroot().iter("shape"))
     except ET.ParseError as e:
         raise InputError(f"scene {path} is not valid XML: {e}") from None
-    # Mitsuba triangulates OBJ polygons silently; refuse them as for a bare OBJ.
-    authored = True  # normals as Mitsuba gives them, unless an OBJ had none of its own
-    for shape in ET.parse(path).getroot().iter("shape"):
-        if shape.get("type") == "obj":
-            for s in shape.findall("string"):  # the shape's own, not its textures'
-                if s.get("name") == "filename" and (path.parent / s.get("value", "")).is_file():
-                    authored = _check_obj_faces(path.parent / s.get("value", ""))
     meshes = [s for s in scene.shapes() if isinstance(s, mi.Mesh)]
     if not meshes:
         raise InputError(f"scene {path} has no mesh shape; expected one obj/ply shape with a "
@@ -397,20 +397,25 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
         raise InputError(f"scene {path} is a folder; pass the .xml or mesh file inside it")
     named: dict[str, Path] = {}
     sampling: dict[str, str] = {}
+    notices: list[str] = []
     suffix = path.suffix.lower()
     if suffix == ".xml":
-        mesh, tex_path, named, sampling = _load_xml(path, unwrap)
+        mesh, tex_path, named, sampling = _load_xml(path, unwrap, notices)
     elif suffix in MESH_SUFFIXES:
-        mesh, tex_path = _load_mesh_file(path, unwrap)
+        mesh, tex_path = _load_mesh_file(path, unwrap, notices)
     else:
         raise InputError(f"scene {path}: unknown file type {suffix!r}; expected a Mitsuba "
                          f".xml scene or a mesh ({', '.join(MESH_SUFFIXES)})")
-    notices: list[str] = []
     if texture is not None:
         tex_path = Path(texture)
     if tex_path is None:
-        raise InputError(f"{path} names no texture; pass one with --texture T.png")
-    tex = load_image(tex_path, what="texture", notices=notices)
+        raise InputError(f"{path} names no texture (its material has no base-colour image); "
+                         "pass one with --texture T.png")
+    if isinstance(tex_path, np.ndarray):  # a GLB's embedded base colour
+        tex, tex_path, tex_format = tex_path, path, ImageFormat(".png")
+    else:
+        tex = load_image(tex_path, what="texture", notices=notices)
+        tex_format = image_format(tex_path)
     shape = tex.shape[:2]
     if shape[0] != shape[1]:
         notices.append(f"texture {tex_path} is not square ({shape[1]}x{shape[0]}); that is "
@@ -418,7 +423,7 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
     guide_path = Path(guide) if guide is not None else named.get("guide")
     mask_path = Path(style_mask) if style_mask is not None else named.get("style_mask")
     g = m = None
-    hashes = {"texture": file_sha256(tex_path)}
+    hashes = {"texture": file_sha256(tex_path)}  # (of the GLB itself for an embedded one)
     if guide_path is not None:
         g = _fit(load_image(guide_path, what="guidance texture", mode="gray", notices=notices),
                  shape, f"guidance texture {guide_path}", notices)
@@ -427,4 +432,5 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
         m = _fit(load_image(mask_path, what="style-mask texture", notices=notices), shape,
                  f"style-mask texture {mask_path}", notices, nearest=True)
         hashes["style_mask"] = file_sha256(mask_path)
-    return SceneInput(mesh, tex, g, m, path, tex_path, notices, hashes, **sampling)
+    return SceneInput(mesh, tex, g, m, path, tex_path, notices, hashes, **sampling,
+                      texture_format=tex_format)

@@ -103,7 +103,7 @@ def _textured_part_of(img: np.ndarray, cfg: Config, user_mask: bool = False
     (None: the whole painting), the threshold used, and for auto the reason, for the notice.
     Auto leaves a style with a ``user_mask`` as the user masked it (a user may mask the sky).
 
-    Departure from the paper (docs/DESIGN.md "Weak styles"): the textured part is measured as
+    Departure from the paper (docs/DESIGN.md §5 style): the textured part is measured as
     the finest scale sees the painting, so flat paper and sky give neither colours nor nearest
     neighbours.
     """

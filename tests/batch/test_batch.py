@@ -118,3 +118,42 @@ def _runs_writing_to(out: Path) -> list[int]:
         if "sb_mitsuba.cli" in cmd and str(out) in cmd and state != "Z":
             pids.append(int(p.name))
     return pids
+
+
+# ------------------------------------------------------------------------------------------
+# --check opens every file the manifest names (issue 33)
+# ------------------------------------------------------------------------------------------
+
+
+def test_check_reports_missing_and_unreadable_inputs_with_their_lines(tmp_path, capsys):
+    from sb_mitsuba.cli import main
+
+    write(tmp_path / "broken.png", "not an image")
+    manifest = write(tmp_path / "m.toml", f"""preset = "tiny"
+
+[[jobs]]
+name = "ok"
+scene = "{SCENES / 'spot' / 'spot.xml'}"
+styles = ["{SCENES / 'styles' / 'starry_night.jpg'}"]
+
+[[jobs]]
+name = "missing"
+scene = "{SCENES / 'spot' / 'spot.xml'}"
+styles = ["nowhere.jpg"]
+
+[[jobs]]
+name = "corrupt"
+scene = "{SCENES / 'spot' / 'spot.xml'}"
+guide = "broken.png"
+styles = ["{SCENES / 'styles' / 'starry_night.jpg'}"]
+""")
+    rc = main(["batch", str(manifest), "--check", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "manifest ok" not in err and "Traceback" not in err
+    assert f"{manifest}:11: job 'missing': style: style image file" in err, err
+    assert "nowhere.jpg' does not exist" in err
+    assert f"{manifest}:16: job 'corrupt': guide: guidance texture" in err, err
+    assert "not a readable image" in err
+    assert "job 'ok'" not in err
+    assert not (tmp_path / "out").exists()

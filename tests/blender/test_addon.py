@@ -442,3 +442,113 @@ def test_render_example_height_moves_the_camera(tmp_path):
         px[name] = pixels(bpy.data.images.load(str(out)))[..., :3]
     assert np.abs(px["default"] - px["same"]).max() < 1e-6
     assert np.abs(px["default"] - px["below"]).mean() > 0.01
+
+
+# ------------------------------------------------------------------------------------------
+# Install backend (last: it points Project Python elsewhere, then puts it back)
+# ------------------------------------------------------------------------------------------
+
+
+def quick_install_commands(real, calls: list, fail: bool = False):
+    """``build_commands`` for the test: the real ones are checked, then a venv made without
+    pip (seconds, not the real install's minutes and 1 GB) whose "pip install" is a stand-in
+    that puts the project's environment and this checkout on the venv's path (a .pth file)
+    and prints pip's lines. The ``--version`` check that follows is the real one."""
+    py = project_python()
+    site = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+
+    def build(venv, package, python):
+        steps = real(venv, package, python)
+        assert steps[0][1] == [python, "-m", "venv", str(venv)], steps
+        assert steps[1][1][1:4] == ["-m", "pip", "install"] and steps[1][1][-1] == package
+        calls.append(package)
+        script = ("import pathlib, sys, sysconfig\n"
+                  "print('Collecting sb_mitsuba', flush=True)\n"
+                  "print('Collecting torch==2.13.0', flush=True)\n"
+                  f"if {fail}: print('ERROR: No matching distribution found for torch'); "
+                  "sys.exit(1)\n"
+                  "print('Installing collected packages: sb_mitsuba')\n"
+                  "pathlib.Path(sysconfig.get_paths()['purelib'], 'sb_test.pth').write_text("
+                  f"{site!r} + '\\n' + {str(ROOT)!r} + '\\n')\n"
+                  "print('Successfully installed sb_mitsuba-0.1.0')\n")
+        return [(steps[0][0], [py, "-m", "venv", "--without-pip", str(venv)], 0.1),
+                (steps[1][0], [str(sys.modules[ADDON].install.venv_python(venv)), "-c",
+                               script], 0.8)]
+    return build
+
+
+def test_install_backend(addon, tmp_path, monkeypatch):
+    """Install backend, as the modal operator runs it (progress in the preferences), then the
+    blocking operator: the venv is made, the package given (the Source folder) installed, the
+    real ``stylebrush --version`` run, and Project Python points at the new environment."""
+    inst, ops = addon.install, addon.operators
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    calls: list = []
+    monkeypatch.setattr(inst, "build_commands", quick_install_commands(inst.build_commands, calls))
+    lay = Layout()
+    addon.props.StyleBrushPreferences.draw_backend(prefs, lay)
+    assert ("operator", ("stylebrush.install_backend",), {"icon": "IMPORT"}) in lay.calls
+    venv = tmp_path / "backend"
+    prefs.backend_dir, prefs.backend_package = str(venv), ""
+    try:
+        ops.begin(bpy.context, "install", ops.start_install, ops.finish_install)
+        job = ops.RUN["job"]
+        assert "run is in progress" in error_of(bpy.ops.stylebrush.install_backend)
+        res, fractions, texts, bars = None, [], set(), 0
+        t0 = time.time()
+        while res is None and time.time() - t0 < 120:
+            res = ops.tick(bpy.context)
+            fractions.append(ops.RUN.get("fraction", fractions[-1] if fractions else 0.0))
+            texts.add(ops.RUN["text"])
+            if res is None:
+                lay = Layout()
+                addon.props.StyleBrushPreferences.draw_backend(prefs, lay)
+                bars += any(n == "progress" for n, _a, _k in lay.calls)
+            time.sleep(0.05)
+        assert res is not None and res[0] == "INFO", (res, job.error_text())
+        assert calls == [str(ROOT)]  # the Source folder preference
+        assert fractions == sorted(fractions) and 0 < fractions[-2] <= 1, fractions
+        assert bars and any("checking stylebrush --version" in t for t in texts), texts
+        assert [c[1:] for c in job.ran[2:]] == [["-m", "sb_mitsuba.cli", "--version"]]
+        assert job.ran[2][0] == str(inst.venv_python(venv))
+        assert job.version.startswith("stylebrush 0.1.0 (mitsuba "), job.version
+        assert prefs.python == str(venv) and prefs.backend_status.startswith("done: stylebrush")
+        cmd, _env, where = addon.props.cli_command(bpy.context)
+        assert where == "preference" and cmd[0] == str(inst.venv_python(venv))
+        # The blocking operator again on the same folder (an environment already: reused).
+        prefs.python = project_python()
+        assert bpy.ops.stylebrush.install_backend() == {"FINISHED"}
+        assert prefs.python == str(venv) and len(calls) == 2
+    finally:
+        prefs.python = project_python()
+        prefs.backend_dir = prefs.backend_package = prefs.backend_status = ""
+
+
+def test_install_backend_errors(addon, tmp_path, monkeypatch):
+    """A failing pip step: its error is reported and Project Python is left as it was; a
+    folder that is not empty and not an environment, or nothing to install: one message."""
+    inst = addon.install
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    calls: list = []
+    monkeypatch.setattr(inst, "build_commands",
+                        quick_install_commands(inst.build_commands, calls, fail=True))
+    prefs.backend_dir = str(tmp_path / "backend")
+    try:
+        msg = error_of(bpy.ops.stylebrush.install_backend)
+        assert "Install backend failed" in msg and "No matching distribution" in msg, msg
+        assert prefs.python == project_python() and prefs.backend_status.startswith("failed")
+        busy = tmp_path / "busy"
+        busy.mkdir()
+        (busy / "notes.txt").write_text("mine")
+        prefs.backend_dir = str(busy)
+        assert "not empty and not a Python environment" in error_of(
+            bpy.ops.stylebrush.install_backend)
+        prefs.backend_dir, prefs.source = str(tmp_path / "other"), ""
+        assert "Nothing to install" in error_of(bpy.ops.stylebrush.install_backend)
+        prefs.backend_package = str(tmp_path / "nope.whl")
+        assert "neither a sb_mitsuba wheel" in error_of(bpy.ops.stylebrush.install_backend)
+        assert len(calls) == 1 and prefs.python == project_python()
+    finally:
+        prefs.source = str(ROOT)
+        prefs.backend_dir = prefs.backend_package = prefs.backend_status = ""

@@ -448,3 +448,66 @@ def test_hashes(tmp_path):
     assert file_sha256(tmp_path / "f") == (
         "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Every format at its depth and colour space (issue 33): load -> save as the input -> load
+# --------------------------------------------------------------------------------------------
+
+
+def _write_format(path, kind, rng):
+    import mitsuba as mi
+
+    if kind == "png8":
+        Image.fromarray((rng.random((12, 10, 3)) * 255).astype(np.uint8)).save(path)
+        return None
+    if kind == "jpeg":  # smooth: JPEG re-encodes smooth content nearly unchanged
+        y, x = np.mgrid[:16, :16] / 15.0
+        rgb = np.stack([x, y, 0.5 * (x + y)], -1)
+        Image.fromarray(np.round(rgb * 255).astype(np.uint8)).save(path, quality=95)
+        return None
+    if kind == "png16":
+        raw = (rng.random((12, 10, 3)) * 65535).astype(np.uint16)
+        bmp = mi.Bitmap(raw, mi.Bitmap.PixelFormat.RGB)
+        bmp.set_srgb_gamma(True)
+        bmp.write(str(path))
+        return raw
+    raw = (rng.random((12, 10, 3)) * 0.9).astype(np.float16 if kind == "exr16" else np.float32)
+    mi.Bitmap(raw, mi.Bitmap.PixelFormat.RGB).write(str(path))
+    return raw
+
+
+@pytest.mark.parametrize("kind, name", [("png8", "t.png"), ("png16", "t.png"),
+                                        ("exr", "t.exr"), ("exr16", "t.exr"),
+                                        ("jpeg", "t.jpg")])
+def test_every_format_round_trips_at_its_depth(tmp_path, kind, name, rng):
+    from sb_mitsuba.scene.imageio import image_format, save_texture
+
+    src = tmp_path / name
+    raw = _write_format(src, kind, rng)
+    fmt = image_format(src)
+    assert (fmt.bits, fmt.linear) == {"png8": (8, False), "png16": (16, False),
+                                      "exr": (32, True), "exr16": (16, True),
+                                      "jpeg": (8, False)}[kind]
+    a = load_image(src)
+    out = tmp_path / "out" / f"t{fmt.suffix}"
+    save_image(out, a, fmt=fmt, quality=95)
+    assert image_format(out) == fmt
+    b = load_image(out)
+    if kind == "jpeg":  # lossy: re-encoding moves values by a few levels
+        assert np.abs(a - b).max() < 8 / 255
+    else:
+        assert np.array_equal(a, b) if kind in ("png8", "png16") else np.allclose(a, b, atol=2e-6)
+    if kind == "png16":  # all 16 bits kept (Pillow alone would read 8)
+        assert np.array_equal(np.round(a * 65535).astype(np.uint16), raw)
+    if kind.startswith("exr"):  # sRGB in memory, linear in the file, at the file's precision
+        import mitsuba as mi
+
+        back = np.array(mi.Bitmap(str(out)))
+        assert back.dtype == raw.dtype
+        assert np.allclose(back.astype(np.float32), raw.astype(np.float32),
+                           atol=1e-3 if kind == "exr16" else 1e-5)
+        assert a.mean() > raw.astype(np.float32).mean()  # encoded: the loss sees sRGB
+        save_texture(tmp_path / "run" / "texture.png", a, fmt)  # a run writes both
+        assert (tmp_path / "run" / "texture.exr").is_file()
+        assert image_format(tmp_path / "run" / "texture.png").bits == 8

@@ -190,3 +190,101 @@ def test_spots_seam_vertices_share_their_normals(spot):
     assert len(twin) > 100  # spot's UV seams
     a, b = order[twin], order[twin + 1]
     assert np.abs(spot.mesh.normals[a] - spot.mesh.normals[b]).max() < 1e-6
+
+
+# ------------------------------------------------------------------------------------------
+# Meshes as artists export them (issue 33): quads, n-gons, PLY/GLB textures, no faces
+# ------------------------------------------------------------------------------------------
+
+QUADS = """mtllib m.mtl
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 2 0 0
+v 2 1 0
+v 2.5 0.5 0
+vt 0 0
+vt 0.5 0
+vt 0.5 1
+vt 0 1
+vt 0.9 0
+vt 0.9 1
+vt 1 0.5
+vn 0 0 1
+usemtl M
+f 1/1/1 2/2/1 3/3/1 4/4/1
+f 2/2/1 5/5/1 7/7/1 6/6/1 3/3/1
+"""
+
+
+def test_quads_and_ngons_are_triangulated_with_their_uvs(assets, variant):
+    (assets / "q.obj").write_text(QUADS)
+    (assets / "m.mtl").write_text("newmtl M\nmap_Kd tex.png\n")
+    sc = load_scene(assets / "q.obj")
+    assert sc.mesh.faces.shape == (2 + 3, 3)  # a quad and a pentagon, fanned
+    assert any("triangulated 2 polygons" in n for n in sc.notices), sc.notices
+    # Every corner keeps its own UV (v flipped to Mitsuba's convention) and normal.
+    vt = {(0, 0): (0, 0), (1, 0): (0.5, 0), (1, 1): (0.5, 1), (0, 1): (0, 1), (2, 0): (0.9, 0),
+          (2, 1): (0.9, 1), (2.5, 0.5): (1, 0.5)}
+    for p, uv in zip(sc.mesh.vertices, sc.mesh.uvs, strict=True):
+        u, v = vt[(float(p[0]), float(p[1]))]
+        assert np.allclose(uv, (u, 1 - v)), (p, uv)
+    assert np.allclose(sc.mesh.normals, (0, 0, 1))
+    area = np.cross(*(sc.mesh.vertices[sc.mesh.faces][:, 1:] - sc.mesh.vertices[sc.mesh.faces][
+        :, :1]).transpose(1, 0, 2))[:, 2]
+    assert (area > 0).all() and np.isclose(area.sum() / 2, 1 + 1 * 1 + 0.5 * 0.5)
+
+
+def test_a_concave_polygon_a_fan_would_fold_is_refused(assets, variant):
+    (assets / "c.obj").write_text("v 0 0 0\nv 2 0 0\nv 2 2 0\nv 1 0.5 0\nv 0 2 0\n"
+                                  "vt 0 0\nvt 1 0\nvt 1 1\nvt 0.5 0.25\nvt 0 1\n"
+                                  "f 1/1 2/2 3/3 4/4 5/5\n")
+    with pytest.raises(InputError, match=r"c\.obj:11 has a concave face with 5 vertices.*"
+                                         "Triangulate"):
+        load_scene(assets / "c.obj", texture=assets / "tex.png")
+
+
+@pytest.mark.parametrize("kind", ["obj", "ply", "xml"])
+def test_a_mesh_without_faces_says_so(assets, variant, kind):
+    (assets / "nof.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n")
+    (assets / "nof.ply").write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                                    "property float y\nproperty float z\nproperty float u\n"
+                                    "property float v\nend_header\n0 0 0 0 0\n1 0 0 1 0\n"
+                                    "0 1 0 0 1\n")
+    (assets / "nof.xml").write_text(f'<scene version="3.0.0">{shape_xml("nof.obj", BITMAP)}'
+                                    "</scene>")
+    with pytest.raises(InputError, match=rf"nof\.{kind[:3] if kind != 'xml' else 'obj'} has no "
+                                         r"faces \(3 vertices.*export the mesh itself") as e:
+        load_scene(assets / f"nof.{kind}", texture=assets / "tex.png")
+    assert "texture coordinates" not in str(e.value)
+
+
+def _textured_trimesh(rgb=(200, 10, 10)):
+    import trimesh
+
+    img = Image.fromarray(np.full((8, 8, 3), rgb, np.uint8))
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    m = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]],
+                        process=False)
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, image=img)
+    return m
+
+
+def test_glb_brings_its_base_colour_texture(tmp_path, variant):
+    _textured_trimesh().export(tmp_path / "q.glb")
+    sc = load_scene(tmp_path / "q.glb")
+    assert sc.texture.shape == (8, 8, 3)
+    assert np.allclose(sc.texture[0, 0], np.array([200, 10, 10]) / 255)
+    assert sc.texture_path == tmp_path / "q.glb" and sc.mesh.faces.shape == (2, 3)
+    assert np.allclose(sorted(map(tuple, sc.mesh.uvs)), [(0, 0), (0, 1), (1, 0), (1, 1)])
+
+
+def test_ply_names_its_texture_in_a_comment(assets, variant):
+    (assets / "t.ply").write_text("ply\nformat ascii 1.0\ncomment TextureFile tex.png\n"
+                                  "element vertex 3\nproperty float x\nproperty float y\n"
+                                  "property float z\nproperty float u\nproperty float v\n"
+                                  "element face 1\nproperty list uchar int vertex_indices\n"
+                                  "end_header\n0 0 0 0 0\n1 0 0 1 0\n0 1 0 0 1\n3 0 1 2\n")
+    sc = load_scene(assets / "t.ply")
+    assert sc.texture_path == assets / "tex.png" and sc.mesh.faces.shape == (1, 3)

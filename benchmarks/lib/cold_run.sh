@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One timed run with a cold cache (a fresh, empty cache folder), the shared body of
-# paper_run.sh and demo_run.sh:
-#   bash benchmarks/cold_run.sh LOG OUT TITLE -- COMMAND...
+# benchmarks/paper_run.sh and benchmarks/demo_run.sh (not an entry point: they source it from
+# the repository root):
+#   source benchmarks/lib/cold_run.sh LOG OUT TITLE -- COMMAND...
 # runs COMMAND under /usr/bin/time -v with SB_MITSUBA_CACHE set to the fresh folder, writes its
 # output (progress bars reduced to their final state) to LOG, then OUT/run.json's seconds and
 # peak RSS per phase. $cache stays set for the caller's later steps until it removes it.

@@ -1,7 +1,8 @@
-"""docs/images/weak_style.png: the "after" rows of several runs' ``views.png``, one above the
-other, each labelled: the same views of the default and of ``--style-min-contrast`` runs.
+"""``figures.py rows``: the "after" rows of several runs' ``views.png``, one above the other,
+each labelled (docs/images/weak_style.png: the same views of the default and of
+``--style-min-contrast`` runs).
 
-    python benchmarks/weak_style_figure.py OUT.png RUN_DIR:LABEL [RUN_DIR:LABEL ...]
+    python benchmarks/figures.py rows OUT.png RUN_DIR:LABEL [RUN_DIR:LABEL ...]
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("out")
     p.add_argument("runs", nargs="+", help="RUN_DIR:LABEL")
-    a = p.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
     rows = []
     for spec in a.runs:
         run, _, label = spec.partition(":")
@@ -28,7 +30,3 @@ def main(argv: list[str] | None = None) -> int:
     Image.fromarray(np.concatenate(rows, 0)).save(a.out)
     print(f"wrote {a.out}: {len(rows)} rows")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,6 +1,7 @@
-"""The same 100 % crop of several runs' textures (or any images) side by side, for a figure.
+"""``figures.py crops``: the same 100 % crop of several runs' textures (or any images) side by
+side, for a figure.
 
-    python benchmarks/compare_crops.py A/texture.png B/texture.png --box 350 700 750 1100 \\
+    python benchmarks/figures.py crops A/texture.png B/texture.png --box 350 700 750 1100 \\
         --out docs/images/rarely_seen.png [--zoom 1]
 
 ``--box x0 y0 x1 y1`` in pixels of the first image (the others are resized to its size first,
@@ -11,13 +12,9 @@ texel is visible as such. A 4-pixel white gap separates the crops.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def crops(images: list[np.ndarray], box: tuple[int, int, int, int], zoom: int = 1,
@@ -45,20 +42,17 @@ def crops(images: list[np.ndarray], box: tuple[int, int, int, int], zoom: int = 
     return np.concatenate(out, 1)
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", type=Path)
     p.add_argument("--box", nargs=4, type=int, required=True, metavar=("X0", "Y0", "X1", "Y1"))
     p.add_argument("--zoom", type=int, default=1)
     p.add_argument("--out", type=Path, required=True)
-    a = p.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.scene.imageio import load_image, save_image
 
     imgs = [load_image(f) for f in a.images]
     save_image(a.out, crops(imgs, tuple(a.box), a.zoom))
     print(f"wrote {a.out}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,11 +1,11 @@
-"""Per-phase seconds of the `preview` and `paper` presets on this machine.
+"""``speed.py --phases``: per-phase seconds of the `preview` and `paper` presets on this machine.
 
 Runs the full precomputation of each preset for real and ``--steps`` optimization steps per
 scale, then extrapolates the optimization to the preset's iteration count (steps are
 independent draws of one view, so their cost is steady; the first step of each scale, which
 warms caches, is excluded). Prints a table to paste into docs/PERFORMANCE.md.
 
-    .venv/bin/python benchmarks/bench_presets.py [--presets preview paper] [--steps 12]
+    .venv/bin/python benchmarks/speed.py --phases [--presets preview paper] [--steps 12]
 """
 
 from __future__ import annotations
@@ -21,13 +21,14 @@ import numpy as np
 from sb_mitsuba.render.variant import choose_variant
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--presets", nargs="+", default=["preview", "paper"])
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
     ap.add_argument("--style", default="scenes/styles/starry_night.jpg")
-    a = ap.parse_args()
+
+
+def run(a: argparse.Namespace) -> None:
     variant = choose_variant()
     import torch
 
@@ -69,7 +70,3 @@ def main() -> None:
             print(f"{phase:>18} {step:9.3f} s/step -> {est:8.1f} s for {full.iterations} steps")
         print(f"{'estimated total':>18} {total:9.1f} s ({total / 60:.1f} min); measured wall "
               f"{wall:.1f} s for {a.steps} steps/scale")
-
-
-if __name__ == "__main__":
-    main()

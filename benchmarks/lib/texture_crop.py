@@ -1,6 +1,8 @@
-"""A 100 % crop of a run's texture beside the painting's crop at the same magnification.
+"""``figures.py texture-crop``: a 100 % crop of a run's texture beside the painting's crop at the
+same magnification.
 
-    python benchmarks/texture_crop.py out/demo --out docs/images/texture_crop.png [--size 160]
+    python benchmarks/figures.py texture-crop out/demo --out docs/images/texture_crop.png \
+        [--size 160]
 
 Reads the run folder (run.json, texture.png), renders (or loads from the cache) the fragments of
 the run's training views, measures the texels per rendered pixel m, and writes the texture's
@@ -12,13 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def best_window(mask: np.ndarray, size: int, stride: int = 16) -> tuple[int, int]:
@@ -34,7 +34,14 @@ def best_window(mask: np.ndarray, size: int, stride: int = 16) -> tuple[int, int
     return at
 
 
-def main(argv=None) -> int:
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("run_dir")
+    p.add_argument("--out", required=True)
+    p.add_argument("--size", type=int, default=160)
+    p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
+
+
+def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.config import Config
     from sb_mitsuba.evaluate import texture_metrics as tm
     from sb_mitsuba.render.fragments import render_fragments
@@ -43,12 +50,6 @@ def main(argv=None) -> int:
     from sb_mitsuba.scene.scene import load_scene
     from sb_mitsuba.scene.views import make_views
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("run_dir")
-    p.add_argument("--out", required=True)
-    p.add_argument("--size", type=int, default=160)
-    p.add_argument("--cache", default=str(ROOT / ".cache" / "sb_mitsuba"))
-    a = p.parse_args(argv)
     choose_variant()
     run = Path(a.run_dir)
     info = json.loads((run / "run.json").read_text())
@@ -72,7 +73,3 @@ def main(argv=None) -> int:
     save_image(a.out, out)
     print(json.dumps({"run": str(run), "crop_at": [int(y), int(x)], **q}, indent=1))
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

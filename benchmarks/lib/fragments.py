@@ -1,6 +1,7 @@
-"""Fragments for the paper's 250 views of scenes/spot at 512²: seconds and cache size.
+"""``bench_precompute.py --part fragments``: fragments for the paper's 250 views of scenes/spot
+at 512²: seconds and cache size.
 
-    .venv/bin/python benchmarks/bench_fragments.py [--views 250] [--res 512]
+    .venv/bin/python benchmarks/bench_precompute.py --part fragments [--views 250] [--res 512]
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ from pathlib import Path
 from sb_mitsuba.render.variant import choose_variant
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--views", type=int, default=250)
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
-    a = ap.parse_args()
+
+
+def run(a: argparse.Namespace) -> None:
     variant = choose_variant()
     from sb_mitsuba.render.fragments import render_fragments
     from sb_mitsuba.scene.scene import load_scene
@@ -47,7 +49,3 @@ def main() -> None:
     print(f"  in memory        {frags.nbytes / 2**20:7.1f} MiB (uint16 UV + bit mask)")
     print(f"  cache file       {size / 2**20:7.1f} MiB")
     print(f"  used texels      {t_used:7.2f} s  ({used.mean():.1%} of a 1024² texture)")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,4 +1,4 @@
-"""Fragment lookup vs Mitsuba's differentiable render in the optimization loop.
+"""``speed.py --renderers``: fragment lookup vs Mitsuba's differentiable render in the loop.
 
 Runs the same stylization (same seed, views, iterations) with ``renderer=fragments`` and
 ``renderer=mitsuba`` and prints, side by side: seconds per optimization step (render +
@@ -6,8 +6,8 @@ backward only, and whole step), and the quality of the result measured on held-o
 (sb_mitsuba.evaluate.metrics.evaluate_run: direction-alignment error, undirected NNFM and Gram style
 distances, content distance).
 
-    .venv/bin/python benchmarks/bench_renderers.py [--preset preview] [--iterations 100]
-    .venv/bin/python benchmarks/bench_renderers.py --scene scenes/bob/bob.xml --timing-only
+    .venv/bin/python benchmarks/speed.py --renderers [--preset preview] [--iterations 100]
+    .venv/bin/python benchmarks/speed.py --renderers --scene scenes/bob/bob.xml --timing-only
 
 The render timings use the scene's own texture at the resolution the preset optimizes
 (``texture_size``), as the optimization loop does.
@@ -51,15 +51,16 @@ def time_render(renderer_kind: str, scene, tex: np.ndarray, res: int, spp: int,
     return float(np.median(ts[2:]))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--preset", default="preview")
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--style", default="scenes/styles/starry_night.jpg")
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
     ap.add_argument("--timing-only", action="store_true",
                     help="only the render + backward timings, no stylization runs")
-    a = ap.parse_args()
+
+
+def run(a: argparse.Namespace) -> None:
     variant = choose_variant()
     from sb_mitsuba import cli
     from sb_mitsuba.config import make_config
@@ -101,7 +102,3 @@ def main() -> None:
     for kind, sps, m in rows:
         print(f"{kind:>10} {sps:8.3f} {m['align_mean_deg']:10.1f}° {m['align_median_deg']:9.1f}° "
               f"{m['nnfm']:7.4f} {m['gram']:7.4f} {m['content']:8.4f}")
-
-
-if __name__ == "__main__":
-    main()

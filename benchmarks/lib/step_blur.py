@@ -1,24 +1,22 @@
-"""Seconds per step of the step blurs after Adam (``pyramid.StepBlur``) at a scene's preview scales.
+"""``speed.py --step-blur``: seconds of the step blurs after Adam (``pyramid.StepBlur``) at a
+scene's preview scales.
 
 For each scene: the scale's texture shape (density-matched, as ``precompute`` makes it), the
 plain σ blur alone (``footprint_blur = confident_views = 0``) and the defaults' blur (σ per texel
 over its footprint, the confidence of rarely seen texels), median of 20 calls, and the levels of
 the per-texel blur. Compare with the seconds per step of a run's progress bar.
 
-    python benchmarks/bench_step_blur.py [scenes/spot/spot.xml scenes/bob/bob.xml]
+    python benchmarks/speed.py --step-blur [scenes/spot/spot.xml scenes/bob/bob.xml]
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def median_seconds(fn, n: int = 20) -> float:
@@ -31,7 +29,12 @@ def median_seconds(fn, n: int = 20) -> float:
     return float(np.median(ts))
 
 
-def main(argv: list[str]) -> int:
+def configure(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("scenes", nargs="*", default=["scenes/spot/spot.xml", "scenes/bob/bob.xml"],
+                    help="scene files (default: scenes/spot/spot.xml scenes/bob/bob.xml)")
+
+
+def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.config import make_config, scale_factors
     from sb_mitsuba.optim.precompute import rare_texel_blurs, scale_sizes, texel_counts
     from sb_mitsuba.optim.pyramid import StepBlur
@@ -44,7 +47,7 @@ def main(argv: list[str]) -> int:
     choose_variant("llvm_ad_rgb")
     cfg = make_config("preview")
     sigma = 0.5  # about what auto step_sigma gives (0.31-0.9 for the bundled paintings)
-    for path in argv or ["scenes/spot/spot.xml", "scenes/bob/bob.xml"]:
+    for path in a.scenes:
         scene = load_scene(path)
         full = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
         for s, f in enumerate(scale_factors(cfg.scales)):
@@ -67,7 +70,3 @@ def main(argv: list[str]) -> int:
                   f"plain blur {t_plain * 1e3:.1f} ms, defaults {t_full * 1e3:.1f} ms "
                   f"(levels {levels} texels)")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

@@ -1,6 +1,6 @@
-"""Benchmark: style-dictionary build and directional-NNFM loss evaluation (CPU or CUDA).
+"""``speed.py --loss``: style-dictionary build and directional-NNFM loss evaluation (CPU or CUDA).
 
-Run: ``.venv/bin/python benchmarks/bench_loss.py [--device cuda] [--tau 5] [--reps 3]``.
+Run: ``.venv/bin/python benchmarks/speed.py --loss [--device cuda] [--tau 5] [--reps 3]``.
 Prints the dictionary build time/size for scenes/styles/starry_night.jpg (τ = 5°, ETF 10/10),
 then seconds per loss evaluation (forward + backward) of the VGG extractor and of NNFM
 separately at 256² and 512² renders (a great_wave crop, ~60 % foreground disc), comparing
@@ -23,7 +23,7 @@ from sb_mitsuba.style.dictionary import build_dictionary, estimate_dictionary_by
 from sb_mitsuba.style.features import feature_grid_labels, feature_grid_mask, get_extractor
 from sb_mitsuba.style.loss import nnfm_loss
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def load(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
@@ -50,15 +50,16 @@ def timed(fn, reps: int, dev: torch.device) -> float:
     return (time.perf_counter() - t) / reps
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--tau", type=float, default=5.0)
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     ap.add_argument("--bf16-build", action="store_true",
                     help="also build the dictionary with the bfloat16 VGG (time only)")
-    args = ap.parse_args()
+
+
+def run(args: argparse.Namespace) -> None:
     dev = torch.device(args.device)
     print(f"device {dev}, torch {torch.__version__}, threads {torch.get_num_threads()}")
 
@@ -142,7 +143,3 @@ def main() -> None:
             same = (idx == ref).float().mean().item()
             print(f"  NNFM fwd+bwd {name:<26s}: {s:.3f} s  loss {loss.item():.5f}  "
                   f"same NN as fp32 {same:.1%}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,9 @@
-"""Timings of the edge tangent flow and of the screen-space contour fields.
+"""``bench_precompute.py --part etf``: timings of the edge tangent flow and of the screen-space
+contour fields (also the guides that ``--part contours`` times: :func:`spot_views`,
+:func:`synthetic_views`).
 
-    .venv/bin/python benchmarks/bench_etf.py [--views 250] [--size 512] [--synthetic] [--direct]
+    .venv/bin/python benchmarks/bench_precompute.py --part etf [--views 250] [--size 512] \
+        [--synthetic] [--direct]
 
 1. ETF of ``scenes/styles/starry_night.jpg`` (grey, reflect-padded to 512²) at radius 10 and 10
    iterations (paper §3.1), default (FFT) method; ``--direct`` also times the literal per-offset sum
@@ -16,18 +19,16 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from sb_mitsuba.flow.etf import edge_tangent_flow
+from sb_mitsuba.guidance.guidance import contour_fields
 
-from sb_mitsuba.flow.etf import edge_tangent_flow  # noqa: E402
-from sb_mitsuba.guidance.guidance import contour_fields  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def style_gray(size: int) -> np.ndarray:
@@ -70,7 +71,9 @@ def synthetic_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def spot_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """Guides of scenes/spot seen through n Fibonacci views; raises if fragments are unusable."""
+    """Guides of scenes/spot seen through n Fibonacci views at ``size``² (0: 512², or 1024² for an
+    elongated object), their masks and the seconds the fragments took; raises if fragments are
+    unusable."""
     os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
     from sb_mitsuba.guidance.guidance import rendered_guides
     from sb_mitsuba.render.fragments import render_fragments
@@ -90,13 +93,14 @@ def spot_views(n: int, size: int) -> tuple[np.ndarray, np.ndarray, float]:
     return guides.numpy(), masks.numpy(), t_render
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--views", type=int, default=250)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--synthetic", action="store_true", help="skip the Mitsuba fragments")
     ap.add_argument("--direct", action="store_true", help="also time the literal per-offset sum")
-    args = ap.parse_args()
+
+
+def run(args: argparse.Namespace) -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
 
@@ -125,7 +129,3 @@ def main() -> None:
     empty = int((sets.flatten(1) < 0).all(dim=1).sum())
     print(f"contour_fields {len(guides)} views {args.size}² r=5 it=5 [{source}]: {t:.2f} s "
           f"({1000 * t / len(guides):.0f} ms/view; {empty} views without contours)")
-
-
-if __name__ == "__main__":
-    main()

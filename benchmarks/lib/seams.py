@@ -1,4 +1,5 @@
-"""How well the two sides of each UV seam agree in finished runs' textures (issue 11).
+"""``figures.py seams``: how well the two sides of each UV seam agree in finished runs' textures
+(issue 11).
 
 For each run folder: the RMS RGB difference across the scene's UV seams
 (``sb_mitsuba.render.seams.seam_difference``) of ``texture.png`` as written, looked up on the border
@@ -7,8 +8,9 @@ the surface, so even a smooth texture differs a little there), beside the same f
 run's ``texture_color_matched.png`` (the optimizer's starting point, continuous up to that
 spacing) and the run's seam term and style loss over its last 20 steps.
 
-    python benchmarks/seams.py out/demo out/seam_run [--scene scenes/spot/spot.xml]
-    python benchmarks/seams.py --time 448 --scene scenes/spot/spot.xml   # the term's cost
+    python benchmarks/figures.py seams out/demo out/seam_run [--scene scenes/spot/spot.xml]
+    python benchmarks/figures.py seams --time 448 --scene scenes/spot/spot.xml  # the term's cost
+    python benchmarks/figures.py seams RUN --overlay S.png  # for render_example.py --texture
 
 ``--overlay PNG`` writes the first run's texture.png lightened with its seams painted red (the
 texels the seam term ties, 0.5–1.5 texels into each island), for
@@ -21,14 +23,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 INSETS = (0.0, 1.0, 2.0, 4.0)
 
@@ -70,15 +68,16 @@ def time_term(mesh, size: int) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="*", type=Path)
     p.add_argument("--scene", default=None, help="default: the scene each run.json names")
     p.add_argument("--overlay", type=Path, default=None, metavar="PNG",
                    help="write the first run's texture with its seams marked")
     p.add_argument("--time", type=int, default=0, metavar="S",
                    help="time the seam term on an SxS texture of --scene")
-    a = p.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.render.seams import seam_difference, seam_edges
     from sb_mitsuba.render.variant import choose_variant
     from sb_mitsuba.scene.imageio import load_image
@@ -106,7 +105,3 @@ def main(argv=None) -> int:
             print(f"{str(run / name):44s}" + "".join(f"{x:10.4f}" for x in row) + tail)
     print(f"({len(seam_edges(scene.mesh)[0])} seam edges)")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,0 +1,245 @@
+"""The brush: re-stylize only the texels a guidance edit changed, warm-started from a finished
+result (``stylebrush touchup``).
+
+1. **Region** (:func:`guide_change`): the texels whose texture-space contour field
+   (``guidance.texture_contour_field``, the same ETF radius and iterations as the run) turned by
+   more than the angle-set width τ, or where one guide has lines and the other none — moving a
+   line changes the field up to halfway to its neighbours, and the field's difference says how
+   far. Or a painted ``--region`` mask. The region is grown by the loss's reach on the surface
+   (:data:`~sb_mitsuba.render.window.RECEPTIVE_RADIUS` rendered pixels, in texels at the views'
+   median density), then by a blend band of ``touchup_band`` × that reach (:func:`plan_region`).
+2. **Only those texels move**: every scale starts from the previous result resized to it (the
+   coarse scale keeps its role: it re-lays the large patterns along the new guide, then its
+   result is blended in with β as a full run does, but with the previous result instead of
+   the colour-matched original); after each Adam step every texel outside region + band is put
+   back (:class:`ScaleLimit`), so nothing outside them can drift.
+3. **Compute only where the region is**: only the views that see the region are drawn (ranked
+   by their region pixels; a view with under ``MIN_VIEW_SHARE`` of the best one's is never
+   drawn), each view's window is the box of its region pixels plus the loss's reach, and each
+   scale runs ``touchup_steps`` × ``iterations`` steps.
+4. The caller composes the output (:func:`compose`): the new texture inside the region, blended
+   across the band (a smooth ramp of the distance), the previous texture — bit for bit —
+   outside.
+
+Owns the region, the per-scale limits and :func:`touchup`; it must not read run folders or write
+outputs (the CLI does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.ndimage import distance_transform_edt
+
+from ..config import Config
+from ..errors import InputError
+from ..guidance.guidance import LINE_THRESHOLD, texture_contour_field
+from ..progress import Callback
+from ..render.footprint import texels_per_pixel
+from ..render.variant import choose_variant, torch_device
+from ..render.window import RECEPTIVE_RADIUS, Window, foreground_window
+from ..scene.charts import chart_texels
+from ..scene.imageio import resize_image
+from ..scene.scene import SceneInput
+from ..style.style import Style
+from .optimize import Result, optimize
+from .precompute import ScaleData, prepare, sample_nearest
+
+#: The contour fields compared for the region are computed at most this many texels on a side
+#: (texture_contour_field's min-filter reduction): the region is grown by the loss's reach,
+#: tens of texels, anyway; at 1024 the two fields took ~8 s on 2 cores, at 256 a 16th.
+REGION_FIELD_SIZE = 256
+#: A view whose region pixels are fewer than this share of the best view's is not drawn.
+MIN_VIEW_SHARE = 0.1
+#: A region covering at least this share of the chart is a full run, not a touch-up.
+FULL_RUN_SHARE = 0.9
+
+
+class NothingToDo(InputError):
+    """The touch-up's region is empty: nothing to do (the CLI says so and exits 0)."""
+
+
+def guide_change(old: np.ndarray, new: np.ndarray, cfg: Config) -> np.ndarray:
+    """(H, W) bool: where the contour field of guide ``new`` differs from ``old``'s by more
+    than τ, or where only one of them has a line. ``old``, ``new``: (H, W) float grey in
+    [0, 1] at the same shape (dark lines)."""
+    if old.shape != new.shape:
+        raise InputError(f"the new guide is {new.shape[1]}x{new.shape[0]}, the run's was "
+                         f"{old.shape[1]}x{old.shape[0]}; expected the same size")
+    lines = (old < LINE_THRESHOLD) != (new < LINE_THRESHOLD)
+    fa, fb = (texture_contour_field(g, cfg.contour_etf_radius, cfg.contour_etf_iterations,
+                                    max_size=REGION_FIELD_SIZE) for g in (old, new))
+    if fa is None or fb is None:
+        turned = np.full(old.shape, (fa is None) != (fb is None))
+    else:
+        d = torch.remainder(fa - fb, math.pi)
+        d = torch.minimum(d, math.pi - d).numpy() > math.radians(cfg.tau)
+        turned = resize_image(d, old.shape, nearest=True) if d.shape != old.shape else d
+    return lines | turned
+
+
+@dataclass
+class Region:
+    """A touch-up's region at the output texture's resolution ``(H, W)``.
+
+    changed: bool, the texels whose guidance changed (or the painted mask). weight: float32
+    in [0, 1]: 1 on ``changed`` grown by the loss's reach, falling to 0 across the band; 0
+    elsewhere. ``optimized`` = weight > 0. ``share``: optimized chart texels / chart texels.
+    """
+
+    changed: np.ndarray
+    weight: np.ndarray
+    share: float
+    reach: float  # texels (output resolution)
+
+    @property
+    def optimized(self) -> np.ndarray:
+        return self.weight > 0
+
+
+def plan_region(changed: np.ndarray, chart: np.ndarray, reach: float, band: float) -> Region:
+    """:class:`Region` of ``changed`` (H, W) bool, grown by ``reach`` texels and blended across
+    ``band`` × reach more; ``chart`` (H, W) bool: the texels inside the UV triangles."""
+    if not changed.any():
+        return Region(changed, np.zeros(changed.shape, np.float32), 0.0, reach)
+    dist = distance_transform_edt(~changed)
+    width = max(1.0, band * reach)
+    w = np.clip(1.0 - (dist - reach) / width, 0.0, 1.0)
+    w = (0.5 - 0.5 * np.cos(np.pi * w)).astype(np.float32)  # smooth at both ends of the band
+    share = float((w > 0)[chart].mean()) if chart.any() else 0.0
+    return Region(changed, w, share, reach)
+
+
+class ScaleLimit:
+    """One scale of a touch-up: the views to draw, their windows, the warm start and the texels
+    that may move (``optimize``'s ``limits``)."""
+
+    def __init__(self, data: ScaleData, region: Region, previous: np.ndarray,
+                 downsample: int, wrap_mode: str) -> None:
+        h, w = data.tex_shape
+        weight = resize_image(region.weight, (h, w))
+        movable = torch.from_numpy(weight > 0)
+        self.movable = movable[..., None]
+        self.previous = resize_image(previous, (h, w)).astype(np.float32)
+        counts, windows = [], {}
+        for v in range(len(data.fragments)):
+            m = data.fragments.mask(v)
+            hit = sample_nearest(movable.to(torch.int64), data.fragments.uv(v), m, fill=0,
+                                 wrap_mode=wrap_mode).bool() & m
+            counts.append(int(hit.sum()))
+            if counts[-1]:
+                windows[v] = foreground_window(hit, downsample)
+        counts = np.asarray(counts)
+        best = counts.max() if len(counts) else 0
+        order = np.argsort(-counts, kind="stable")
+        self.views = np.sort(order[counts[order] >= max(1, MIN_VIEW_SHARE * best)])
+        self.windows: dict[int, Window] = {int(v): windows[int(v)] for v in self.views}
+        self.pixels = counts
+
+    def start(self, up: np.ndarray | None, beta: float) -> np.ndarray:
+        """The warm start: the previous result, blended where the region is with the coarser
+        scale's result ``up`` (at this scale's shape) as a full run blends: (1 − β)·up + β·prev."""
+        if up is None:
+            return self.previous
+        blend = (1 - beta) * up + beta * self.previous
+        return np.where(self.movable.numpy(), blend, self.previous).astype(np.float32)
+
+    def draw(self, rng: np.random.Generator, k: int) -> np.ndarray:
+        return rng.choice(self.views, size=min(k, len(self.views)), replace=False)
+
+    def keep(self, tex: torch.Tensor, start: torch.Tensor) -> None:
+        """Put every texel outside the region back to the start."""
+        with torch.no_grad():
+            tex.copy_(torch.where(self.movable.to(tex.device), tex, start))
+
+
+def compose(previous: np.ndarray, new: np.ndarray, region: Region) -> np.ndarray:
+    """The touch-up's texture: ``new`` (H, W, 3) inside the region, blended across the band,
+    and ``previous`` (H, W, 3) unchanged (the same values) wherever the weight is 0."""
+    w = region.weight[..., None]
+    mixed = w * new + (1 - w) * previous
+    return np.where(w > 0, mixed, previous).astype(np.float32)
+
+
+@dataclass
+class TouchupResult:
+    """Outcome of :func:`touchup`: the optimization's :class:`Result` (at the finest optimized
+    resolution; compose it at the output's with :func:`compose`) and the :class:`Region`."""
+
+    result: Result
+    region: Region
+    views: list[int]
+
+
+def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
+            config: Config | None = None, *, old_guide: np.ndarray | None = None,
+            region: np.ndarray | None = None, callback: Callback | None = None,
+            cache_dir: str | Path | None = None,
+            should_stop: Callable[[], bool] | None = None,
+            checkpoint_path: str | Path | None = None, resume: dict | None = None,
+            live: tuple[int, Callable[[int, np.ndarray], None]] | None = None,
+            device: str | None = None) -> TouchupResult:
+    """Re-stylize the texels of ``scene`` (with its new guide) that the guide edit changed.
+
+    Args:
+        previous: the finished result, (H, W, 3) float32 in [0, 1] at the texture's shape.
+        old_guide: the guide the previous result was made with ((H, W) float), to find the
+            region; or ``region``: (H, W) bool texels to redo (restricts the guide's change to
+            it when both are given).
+        live: ``(N, fn)``: ``fn(scale, texture, region)`` every N steps (see
+            :func:`~sb_mitsuba.optim.optimize.optimize`; compose with :func:`compose`).
+        Others as :func:`~sb_mitsuba.optim.optimize.stylize`.
+
+    Raises:
+        InputError: neither a region nor an old guide, shapes that differ from the texture's,
+            an empty region (``InputError.nothing_to_do``) or one that is a full run.
+    """
+    cfg = (config or Config()).validate()
+    shape = scene.texture.shape[:2]
+    if previous.shape[:2] != shape:
+        raise InputError(f"the previous texture is {previous.shape[1]}x{previous.shape[0]}, "
+                         f"the scene's {shape[1]}x{shape[0]}; expected the run's texture.png")
+    changed = None
+    if old_guide is not None and scene.guide is not None:
+        changed = guide_change(old_guide, scene.guide, cfg)
+    if region is not None:
+        if region.shape != shape:
+            region = resize_image(region, shape, nearest=True)
+        changed = region if changed is None else changed & region
+    if changed is None:
+        raise InputError("a touch-up needs the run's guide and the new one, or --region MASK")
+    chart = chart_texels(scene.mesh, shape)
+    changed = changed & chart
+    if not changed.any():
+        raise NothingToDo("the new guide changes no texel's contour field by more than "
+                          f"tau = {cfg.tau:g} degrees: nothing to do")
+    choose_variant()
+    dev = device or torch_device()
+    torch.manual_seed(cfg.seed)
+    t0 = time.perf_counter()
+    scales, timings, notices = prepare(scene, styles, cfg, cache_dir=cache_dir,
+                                       callback=callback, device=dev)
+    reach = RECEPTIVE_RADIUS * texels_per_pixel(scales[-1].fragments, shape)
+    plan = plan_region(changed, chart, reach, cfg.touchup_band)
+    if plan.share >= FULL_RUN_SHARE:
+        raise InputError(f"the change reaches {plan.share:.0%} of the chart: that is a full "
+                         "run; run `stylebrush run` with the new guide instead")
+    limits = [ScaleLimit(d, plan, previous, cfg.feature_downsample, scene.wrap_mode)
+              for d in scales]
+    timings["precompute"] = time.perf_counter() - t0
+    steps = max(1, round(cfg.iterations * cfg.touchup_steps))
+    run_cfg = dataclasses.replace(cfg, iterations=steps)
+    result = optimize(run_cfg, scales, callback=callback, should_stop=should_stop,
+                      checkpoint_path=checkpoint_path, resume=resume, device=dev,
+                      mesh=scene.mesh, release=True, limits=limits,
+                      live=live and (live[0], lambda s, t: live[1](s, t, plan)))
+    result.timings = {**timings, **result.timings}
+    result.notices = notices + result.notices
+    return TouchupResult(result, plan, [int(v) for v in limits[-1].views])

@@ -1,0 +1,168 @@
+"""Tests of sb_mitsuba.optim.touchup and ``stylebrush touchup``: the region follows the guide's
+change, only the region's texels move (the optimized texture, not just the composed output),
+outside region + band the output is the previous texture bit for bit, and bad input gets a
+message with nothing lost."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb_mitsuba.config import make_config
+from sb_mitsuba.optim.touchup import compose, guide_change, plan_region
+from sb_mitsuba.scene.imageio import load_image, resize_image, save_image
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENE = ROOT / "scenes" / "spot" / "spot.xml"
+STYLE = str(ROOT / "scenes" / "styles" / "starry_night.jpg")
+GUIDE = ROOT / "scenes" / "spot" / "spot_guidance_contours.png"
+
+
+def stripes(n: int, angle_deg: float, period: int = 12) -> np.ndarray:
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
+    a = np.radians(angle_deg)
+    d = xx * np.cos(a) + yy * np.sin(a)
+    return np.where(np.mod(d, period) < 2, 0.0, 1.0).astype(np.float32)
+
+
+def test_an_unchanged_guide_changes_nothing():
+    g = stripes(128, 0)
+    assert not guide_change(g, g.copy(), make_config("tiny")).any()
+
+
+def test_the_region_is_where_the_lines_turned():
+    old = stripes(256, 0)
+    new = old.copy()
+    new[96:160, 96:160] = stripes(256, 90)[96:160, 96:160]
+    ch = guide_change(old, new, make_config("tiny", tau=5.0))
+    assert ch[110:146, 110:146].mean() > 0.9  # inside the repainted square
+    assert not ch[:48].any() and not ch[-48:].any()  # far from it: the field is the same
+    with pytest.raises(Exception, match="same size"):
+        guide_change(old, new[:128], make_config("tiny"))
+
+
+def test_plan_region_grows_by_the_reach_then_blends():
+    changed = np.zeros((200, 200), bool)
+    changed[90:110, 90:110] = True
+    chart = np.ones_like(changed)
+    r = plan_region(changed, chart, reach=20.0, band=0.5)
+    assert (r.weight[changed] == 1).all()
+    assert r.weight[100, 128] == 1  # within the reach
+    assert 0 < r.weight[100, 135] < 1  # in the band (reach 20 + band 10)
+    assert r.weight[100, 145] == 0 and r.weight[0, 0] == 0
+    row = r.weight[100, 110:150]
+    assert (np.diff(row) <= 1e-6).all()  # falls monotonically across the band
+    assert 0 < r.share < 1
+
+
+def test_compose_keeps_the_previous_texture_where_the_weight_is_zero(rng):
+    prev = rng.random((64, 64, 3), dtype=np.float32)
+    new = rng.random((64, 64, 3), dtype=np.float32)
+    changed = np.zeros((64, 64), bool)
+    changed[20:30, 20:30] = True
+    reg = plan_region(changed, np.ones_like(changed), reach=4.0, band=1.0)
+    out = compose(prev, new, reg)
+    zero = reg.weight == 0
+    assert np.array_equal(out[zero], prev[zero]) and np.allclose(out[changed], new[changed])
+
+
+def edited_guide(path: Path, frac: float = 0.04) -> np.ndarray:
+    """The bundled guide with a square of chart repainted with 45° lines (``frac`` of it)."""
+    from sb_mitsuba.scene.charts import chart_texels
+    from sb_mitsuba.scene.scene import load_scene
+
+    g = load_image(GUIDE, mode="gray")
+    h = g.shape[0]
+    s = int(np.sqrt(frac) * h)
+    y0, x0 = int(0.35 * h), int(0.30 * h)
+    chart = chart_texels(load_scene(SCENE).mesh, g.shape)
+    new = g.copy()
+    patch = stripes(s, 45, period=max(8, h // 40))
+    new[y0:y0 + s, x0:x0 + s] = np.where(chart[y0:y0 + s, x0:x0 + s], patch,
+                                         g[y0:y0 + s, x0:x0 + s])
+    save_image(path, new)
+    return new
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    from sb_mitsuba.cli import main
+
+    d = tmp_path_factory.mktemp("touchup")
+    out = d / "run"
+    assert main(["run", str(SCENE), "--style", STYLE, "--preset", "tiny", "--out", str(out),
+                 "--cache", str(d / "cache"), "--no-previews", "--iterations", "4"]) == 0
+    return out
+
+
+def test_only_the_region_moves(finished_run, tmp_path, spot):
+    """The API: every texel of the optimized texture outside the region stays its start value
+    (the previous result at that scale): remove ScaleLimit.keep and this fails."""
+    import dataclasses
+
+    from sb_mitsuba.optim.touchup import touchup
+    from sb_mitsuba.style.style import load_style
+
+    new_guide = edited_guide(tmp_path / "g.png")
+    previous = load_image(finished_run / "texture.png")
+    old_guide = load_image(finished_run / "guide.png", mode="gray")
+    cfg = make_config("tiny", iterations=4, touchup_steps=1.0)
+    scene = dataclasses.replace(spot, guide=new_guide)
+    tu = touchup(scene, [load_style(STYLE)], previous, cfg, old_guide=old_guide,
+                 cache_dir=finished_run.parent / "cache")
+    tex = tu.result.texture
+    frozen = resize_image(tu.region.weight, tex.shape[:2]) == 0
+    start = resize_image(previous, tex.shape[:2])
+    assert frozen.any() and (~frozen).any()
+    assert np.array_equal(tex[frozen], start[frozen])
+    assert not np.allclose(tex[~frozen], start[~frozen], atol=1e-3)  # the region did move
+    assert 0 < tu.region.share < 0.9 and tu.views
+
+
+def test_cli_touchup_writes_a_run_outside_the_region_unchanged(finished_run, tmp_path):
+    from sb_mitsuba.cli import main
+
+    edited_guide(tmp_path / "g.png")
+    out = tmp_path / "t"
+    assert main(["touchup", str(finished_run), "--guide", str(tmp_path / "g.png"), "--out",
+                 str(out), "--no-previews", "--live-every", "1"]) == 0
+    for name in ("texture.png", "region.png", "stylized.glb", "views.png", "run.json",
+                 "guide.png", "live.png", "config.toml"):
+        assert (out / name).exists(), name
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "done" and info["touchup_of"] == str(finished_run.resolve())
+    assert 0 < info["region"]["share"] < 0.9
+    prev = np.asarray(load_image(finished_run / "texture.png"))
+    now = np.asarray(load_image(out / "texture.png"))
+    region = load_image(out / "region.png", mode="gray") > 0
+    assert np.array_equal(now[~region], prev[~region])
+    assert (np.abs(now - prev).max(-1) > 0)[region].mean() > 0.2
+    # A touch-up of the touch-up: the same guide again changes nothing (exit 0, no folder).
+    again = tmp_path / "t2"
+    assert main(["touchup", str(out), "--guide", str(tmp_path / "g.png"), "--out",
+                 str(again)]) == 0
+    assert not again.exists()
+
+
+def test_touchup_refuses_bad_input(finished_run, tmp_path, capsys):
+    from sb_mitsuba.cli import main
+
+    assert main(["touchup", str(tmp_path), "--guide", str(GUIDE), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+    small = tmp_path / "small.png"
+    save_image(small, np.ones((100, 100), np.float32))
+    assert main(["touchup", str(finished_run), "--guide", str(small), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "100x100" in capsys.readouterr().err
+    assert main(["touchup", str(finished_run), "--out", str(tmp_path / "o")]) == 2
+    assert "--guide" in capsys.readouterr().err
+    whole = tmp_path / "whole.png"
+    save_image(whole, np.ones((1024, 1024), bool))
+    assert main(["touchup", str(finished_run), "--region", str(whole), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "full run" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing was left behind
