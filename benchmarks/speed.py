@@ -164,9 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     from sb_mitsuba.config import make_config
     from sb_mitsuba.optim.objectives import make_objective
     from sb_mitsuba.optim.optimize import view_loss
-    from sb_mitsuba.optim.precompute import loop_spp, prepare, rare_texel_blurs, texel_counts
+    from sb_mitsuba.optim.precompute import prepare, rare_texel_blurs
     from sb_mitsuba.optim.pyramid import StepBlur, blur_step
-    from sb_mitsuba.render.footprint import texels_per_pixel
+    from sb_mitsuba.render.footprint import loop_spp, texels_per_pixel
+    from sb_mitsuba.render.fragments import texel_counts
     from sb_mitsuba.render.render import TextureRenderer
     from sb_mitsuba.render.window import full_window
     from sb_mitsuba.scene.imageio import load_image
@@ -213,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                 prepare(scene, [style], cfg, cache_dir=default_cache_dir())[0][s]
             rend = None
             if cfg.renderer == "mitsuba":
-                d = dataclasses.replace(d, spp=loop_spp(cfg, d.fragments, d.tex_shape))
+                d = dataclasses.replace(d, spp=loop_spp(cfg.spp, d.fragments, d.tex_shape))
                 rend = TextureRenderer(scene.mesh, d.views, d.original, **d.sampling)
             # the step blur after Adam (optimize.py), its maps made as prepare makes them
             if (cfg.footprint_blur, cfg.confident_views) != (base.footprint_blur,

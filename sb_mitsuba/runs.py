@@ -125,7 +125,8 @@ def _live(out: Path, every: int, finish, bars) -> tuple[int, Any] | None:
 def _write_outputs(out: Path, scene: SceneInput, styles: list, cfg: Config, result, tex,
                    orig, before: np.ndarray, no_previews: bool) -> None:
     """Everything a finished run writes beside texture.png (the README's table)."""
-    export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
+    export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, source=scene.source,
+                **scene.sampling)
     save_texture(out / "texture_color_matched.png", orig, scene.texture_format)
     if scene.guide is not None:  # what a touch-up of this run compares its new guide with
         save_image(out / "guide.png", scene.guide)

@@ -73,17 +73,17 @@ def test_fragment_key_changes_with_mesh_and_views(spot, views):
 
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_contour_cache_rebuilt(spot, views, tmp_path, how):
-    from sb_mitsuba.optim.precompute import _contour_sets
+    from sb_mitsuba.guidance.contour_sets import contour_sets
     from sb_mitsuba.render.fragments import render_fragments
 
     cfg = make_config("tiny", **CFG)
     frags = render_fragments(spot.mesh, views)
-    a = _contour_sets(spot, frags, cfg, tmp_path, None)
+    a = contour_sets(spot, frags, cfg, tmp_path, None)
     (path,) = tmp_path.glob("contours-*")
     CORRUPTIONS[how](path)
-    b = _contour_sets(spot, frags, cfg, tmp_path, None)
+    b = contour_sets(spot, frags, cfg, tmp_path, None)
     assert b.dtype == a.dtype and (b == a).all()
-    c = _contour_sets(spot, frags, cfg, tmp_path, None)  # from the rebuilt file
+    c = contour_sets(spot, frags, cfg, tmp_path, None)  # from the rebuilt file
     assert (c == a).all()
     assert [p.name for p in tmp_path.glob("contours-*")] == [path.name]
 
@@ -91,15 +91,15 @@ def test_contour_cache_rebuilt(spot, views, tmp_path, how):
 def test_contour_key_changes_with_guide_and_parameters(spot, views, tmp_path):
     import dataclasses
 
-    from sb_mitsuba.optim.precompute import _contour_sets
+    from sb_mitsuba.guidance.contour_sets import contour_sets
     from sb_mitsuba.render.fragments import render_fragments
 
     cfg = make_config("tiny", **CFG)
     frags = render_fragments(spot.mesh, views)
-    _contour_sets(spot, frags, cfg, tmp_path, None)
+    contour_sets(spot, frags, cfg, tmp_path, None)
     other = dataclasses.replace(spot, guide=np.ascontiguousarray(spot.guide[:, ::-1]))
-    _contour_sets(other, frags, cfg, tmp_path, None)
-    _contour_sets(spot, frags, cfg.replace(tau=30.0), tmp_path, None)
+    contour_sets(other, frags, cfg, tmp_path, None)
+    contour_sets(spot, frags, cfg.replace(tau=30.0), tmp_path, None)
     assert len(list(tmp_path.glob("contours-*"))) == 3
 
 

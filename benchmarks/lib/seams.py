@@ -15,7 +15,7 @@ spacing) and the run's seam term and style loss over its last 20 steps.
 ``--overlay PNG`` writes the first run's texture.png lightened with its seams painted red (the
 texels the seam term ties, 0.5–1.5 texels into each island), for
 ``blender/render_example.py --texture PNG``. ``--time S`` times one evaluation and backward
-of the seam term as a step computes it (the insets of ``precompute.SEAM_INSETS``) on an S×S
+of the seam term as a step computes it (the insets of ``render.seams.SEAM_INSETS``) on an S×S
 texture: median of 20, seconds.
 """
 
@@ -53,8 +53,7 @@ def overlay(run: Path, scene_path: str | None, out: Path) -> int:
 def time_term(mesh, size: int) -> int:
     import torch
 
-    from sb_mitsuba.optim.precompute import seam_points
-    from sb_mitsuba.render.seams import seam_loss
+    from sb_mitsuba.render.seams import seam_loss, seam_points
 
     ua, ub = seam_points(mesh, (size, size), 1.0)
     tex = torch.rand(size, size, 3, requires_grad=True)

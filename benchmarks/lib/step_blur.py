@@ -36,10 +36,10 @@ def configure(ap: argparse.ArgumentParser) -> None:
 
 def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.config import make_config, scale_factors
-    from sb_mitsuba.optim.precompute import rare_texel_blurs, scale_sizes, texel_counts
+    from sb_mitsuba.optim.precompute import rare_texel_blurs, scale_sizes
     from sb_mitsuba.optim.pyramid import StepBlur
     from sb_mitsuba.render.footprint import density_matched_shape
-    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.fragments import render_fragments, texel_counts
     from sb_mitsuba.render.variant import choose_variant
     from sb_mitsuba.scene.scene import load_scene
     from sb_mitsuba.scene.views import make_views

@@ -12,8 +12,17 @@ import numpy as np
 #: Labels of the image nodes the add-on creates (the original texture node is never touched).
 GUIDE_LABEL = "Style Brush guidance"
 RESULT_LABEL = "Style Brush result"
+#: The result before the last one (unlinked): Previous result swaps it with the shown one.
+PREVIOUS_LABEL = "Style Brush previous result"
+#: The texture so far of a run in flight (``--live-every``), shown until the run ends.
+LIVE_LABEL = "Style Brush live"
+OURS = (GUIDE_LABEL, RESULT_LABEL, PREVIOUS_LABEL, LIVE_LABEL)
 #: Custom property on a result node: the name of the texture node it was made from.
 SOURCE_KEY = "stylebrush_source"
+#: Custom property on a result node: the run folder it came from.
+RUN_KEY = "stylebrush_run"
+#: Custom property on the live node: the node that was on the Base Color before it.
+SHOWN_KEY = "stylebrush_shown"
 
 
 def _principled(mat):
@@ -43,7 +52,7 @@ def texture_node(obj):
             return n
     for n in nodes:
         if (n.type == "TEX_IMAGE" and n.image is not None
-                and n.label not in (GUIDE_LABEL, RESULT_LABEL)):
+                and n.label not in OURS):
             return n
     return None
 
@@ -187,27 +196,146 @@ def start_painting(context, obj, img) -> str | None:
     return None
 
 
-def load_result(obj, tex_node, png: Path):
+def _shown(nt, bsdf):
+    """The node on the Base Color (or None)."""
+    if bsdf is None or not bsdf.inputs["Base Color"].is_linked:
+        return None
+    return bsdf.inputs["Base Color"].links[0].from_node
+
+
+def _feeds(node, bsdf) -> list:
+    """The sockets ``node``'s colour feeds (at least the Base Color)."""
+    socks = [lk.to_socket for lk in node.outputs["Color"].links] if node is not None else []
+    if not socks and bsdf is not None:
+        socks = [bsdf.inputs["Base Color"]]
+    return socks
+
+
+def _link_all(nt, node, sockets) -> None:
+    for sock in {s.as_pointer(): s for s in sockets}.values():
+        nt.links.new(node.outputs["Color"], sock)
+
+
+def _remove_node(nt, node) -> None:
+    """Remove one of our nodes, and its image when nothing else uses it."""
+    img = node.image
+    nt.nodes.remove(node)
+    if img is not None and img.users == 0:
+        bpy.data.images.remove(img)
+
+
+def load_result(obj, tex_node, png: Path, run: str = ""):
     """Load ``png`` as a new packed image on a new node linked where the original texture was
-    (the Base Color); the original node stays in the material, unlinked. Returns the image."""
+    (the Base Color); the original node stays in the material, unlinked, and so does the result
+    shown before (labelled :data:`PREVIOUS_LABEL`, one result back; older ones are dropped).
+    ``run`` (the run folder) is kept on the node. Returns the image."""
     mat = obj.active_material
     nt = mat.node_tree
     img = bpy.data.images.load(str(png), check_existing=False)
     img.name = f"{tex_node.image.name}_stylized"
     img.pack()
+    bsdf = _principled(mat)
+    shown = _shown(nt, bsdf)
+    current = shown if shown is not None and shown.label == RESULT_LABEL else next(
+        (n for n in nt.nodes if n.type == "TEX_IMAGE" and n.label == RESULT_LABEL), None)
+    keep = current.name if current is not None else None  # (bpy wrappers: compare names)
+    for n in [n for n in nt.nodes if n.type == "TEX_IMAGE" and n.name != keep
+              and n.label in (RESULT_LABEL, PREVIOUS_LABEL)]:
+        _remove_node(nt, n)
     node = nt.nodes.new("ShaderNodeTexImage")
     node.label = RESULT_LABEL
     node.image = img
     node[SOURCE_KEY] = tex_node.name
+    node[RUN_KEY] = str(run)
     node.location = (tex_node.location.x + 40, tex_node.location.y + 320)
     targets = [lk.to_socket for lk in tex_node.outputs["Color"].links]
-    bsdf = _principled(mat)
-    if bsdf is not None:
-        base = bsdf.inputs["Base Color"]
-        if base.is_linked and base.links[0].from_node.label == RESULT_LABEL:
-            targets.append(base)  # a second result replaces the first
-        if not targets:
-            targets.append(base)
-    for sock in {s.as_pointer(): s for s in targets}.values():
-        nt.links.new(node.outputs["Color"], sock)
+    if current is not None:
+        targets += [lk.to_socket for lk in current.outputs["Color"].links]  # replaces it
+        current.label = PREVIOUS_LABEL
+        current.location = (node.location.x + 300, node.location.y)
+    if not targets and bsdf is not None:
+        targets.append(bsdf.inputs["Base Color"])
+    _link_all(nt, node, targets)
     return img
+
+
+def shown_node(obj):
+    """The image node on ``obj``'s Base Color, or None."""
+    mat = obj.active_material if obj is not None else None
+    if mat is None or mat.node_tree is None:
+        return None
+    return _shown(mat.node_tree, _principled(mat))
+
+
+def previous_node(obj):
+    """The material's previous-result node (unlinked), or None."""
+    mat = obj.active_material if obj is not None else None
+    if mat is None or mat.node_tree is None:
+        return None
+    return next((n for n in mat.node_tree.nodes if n.type == "TEX_IMAGE"
+                 and n.label == PREVIOUS_LABEL and n.image is not None), None)
+
+
+def swap_results(obj) -> str | None:
+    """Put the previous result on the Base Color (where the shown result was) and keep the
+    shown one as the previous: one click back, the next click forward. Returns the run folder
+    of the result now shown ("" if unknown), or None when there is no previous result."""
+    prev = previous_node(obj)
+    if prev is None:
+        return None
+    mat = obj.active_material
+    nt, bsdf = mat.node_tree, _principled(mat)
+    shown = _shown(nt, bsdf)
+    cur = shown if shown is not None and shown.label == RESULT_LABEL else next(
+        (n for n in nt.nodes if n.type == "TEX_IMAGE" and n.label == RESULT_LABEL), None)
+    _link_all(nt, prev, _feeds(cur, bsdf))
+    prev.label = RESULT_LABEL
+    if cur is not None:
+        cur.label = PREVIOUS_LABEL
+        cur.location, prev.location = prev.location.copy(), cur.location.copy()
+    nt.nodes.active = prev
+    return str(prev.get(RUN_KEY, ""))
+
+
+def show_live(obj, tex_node, png: Path):
+    """Show a run's texture so far (``png``, rewritten by the CLI) on the Base Color: the first
+    call loads it on a :data:`LIVE_LABEL` node linked where the shown texture was, later ones
+    reload it. :func:`end_live` puts the shown texture back. Returns the image."""
+    nt = obj.active_material.node_tree
+    node = next((n for n in nt.nodes if n.type == "TEX_IMAGE" and n.label == LIVE_LABEL), None)
+    if node is not None and node.image is not None and \
+            Path(bpy.path.abspath(node.image.filepath)) == Path(png):
+        node.image.reload()
+        return node.image
+    if node is not None:
+        end_live(obj)
+    bsdf = _principled(obj.active_material)
+    shown = _shown(nt, bsdf)
+    img = bpy.data.images.load(str(png), check_existing=False)
+    img.name = LIVE_LABEL
+    node = nt.nodes.new("ShaderNodeTexImage")
+    node.label = LIVE_LABEL
+    node.image = img
+    node[SOURCE_KEY] = tex_node.name
+    node[SHOWN_KEY] = shown.name if shown is not None else ""
+    node.location = (tex_node.location.x + 40, tex_node.location.y + 620)
+    _link_all(nt, node, _feeds(shown, bsdf))
+    return img
+
+
+def end_live(obj) -> bool:
+    """Remove the live node (and its image) and relink what was shown before it. False if
+    there was none."""
+    mat = obj.active_material if obj is not None else None
+    if mat is None or mat.node_tree is None:
+        return False
+    nt = mat.node_tree
+    node = next((n for n in nt.nodes if n.type == "TEX_IMAGE" and n.label == LIVE_LABEL), None)
+    if node is None:
+        return False
+    was = nt.nodes.get(node.get(SHOWN_KEY, ""))
+    socks = [lk.to_socket for lk in node.outputs["Color"].links]
+    if was is not None:
+        _link_all(nt, was, socks)
+    _remove_node(nt, node)
+    return True

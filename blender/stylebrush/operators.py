@@ -1,5 +1,6 @@
-"""Operators: unwrap, New/Load guidance, styles, Preview guidance, Stylize, Cancel, Resume,
-Install backend (the CLI's environment, see :mod:`.install`).
+"""Operators: unwrap, New/Load guidance, styles, Preview guidance, Stylize, Restylize changes
+(``stylebrush touchup`` of the last result with the edited guidance), Previous result, Cancel,
+Resume, Install backend (the CLI's environment, see :mod:`.install`).
 
 A run is a :class:`runner.Job` (the CLI in a subprocess). The modal operators poll it from a
 timer so Blender stays responsive; ``execute`` (scripts, headless tests) runs the same
@@ -9,6 +10,8 @@ message (``self.report``), never as a traceback.
 
 from __future__ import annotations
 
+import itertools
+import json
 import re
 import shutil
 import tempfile
@@ -21,8 +24,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from . import blendio, install, props, runner
 
-#: The one run in flight: {"job": Job, "info": dict, "kind": "stylize" | "preview"}.
-RUN: dict = {"job": None, "info": None, "kind": None, "finish": None, "text": ""}
+RUN = runner.RUN  # the one run in flight (runner.py)
 PREVIEW_IMAGE = "Style Brush guidance preview"
 
 
@@ -74,10 +76,25 @@ def _scene_args(context, obj, node, inp: Path, guide_required: bool) -> list[str
     return args
 
 
+def _live_args(context) -> list[str]:
+    n = props.live_every(context)
+    return ["--live-every", str(n)] if n > 0 else []
+
+
+def _touchup_of(out: Path) -> str | None:
+    """The run a run folder touches up (its run.json's ``touchup_of``), else None."""
+    try:
+        return json.loads((out / "run.json").read_text()).get("touchup_of")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def start_stylize(context, resume: str | None = None) -> tuple[runner.Job, dict]:
-    """Write the inputs and start ``stylebrush run --progress json`` (or ``--resume``)."""
+    """Write the inputs and start ``stylebrush run --progress json`` (or ``--resume``; an
+    interrupted touch-up goes on with ``stylebrush touchup --resume``)."""
     s = settings(context)
     cmd, env, _where = props.cli_command(context)
+    what = "Stylize"
     if resume:
         out = Path(resume)
         if not (out / "checkpoint.pt").is_file():
@@ -88,7 +105,12 @@ def start_stylize(context, resume: str | None = None) -> tuple[runner.Job, dict]
         node = blendio.texture_node(obj)
         if node is None:
             raise UserError(f"{obj.name} has no image texture any more")
-        args = ["run", "--resume", str(out), "--progress", "json"]
+        if _touchup_of(out):
+            what = "Restylize"
+            args = ["touchup", "--resume", str(out), "--progress", "json"]
+        else:
+            args = ["run", "--resume", str(out), "--progress", "json"]
+        args += _live_args(context)
     else:
         obj, node = ready_object(context)
         styles = [(bpy.path.abspath(it.path), bpy.path.abspath(it.mask) if it.mask else "")
@@ -121,10 +143,48 @@ def start_stylize(context, resume: str | None = None) -> tuple[runner.Job, dict]
                  "--cache", props.cache_dir(context), "--no-previews", "--progress", "json"]
         if s.iterations > 0:
             args += ["--iterations", str(s.iterations)]
+        args += _live_args(context)
     job = runner.Job(cmd + args, env=env, cwd=str(out.parent))
     s.last_run, s.last_object = str(out), obj.name
     s.status = "running"
-    return job, {"object": obj.name, "node": node.name, "out": str(out)}
+    return job, {"object": obj.name, "node": node.name, "out": str(out), "what": what}
+
+
+def start_touchup(context) -> tuple[runner.Job, dict]:
+    """Restylize changes: save the guidance as painted now (``guide_edit_N.png`` beside the
+    last result) and start ``stylebrush touchup LAST --guide it --out touchup_N``: only the
+    texels whose guidance changed are redone, starting from the last result."""
+    s = settings(context)
+    if not s.last_result:
+        raise UserError("No result to restylize yet: Stylize first")
+    last = Path(s.last_result)
+    if not (last / "run.json").is_file() or not (last / "texture.png").is_file():
+        raise UserError(f"The last result's folder {last} is gone: Stylize again")
+    obj = bpy.data.objects.get(s.result_object)
+    if obj is None:
+        raise UserError(f"The object {s.result_object!r} of the last result is gone")
+    node = blendio.texture_node(obj)
+    if node is None:
+        raise UserError(f"{obj.name} has no image texture any more")
+    if s.guidance is None:
+        raise UserError("No guidance: paint the changes on the guidance image (New guidance "
+                        "or Load guidance), then Restylize changes")
+    cmd, env, _where = props.cli_command(context)
+    work = last.parent
+    n = next(i for i in itertools.count(1) if not (work / f"guide_edit_{i}.png").exists()
+             and not (work / f"touchup_{i}").exists())
+    guide, out = work / f"guide_edit_{n}.png", work / f"touchup_{n}"
+    g = s.guidance
+    if g.is_dirty or g.source == "GENERATED":
+        g.pack()  # the painted guidance lives only in memory: keep it in the .blend
+    blendio.save_png(g, guide)
+    args = ["touchup", str(last), "--guide", str(guide), "--out", str(out), "--no-previews",
+            "--progress", "json"] + _live_args(context)
+    job = runner.Job(cmd + args, env=env, cwd=str(work))
+    s.last_run, s.last_object = str(out), obj.name
+    s.status = "restylizing the changes"
+    return job, {"object": obj.name, "node": node.name, "out": str(out), "what": "Restylize",
+                 "from": str(last), "guide": str(guide)}
 
 
 def run_scales(out: str) -> int:
@@ -136,17 +196,33 @@ def run_scales(out: str) -> int:
         return 1
 
 
+def _nothing_to_do(job: runner.Job) -> str | None:
+    """A touch-up's "nothing to do" message (it exits 0 without a status line), else None."""
+    if job.returncode != 0 or job.final is not None:
+        return None
+    return next((m for m in reversed(job.messages()) if "nothing to do" in m), None)
+
+
 def finish_stylize(context, job: runner.Job, info: dict) -> tuple[str, str]:
-    """Load a finished run's texture onto the material. Returns ``(report level, message)``."""
+    """Load a finished run's (or touch-up's) texture onto the material, the result shown before
+    kept as the previous one; it becomes the last result. Returns ``(report level, message)``."""
     s = settings(context)
+    what = info.get("what", "Stylize")
     final = job.final or {}
+    obj = bpy.data.objects.get(info["object"])
+    blendio.end_live(obj)  # the live texture goes; what was shown before comes back
+    quiet = _nothing_to_do(job)
+    if quiet is not None:
+        s.last_run = info.get("from", s.last_run)
+        why = quiet.split("; ")[0].replace(": nothing to do", "")
+        s.status = f"nothing to do: {why}; the result is kept"
+        return "INFO", f"Restylize changes: nothing to do ({why}); the result is kept"
     if final.get("status") == "interrupted":
         s.status = "interrupted: Resume continues it"
-        return "WARNING", f"Stylize cancelled; the checkpoint is kept in {info['out']}"
+        return "WARNING", f"{what} cancelled; the checkpoint is kept in {info['out']}"
     if final.get("status") != "done" or job.returncode != 0:
         s.status = "failed: " + job.error_text()
-        return "ERROR", f"Stylize failed: {job.error_text()}"
-    obj = bpy.data.objects.get(info["object"])
+        return "ERROR", f"{what} failed: {job.error_text()}"
     node = obj.active_material.node_tree.nodes.get(info["node"]) if obj and \
         obj.active_material else None
     if node is None:
@@ -154,11 +230,22 @@ def finish_stylize(context, job: runner.Job, info: dict) -> tuple[str, str]:
         return "ERROR", f"The result is in {final['texture']}, but {info['object']} or its " \
                         "texture node is gone"
     try:
-        img = blendio.load_result(obj, node, Path(final["texture"]))
+        img = blendio.load_result(obj, node, Path(final["texture"]), run=final["out"])
     except RuntimeError as e:
         s.status = f"failed: cannot load {final['texture']}"
         return "ERROR", f"Cannot load the result {final['texture']}: {e}"
-    s.status = f"done: {img.name} on the Base Color ({final.get('seconds', 0):.0f} s)"
+    s.last_result, s.result_object = str(final["out"]), obj.name
+    secs = final.get("seconds", 0)
+    if what == "Restylize":
+        try:
+            share = json.loads((Path(final["out"]) / "run.json").read_text())["region"]["share"]
+            where = f"{100 * share:.1f} % of the texture redone"
+        except (OSError, ValueError, KeyError, TypeError):
+            where = "the changed texels redone"
+        s.status = f"done: {img.name} on the Base Color, {where} ({secs:.0f} s)"
+        return "INFO", f"Restylized {obj.name}: {where}; {img.name} is on the Base Color, " \
+                       "the previous result is kept (Previous result swaps back)"
+    s.status = f"done: {img.name} on the Base Color ({secs:.0f} s)"
     return "INFO", f"Stylized {obj.name}: {img.name} is on the Base Color; the original " \
                    f"texture {node.image.name} is kept in the material"
 
@@ -236,7 +323,21 @@ def begin(context, kind: str, start, finish) -> None:
     if RUN["job"] is not None:
         raise UserError("A Style Brush run is in progress: wait or Cancel it")
     job, info = start(context)
-    RUN.update(job=job, info=info, kind=kind, finish=finish, fraction=0.0, text="")
+    RUN.update(job=job, info=info, kind=kind, finish=finish, fraction=0.0, text="", live=0)
+
+
+def show_live(context, info: dict, png: str) -> None:
+    """Show the run's texture so far (a ``{"live": PNG}`` line) on its object's material."""
+    obj = bpy.data.objects.get(info["object"])
+    mat = obj.active_material if obj is not None else None
+    node = mat.node_tree.nodes.get(info["node"]) if mat and mat.node_tree else None
+    if node is None or not Path(png).is_file():
+        return
+    try:
+        blendio.show_live(obj, node, Path(png))
+    except RuntimeError:  # unreadable just now: the next line shows a newer one
+        return
+    RUN["live"] += 1
 
 
 def tick(context) -> tuple[str, str] | None:
@@ -245,8 +346,11 @@ def tick(context) -> tuple[str, str] | None:
     job, info = RUN["job"], RUN["info"]
     if job is None:
         return None
-    job.poll()
+    updates = job.poll()
     if RUN["kind"] == "stylize":
+        live = [u["live"] for u in updates if "live" in u]
+        if live:
+            show_live(context, info, live[-1])  # the newest only: each is the whole texture
         RUN["fraction"] = runner.fraction(job.last, run_scales(info["out"]))
         text = f"Style Brush: {runner.describe(job.last)}"
         if job.cancelled:
@@ -259,7 +363,12 @@ def tick(context) -> tuple[str, str] | None:
     _status(context, text)
     if not job.done:
         return None
-    job.poll()
+    if RUN["kind"] == "stylize":
+        live = [u["live"] for u in job.poll() if "live" in u]
+        if live:
+            show_live(context, info, live[-1])
+    else:
+        job.poll()
     finish = RUN["finish"]
     RUN.update(job=None, info=None, kind=None, finish=None)
     _status(context, None)
@@ -350,6 +459,47 @@ class STYLEBRUSH_OT_resume(_JobOperator, bpy.types.Operator):
 
     def finish(self, context, job, info):
         return finish_stylize(context, job, info)
+
+
+class STYLEBRUSH_OT_restylize(_JobOperator, bpy.types.Operator):
+    """Redo only what the guidance edit changed: stylebrush touchup of the last result with the
+    guidance as painted now (the texels it does not reach stay as they are)"""
+
+    bl_idname = "stylebrush.restylize"
+    bl_label = "Restylize changes"
+
+    def start(self, context):
+        return start_touchup(context)
+
+    def finish(self, context, job, info):
+        return finish_stylize(context, job, info)
+
+
+class STYLEBRUSH_OT_swap_result(bpy.types.Operator):
+    """Swap the result on the Base Color with the previous one (one click back, the next
+    forward); Restylize changes then starts from the result shown"""
+
+    bl_idname = "stylebrush.swap_result"
+    bl_label = "Previous result"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = settings(context)
+        if RUN["job"] is not None and RUN["kind"] == "stylize":
+            self.report({"ERROR"}, "A Style Brush run is in progress: wait or Cancel it")
+            return {"CANCELLED"}
+        obj = bpy.data.objects.get(s.result_object) or context.active_object
+        run = blendio.swap_results(obj) if obj is not None else None
+        if run is None:
+            self.report({"ERROR"}, "No previous result to go back to")
+            return {"CANCELLED"}
+        if run:
+            s.last_result = run
+        img = blendio.shown_node(obj).image
+        s.status = f"showing {img.name}; Restylize changes starts from it"
+        self.report({"INFO"}, f"{img.name} is on the Base Color; Previous result swaps back")
+        _redraw(context)
+        return {"FINISHED"}
 
 
 class STYLEBRUSH_OT_preview_guidance(_JobOperator, bpy.types.Operator):
@@ -527,7 +677,8 @@ class STYLEBRUSH_OT_style_remove(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (STYLEBRUSH_OT_stylize, STYLEBRUSH_OT_resume, STYLEBRUSH_OT_preview_guidance,
+CLASSES = (STYLEBRUSH_OT_stylize, STYLEBRUSH_OT_restylize, STYLEBRUSH_OT_swap_result,
+           STYLEBRUSH_OT_resume, STYLEBRUSH_OT_preview_guidance,
            STYLEBRUSH_OT_cancel, STYLEBRUSH_OT_unwrap, STYLEBRUSH_OT_new_guidance,
            STYLEBRUSH_OT_load_guidance, STYLEBRUSH_OT_style_add, STYLEBRUSH_OT_style_remove,
            STYLEBRUSH_OT_install_backend)

@@ -58,6 +58,12 @@ class STYLEBRUSH_PT_panel(bpy.types.Panel):
         if job is None:
             layout.operator("stylebrush.preview_guidance", icon="HIDE_OFF")
             layout.operator("stylebrush.stylize", icon="SHADERFX")
+            row = layout.row(align=True)
+            sub = row.row(align=True)  # enabled once there is a result to start from
+            sub.enabled = bool(s.last_result) and (Path(s.last_result) / "run.json").is_file()
+            sub.operator("stylebrush.restylize", icon="BRUSH_DATA")
+            if blendio.previous_node(bpy.data.objects.get(s.result_object)) is not None:
+                row.operator("stylebrush.swap_result", icon="LOOP_BACK")
             if s.last_run and (Path(s.last_run) / "checkpoint.pt").is_file() \
                     and s.status.startswith("interrupted"):
                 layout.operator("stylebrush.resume", icon="PLAY")

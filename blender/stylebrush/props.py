@@ -37,6 +37,12 @@ def cli_command(context=None) -> tuple[list[str], dict, str]:
     return cmd, env, where
 
 
+def live_every(context=None) -> int:
+    """The preference "Live update every": steps between the CLI's live textures (0: off)."""
+    p = prefs(context)
+    return max(0, int(p.live_every)) if p else 10
+
+
 def backend_dir(context=None) -> str:
     """Where Install backend makes the environment: the Backend folder preference, else the
     extension's user folder (``.../stylebrush/backend``)."""
@@ -79,6 +85,10 @@ class StyleBrushPreferences(bpy.types.AddonPreferences):
     work: StringProperty(
         name="Working folder", subtype="DIR_PATH",
         description="Where runs are written (empty: the system's temporary folder)")
+    live_every: IntProperty(
+        name="Live update every", min=0, default=10,
+        description="While a run goes, show its texture so far on the material every this many "
+                    "optimization steps (0: only the result)")
     backend_dir: StringProperty(
         name="Backend folder", subtype="DIR_PATH",
         description="Where Install backend makes the environment (empty: the extension's user "
@@ -95,6 +105,7 @@ class StyleBrushPreferences(bpy.types.AddonPreferences):
         col.prop(self, "source")
         col.prop(self, "cache")
         col.prop(self, "work")
+        col.prop(self, "live_every")
         self.draw_backend(col.box())
         try:
             cmd, _env, where = cli_command(context)
@@ -104,12 +115,10 @@ class StyleBrushPreferences(bpy.types.AddonPreferences):
 
 
     def draw_backend(self, box):
-        from . import operators  # local: operators imports this module
-
         box.label(text="Backend: a Python environment with sb_mitsuba", icon="CONSOLE")
         box.prop(self, "backend_dir")
         box.prop(self, "backend_package")
-        run = operators.RUN
+        run = runner.RUN
         if run["job"] is not None and run["kind"] == "install":
             text = (run.get("text") or "starting").replace("Style Brush: ", "")
             if hasattr(box, "progress"):
@@ -142,8 +151,13 @@ class StyleBrushSettings(bpy.types.PropertyGroup):
                             description="Iterations per scale (0: the preset's)")
     method: EnumProperty(name="Method", items=METHODS, default="stylebrush")
     status: StringProperty(name="Status", default="")
-    last_run: StringProperty(name="Last run", subtype="DIR_PATH", default="")
+    last_run: StringProperty(name="Last run", subtype="DIR_PATH", default="",
+                             description="The run folder of the last run started (Resume)")
     last_object: StringProperty(default="")
+    last_result: StringProperty(name="Last result", subtype="DIR_PATH", default="",
+                                description="The finished run folder of the result on the "
+                                            "material: Restylize changes starts from it")
+    result_object: StringProperty(default="")
 
 
 CLASSES = (StyleBrushPreferences, StyleItem, StyleBrushSettings)

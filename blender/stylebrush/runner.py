@@ -22,6 +22,10 @@ from pathlib import Path
 #: Environment variable naming the project's Python (or its environment folder).
 ENV_VAR = "STYLEBRUSH_PYTHON"
 
+#: The one run in flight: {"job": Job, "info": dict, "kind": "stylize" | "preview" |
+#: "install"}; "live": how many times the run's live texture was shown (kept after it ends).
+RUN: dict = {"job": None, "info": None, "kind": None, "finish": None, "text": "", "live": 0}
+
 
 class CliNotFound(Exception):
     """No usable ``stylebrush`` CLI; the message says what was tried and what to set."""
@@ -150,6 +154,8 @@ class Job:
     ``poll()`` (call it from a timer) returns the updates read since the last call; ``done``
     says the process has ended and its output is read; ``final`` is the CLI's last status line
     (``{"status": "done" | "interrupted", ...}``) or None; ``error_text()`` the CLI's error.
+    ``last`` is the last progress update (one with a ``phase``); ``--live-every`` lines
+    (``{"live": PNG, "scale": k}``) are returned by ``poll()`` too but leave ``last`` as it is.
     """
 
     def __init__(self, cmd: list[str], env: dict | None = None, cwd: str | None = None) -> None:
@@ -202,9 +208,10 @@ class Job:
                 break
             if "status" in obj:
                 self.final = obj
-            else:
+                continue
+            if "phase" in obj:
                 self.last = obj
-                out.append(obj)
+            out.append(obj)
         return out
 
     @property
@@ -233,6 +240,11 @@ class Job:
     def kill(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
+
+    def messages(self) -> list[str]:
+        """What the CLI wrote on stderr (the last 200 lines), e.g. a touch-up's "nothing to
+        do" that exits 0 without a status line."""
+        return list(self.stderr)
 
     def error_text(self) -> str:
         """The CLI's ``error: ...`` line, else the last lines it wrote on stderr."""

@@ -246,10 +246,11 @@ def _mean(xs: list[float]) -> float:
 
 
 def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[dict], cfg,
-                  extractor, device: str) -> dict[str, list]:
+                  extractor, device: str, region: torch.Tensor | None = None) -> dict[str, list]:
     """Per-view values of the metrics over the views of ``frags`` (see the module docstring):
     ``{key: [float per scored view]}``, plus ``{"deep_<layer>_<texture>": [(N, C) tensors]}``
-    (the pooled deep features, for :func:`_summarize`)."""
+    (the pooled deep features, for :func:`_summarize`). ``region``: (H, W, 3) float 0/1
+    texels; the alignment metrics then count only the pixels that see it."""
     v = len(frags)
     angle = sets = guides = masks = None
     if scene.guide is not None:
@@ -275,7 +276,12 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
                        for k, t in tex_t.items()}
             x = {k: r.permute(2, 0, 1)[None] for k, r in renders.items()}
             if angle is not None:
-                guided = m.cpu() & (sets[i] >= 0)
+                seen = m.cpu()
+                if region is not None:  # the pixels that see the region's texels
+                    seen = seen & (render_from_fragments(region, uv, m, 0.0, filter_type="nearest",
+                                                         wrap_mode=scene.wrap_mode)[..., 0].cpu()
+                                   > 0.5)
+                guided = seen & (sets[i] >= 0)
                 dt_angle, dt_valid = guide_field_structure(guides[i], masks[i], sigma=sigma)
                 for name in ("stylized", "color_matched"):
                     if name not in renders:
@@ -290,7 +296,7 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
                         add(f"align_etf_mean_deg{tag}", e["mean_deg"])
                     if bool(dt_valid.any()):
                         b = direction_alignment(renders[name].cpu(), dt_angle,
-                                                m.cpu() & dt_valid, sigma=sigma)
+                                                seen & dt_valid, sigma=sigma)
                         if b["pixels"]:
                             add(f"align_dt_mean_deg{tag}", b["mean_deg"])
                             add(f"align_dt_median_deg{tag}", b["median_deg"])
@@ -386,7 +392,7 @@ def _resolve(p: str | None, run_dir: Path) -> str | None:
 
 
 def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8,
-                 device: str | None = None) -> dict[str, Any]:
+                 device: str | None = None, region: np.ndarray | None = None) -> dict[str, Any]:
     """Evaluate a finished run folder and store the metrics in its ``run.json``.
 
     run_dir: a ``stylebrush run`` output folder (``run.json``, ``texture.png``, optionally
@@ -402,7 +408,8 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     averaged over the styles and per style as ``nnfm_<name>``, ``content`` against the original
     texture, ``content_cm*`` against the colour-matched one); ``optimized_by`` is
     :data:`OPTIMIZED_BY`. The same dict is written under ``"metrics"`` in ``run.json``
-    (atomically); nothing is printed.
+    (atomically); nothing is printed. ``region`` (H, W) bool texels: the alignment metrics only
+    where the views see them (a touch-up's region), written under ``"metrics_region"``.
 
     Raises:
         InputError: the folder is not a finished run, or its inputs moved.
@@ -464,9 +471,11 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                            "heldout_max_angle_deg": float(near.max()),
                            "optimized_by": OPTIMIZED_BY, "groups": []}
     accs = []
+    region_t = None if region is None else torch.from_numpy(np.repeat(resize_image(
+        np.asarray(region, np.float32), shape, nearest=True)[..., None], 3, -1)).to(dev)
     for g in groups:
         frags = render_fragments(scene.mesh, g.views, cache_dir=cache)
-        acc = _view_metrics(scene, frags, textures, styles, cfg, extractor, dev)
+        acc = _view_metrics(scene, frags, textures, styles, cfg, extractor, dev, region_t)
         accs.append(acc)
         out["groups"].append({
             "name": g.name, "n": len(g), "distance": g.distance, "fov_deg": g.views.fov,
@@ -482,7 +491,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     if train_views > 0:
         frags_t = frags_d if train_views == TEXEL_DENSITY_VIEWS else train_fragments(train_views)
         out["train"] = _summarize(_view_metrics(scene, frags_t, textures, styles, cfg, extractor,
-                                                dev), styles)
+                                                dev, region_t), styles)
     # Texel noise of the texture as written, against the painting at its magnification on the
     # texture: the texel density of the *training* views (always; a held-out close-up group's
     # density would magnify the reference 2-4x too little).
@@ -496,6 +505,6 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
             load_image(run_dir / "texture_color_matched.png"), scene.mesh, **scene.sampling)
     out["seconds"] = round(time.perf_counter() - t0, 3)
     info = json.loads(rj.read_text())  # re-read: keep anything written meanwhile
-    info["metrics"] = out
+    info["metrics" if region is None else "metrics_region"] = out
     atomic_write_text(rj, json.dumps(info, indent=2, default=str) + "\n")
     return out

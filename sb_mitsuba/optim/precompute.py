@@ -7,8 +7,6 @@ for the loss or write outputs (objectives.py, optimize.py, outputs.py do).
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,22 +16,14 @@ import numpy as np
 import torch
 
 from ..cache import (
-    CorruptCacheError,
     default_cache_dir,
-    load_arrays,
-    load_or_build,
-    save_arrays,
 )
 from ..config import Config, scale_factors
 from ..errors import InputError
 from ..evaluate.texture_metrics import texel_noise
-from ..flow.etf import angle_sets
+from ..guidance.contour_sets import contour_sets
 from ..guidance.guidance import (
     LINE_THRESHOLD,
-    contour_fields,
-    rendered_guides,
-    texture_contour_field,
-    view_angles_from_texture,
 )
 from ..memory import take_peak
 from ..precision import vgg_dtype
@@ -41,13 +31,11 @@ from ..progress import Callback, Event
 from ..render.footprint import (
     best_footprint,
     density_matched_shape,
-    samples_per_pixel,
-    texels_per_pixel,
-    widen_lines,
+    loop_spp,
 )
-from ..render.fragments import Fragments, render_fragments
-from ..render.render import wrap_index
-from ..render.seams import seam_samples
+from ..render.fragments import Fragments, render_fragments, texel_counts
+from ..render.render import sample_nearest
+from ..render.seams import seam_points
 from ..scene.charts import chart_texels
 from ..scene.color import match_colors, match_colors_regions
 from ..scene.imageio import resize_image, scaled_size
@@ -91,17 +79,6 @@ def style_regions(style_mask: np.ndarray, n_styles: int) -> np.ndarray:
     rgb = rgb[np.argsort(rgb @ np.array([0.299, 0.587, 0.114]))]
     d = ((q[:, None, :].astype(np.float32) - rgb[None]) ** 2).sum(-1)
     return d.argmin(1).reshape(style_mask.shape[:2]).astype(np.int64)
-
-
-def sample_nearest(labels: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
-                   fill: int = -1, wrap_mode: str = "repeat") -> torch.Tensor:
-    """Integer texture ``(H, W)`` sampled at the texel under each fragment → ``(R, R)``
-    (UVs outside [0, 1] wrapped with the scene's ``wrap_mode``, :func:`render.wrap_index`)."""
-    h, w = labels.shape
-    col = wrap_index(torch.floor(uv[..., 0] * w).long(), w, wrap_mode)
-    row = wrap_index(torch.floor(uv[..., 1] * h).long(), h, wrap_mode)
-    out = labels[row, col]
-    return torch.where(mask, out, torch.full_like(out, fill))
 
 
 def random_texture(shape: tuple[int, int], seed: int) -> np.ndarray:
@@ -185,16 +162,13 @@ class ScaleData:
     # (H, W) bool or None, one per style: what the Gram baselines (gram, wu2019) read.
     style_images: list = field(default_factory=list)
     style_masks: list = field(default_factory=list)
-    # The scene's bitmap lookup {"filter_type", "wrap_mode"} (SceneInput.sampling): keyword
-    # arguments of every render of the texture at this scale (render.py).
+    # The scene's bitmap lookup {"filter_type", "wrap_mode"} (SceneInput.sampling).
     sampling: dict = field(default_factory=lambda: {"filter_type": "bilinear",
                                                     "wrap_mode": "repeat"})
-    # Samples per pixel of the Mitsuba render in the loop at this scale (Config.spp, or from
-    # the views' texel density at tex_shape: footprint.samples_per_pixel).
+    # Samples per pixel of the Mitsuba render in the loop (loop_spp).
     spp: int = 4
     # The fragments of a k·R film (k = Config.supersample > 1, else None): the k×k sub-pixel
-    # taps of the render in the loop (render.render_supersampled); everything else per pixel
-    # (contour sets, masks, windows, view weights) reads ``fragments``.
+    # taps of the render in the loop (render.render_supersampled); all else reads ``fragments``.
     subpixel: Fragments | None = None
     # The blur of each Adam step at this scale in texels (Config.step_sigma, or its automatic
     # value: :func:`step_blur`); 0 = none.
@@ -212,127 +186,13 @@ class ScaleData:
     seams: tuple | None = None
 
 
-def _contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
-                  progress: Callable[[int, int], None] | None) -> torch.Tensor:
-    """(V, R, R) int8 angle sets of the guidance rendered from every view (−1 = none)."""
-    v, r = len(frags), frags.resolution
-    if scene.guide is None or cfg.method == "nnfm":
-        return torch.where(frags.masks(), 0, -1).to(torch.int8)
-    if cfg.widen_guide and cfg.guide_space == "view":  # thin lines alias (footprint.py)
-        scene = dataclasses.replace(scene, guide=widen_lines(
-            scene.guide, texels_per_pixel(frags, scene.guide.shape[:2])))
-    path = None
-    if cache_dir is not None:
-        h = hashlib.sha256()
-        h.update(frags.uv_q.tobytes()[:: 97])  # strided: the fragments' own key covers them
-        h.update(frags.mask_bits.tobytes())
-        guide_np = np.ascontiguousarray(scene.guide, np.float32)
-        h.update(f"{guide_np.shape}".encode())
-        h.update(guide_np.tobytes())
-        h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
-                 f"{sorted(scene.sampling.items())}/{cfg.guide_space}/"
-                 f"v{_CONTOURS_FORMAT}".encode())
-        path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
-
-    def load(p: Path) -> torch.Tensor:
-        sets_np = _load_contour_cache(p, (v, r, r), cfg.n_sets)
-        if sets_np is None:
-            raise CorruptCacheError(f"contour cache {p}: truncated, corrupt or stale")
-        if progress:
-            progress(v, v)
-        return torch.from_numpy(sets_np)
-
-    def build() -> torch.Tensor:
-        if cfg.guide_space == "texture":
-            return _texture_space_sets(scene, frags, cfg, progress)
-        guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
-        _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
-                                 iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
-                                 progress=progress)
-        return torch.as_tensor(sets).to(torch.int8)
-
-    return load_or_build(path, load, build,
-                         lambda p, sets: save_arrays(p, sets=np.ascontiguousarray(sets.numpy())))
-
-
-def _texture_space_sets(scene: SceneInput, frags: Fragments, cfg: Config,
-                        progress: Callable[[int, int], None] | None) -> torch.Tensor:
-    """(V, R, R) int8 angle sets of the texture-space contour field seen from every view
-    (Config.guide_space = "texture"; −1 off the mesh, and everywhere when the guide has no
-    line)."""
-    v, r = len(frags), frags.resolution
-    field = texture_contour_field(scene.guide, cfg.contour_etf_radius,
-                                  cfg.contour_etf_iterations)
-    sets = torch.full((v, r, r), -1, dtype=torch.int8)
-    for i in range(v):
-        if field is not None:
-            mask = frags.mask(i)
-            ang = view_angles_from_texture(field, frags.uv(i), mask,
-                                           wrap_mode=scene.sampling["wrap_mode"])
-            sets[i] = torch.where(mask, angle_sets(ang, cfg.tau), -1).to(torch.int8)
-        if progress:
-            progress(i + 1, v)
-    return sets
-
-
-#: Version of the contour-set cache files (``contours-*.npz``).
-_CONTOURS_FORMAT = 3  # 3: checked files (cache.py)
-
-
-def _load_contour_cache(path: Path, shape: tuple[int, int, int],
-                        n_sets: int) -> np.ndarray | None:
-    """The cached (V, R, R) int8 sets, or None when the file is truncated, corrupt or stale
-    (checked: the file's checksum (cache.py), the shape and the value range)."""
-    try:
-        sets = load_arrays(path)["sets"]
-    except (CorruptCacheError, KeyError):
-        return None
-    if (sets.dtype != np.int8 or sets.shape != shape
-            or sets.size and (int(sets.min()) < -1 or int(sets.max()) >= n_sets)):
-        return None
-    return sets
-
-
-def loop_spp(cfg: Config, frags: Fragments, tex_shape: tuple[int, int]) -> int:
-    """Samples per pixel of the Mitsuba render in the loop at one scale: ``Config.spp``, or
-    (0) from the views' texel density at ``tex_shape`` (:func:`footprint.samples_per_pixel`)."""
-    return cfg.spp or samples_per_pixel(texels_per_pixel(frags, tex_shape))
-
-
-#: How far into each island the seam term ties the two sides, in texels of the scale: a band
-#: two texels wide, the texels a bilinear lookup near the border reads (docs/DESIGN.md §7 optim).
-SEAM_INSETS = (0.5, 1.5)
-
-
-def seam_points(mesh, tex_shape: tuple[int, int], weight: float) -> tuple | None:
-    """The seam term's points at this scale (``ScaleData.seams``), or None when it is off."""
-    if weight <= 0:
-        return None
-    pairs = [seam_samples(mesh, tex_shape, inset=i) for i in SEAM_INSETS]
-    ua, ub = np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs])
-    return (torch.from_numpy(ua), torch.from_numpy(ub)) if len(ua) else None
-
-
 def scale_sizes(cfg: Config, render_size: int, texture_shape: tuple[int, int],
                 factor: float) -> tuple[int, tuple[int, int]]:
-    """``(resolution, (H, W))`` of one scale before the density match: the views' side (px, at
-    least 32) and the texture's shape (long side ``cfg.texture_size`` or the input's, at least
-    8) for ``render_size`` (px), the input ``texture_shape`` (H, W) and ``factor`` in (0, 1]
-    (:func:`config.scale_factors`)."""
+    """``(resolution, (H, W))`` of one scale (``factor`` in (0, 1]) before the density match:
+    the views' side (px, ≥ 32) and the texture's (long side ``texture_size`` or the input's)."""
     tex_long = cfg.texture_size or max(texture_shape)
     res = max(32, int(round(render_size * factor)))
     return res, scaled_size(texture_shape, max(8, int(round(tex_long * factor))))
-
-
-def texel_counts(frags: Fragments, sub: Fragments | None, tex_shape: tuple[int, int],
-                 sampling: dict) -> np.ndarray:
-    """(H, W) int: the views whose pixels reach each texel (``Fragments.view_counts``), the
-    sub-pixel fragments' taps included when ``sub`` is given (they get gradient too: this keeps
-    them off the gutter fill)."""
-    counts = frags.view_counts(*tex_shape, **sampling)
-    if sub is not None:
-        counts = np.maximum(counts, sub.view_counts(*tex_shape, **sampling))
-    return counts
 
 
 def rare_texel_blurs(cfg: Config, mesh, frags: Fragments, counts: np.ndarray,
@@ -377,8 +237,11 @@ def _half(progress: Callable[[int, int], None] | None,
 def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             cache_dir: str | Path | None = None, callback: Callback | None = None,
             device: str = "cpu", memory: dict[str, float] | None = None,
+            only_views: Callable | None = None,
             ) -> tuple[list[ScaleData], dict[str, float], list[str]]:
     """Precompute every scale: views, fragments, contour sets, dictionaries, colour matching.
+    ``only_views(scale, fragments, tex_shape)``: the views whose contour sets are needed (a
+    touch-up's), None for all.
 
     Returns the scales, seconds per phase and notices; ``memory``, if given, receives the peak
     RSS (MiB) of each phase (memory.py).
@@ -458,7 +321,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             tex_shape = density_matched_shape(tex_shape, frags)
 
         t0 = time.perf_counter()
-        sets = _contour_sets(scene, frags, cfg, cache, report("contours" + tag))
+        sets = contour_sets(scene, frags, cfg, cache, report("contours" + tag),
+                             only_views and only_views(s, frags, tex_shape))
         done(f"contours{tag}", t0)
         if cfg.method == "stylebrush":
             empty = int(((sets < 0) & frags.masks()).sum())
@@ -498,7 +362,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         sigma = step_blur(cfg, style_images, style_masks)
         confidence, step_mask, sigma_map = rare_texel_blurs(cfg, scene.mesh, frags, counts,
                                                             tex_shape, sigma)
-        spp = loop_spp(cfg, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
+        spp = loop_spp(cfg.spp, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
                              style_images=style_images, style_masks=style_masks,

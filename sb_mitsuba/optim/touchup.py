@@ -13,10 +13,11 @@ result (``stylebrush touchup``).
    result is blended in with β as a full run does, but with the previous result instead of
    the colour-matched original); after each Adam step every texel outside region + band is put
    back (:class:`ScaleLimit`), so nothing outside them can drift.
-3. **Compute only where the region is**: only the views that see the region are drawn (ranked
-   by their region pixels; a view with under ``MIN_VIEW_SHARE`` of the best one's is never
-   drawn), each view's window is the box of its region pixels plus the loss's reach, and each
-   scale runs ``touchup_steps`` × ``iterations`` steps.
+3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
+   most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
+   their contour sets alone are computed for the new guide, each view's window is the box of
+   its region pixels plus the loss's reach, and each scale runs ``touchup_steps`` ×
+   ``iterations`` steps.
 4. The caller composes the output (:func:`compose`): the new texture inside the region, blended
    across the band (a smooth ramp of the distance), the previous texture — bit for bit —
    outside.
@@ -43,14 +44,17 @@ from ..errors import InputError
 from ..guidance.guidance import LINE_THRESHOLD, texture_contour_field
 from ..progress import Callback
 from ..render.footprint import texels_per_pixel
+from ..render.fragments import render_fragments
+from ..render.render import sample_nearest
 from ..render.variant import choose_variant, torch_device
 from ..render.window import RECEPTIVE_RADIUS, Window, foreground_window
 from ..scene.charts import chart_texels
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
+from ..scene.views import make_views
 from ..style.style import Style
 from .optimize import Result, optimize
-from .precompute import ScaleData, prepare, sample_nearest
+from .precompute import ScaleData, prepare, scale_sizes
 
 #: The contour fields compared for the region are computed at most this many texels on a side
 #: (texture_contour_field's min-filter reduction): the region is grown by the loss's reach,
@@ -58,6 +62,9 @@ from .precompute import ScaleData, prepare, sample_nearest
 REGION_FIELD_SIZE = 256
 #: A view whose region pixels are fewer than this share of the best view's is not drawn.
 MIN_VIEW_SHARE = 0.1
+#: At most this many views are drawn (those with the most region pixels): a touch-up's steps
+#: are few, and each view's contour sets cost ~0.1 s to compute.
+MAX_VIEWS = 16
 #: A region covering at least this share of the chart is a full run, not a touch-up.
 FULL_RUN_SHARE = 0.9
 
@@ -117,31 +124,41 @@ def plan_region(changed: np.ndarray, chart: np.ndarray, reach: float, band: floa
     return Region(changed, w, share, reach)
 
 
+def region_views(frags, movable: torch.Tensor, downsample: int,
+                 wrap_mode: str) -> tuple[np.ndarray, dict[int, Window]]:
+    """The views of ``frags`` that see the ``movable`` texels ((H, W) bool at a scale's
+    texture shape) most — at most ``MAX_VIEWS``, each with at least ``MIN_VIEW_SHARE`` of the
+    best view's region pixels, sorted — and each one's window: the box of its region pixels
+    plus the loss's reach."""
+    counts, windows = [], {}
+    for v in range(len(frags)):
+        m = frags.mask(v)
+        hit = sample_nearest(movable.to(torch.int64), frags.uv(v), m, fill=0,
+                             wrap_mode=wrap_mode).bool() & m
+        counts.append(int(hit.sum()))
+        if counts[-1]:
+            windows[v] = foreground_window(hit, downsample)
+    counts = np.asarray(counts)
+    best = counts.max() if len(counts) else 0
+    order = np.argsort(-counts, kind="stable")[:MAX_VIEWS]
+    views = np.sort(order[counts[order] >= max(1, MIN_VIEW_SHARE * best)])
+    return views, {int(v): windows[int(v)] for v in views}
+
+
+def movable_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:
+    """(H, W) bool: the texels of a scale's texture ``shape`` that a touch-up may move."""
+    return torch.from_numpy(resize_image(region.weight, shape) > 0)
+
+
 class ScaleLimit:
     """One scale of a touch-up: the views to draw, their windows, the warm start and the texels
     that may move (``optimize``'s ``limits``)."""
 
     def __init__(self, data: ScaleData, region: Region, previous: np.ndarray,
-                 downsample: int, wrap_mode: str) -> None:
-        h, w = data.tex_shape
-        weight = resize_image(region.weight, (h, w))
-        movable = torch.from_numpy(weight > 0)
-        self.movable = movable[..., None]
-        self.previous = resize_image(previous, (h, w)).astype(np.float32)
-        counts, windows = [], {}
-        for v in range(len(data.fragments)):
-            m = data.fragments.mask(v)
-            hit = sample_nearest(movable.to(torch.int64), data.fragments.uv(v), m, fill=0,
-                                 wrap_mode=wrap_mode).bool() & m
-            counts.append(int(hit.sum()))
-            if counts[-1]:
-                windows[v] = foreground_window(hit, downsample)
-        counts = np.asarray(counts)
-        best = counts.max() if len(counts) else 0
-        order = np.argsort(-counts, kind="stable")
-        self.views = np.sort(order[counts[order] >= max(1, MIN_VIEW_SHARE * best)])
-        self.windows: dict[int, Window] = {int(v): windows[int(v)] for v in self.views}
-        self.pixels = counts
+                 picked: tuple[np.ndarray, dict[int, Window]]) -> None:
+        self.movable = movable_texels(region, data.tex_shape)[..., None]
+        self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
+        self.views, self.windows = picked
 
     def start(self, up: np.ndarray | None, beta: float) -> np.ndarray:
         """The warm start: the previous result, blended where the region is with the coarser
@@ -224,15 +241,25 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
     dev = device or torch_device()
     torch.manual_seed(cfg.seed)
     t0 = time.perf_counter()
-    scales, timings, notices = prepare(scene, styles, cfg, cache_dir=cache_dir,
-                                       callback=callback, device=dev)
-    reach = RECEPTIVE_RADIUS * texels_per_pixel(scales[-1].fragments, shape)
-    plan = plan_region(changed, chart, reach, cfg.touchup_band)
+    # The region's reach: the loss's receptive field at the finest scale's texel density.
+    views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
+    res, _ = scale_sizes(cfg, views.resolution, shape, 1.0)
+    fine = render_fragments(scene.mesh, views.with_resolution(res), cache_dir=cache_dir)
+    plan = plan_region(changed, chart, RECEPTIVE_RADIUS * texels_per_pixel(fine, shape),
+                       cfg.touchup_band)
     if plan.share >= FULL_RUN_SHARE:
         raise InputError(f"the change reaches {plan.share:.0%} of the chart: that is a full "
                          "run; run `stylebrush run` with the new guide instead")
-    limits = [ScaleLimit(d, plan, previous, cfg.feature_downsample, scene.wrap_mode)
-              for d in scales]
+    picked: dict[int, tuple] = {}
+
+    def only_views(s: int, frags, tex_shape: tuple[int, int]) -> np.ndarray:
+        picked[s] = region_views(frags, movable_texels(plan, tex_shape), cfg.feature_downsample,
+                                 scene.wrap_mode)
+        return picked[s][0]
+
+    scales, timings, notices = prepare(scene, styles, cfg, cache_dir=cache_dir,
+                                       callback=callback, device=dev, only_views=only_views)
+    limits = [ScaleLimit(d, plan, previous, picked[s]) for s, d in enumerate(scales)]
     timings["precompute"] = time.perf_counter() - t0
     steps = max(1, round(cfg.iterations * cfg.touchup_steps))
     run_cfg = dataclasses.replace(cfg, iterations=steps)

@@ -1,4 +1,5 @@
-"""Writing the stylized result: texture padding, OBJ (+MTL+PNG) and GLB export.
+"""Writing the stylized result: texture padding, OBJ (+MTL+PNG) and GLB export (a glTF/GLB
+input's own scene with the stylized base colour, or the mesh).
 
 UV convention
 -------------
@@ -33,7 +34,8 @@ from ..scene.imageio import resize_image, save_image, to_uint8
 if TYPE_CHECKING:
     import trimesh
 
-__all__ = ["export_mesh", "pad_texture", "push_pull_fill", "write_glb", "write_obj"]
+__all__ = ["export_mesh", "pad_texture", "push_pull_fill", "write_glb", "write_gltf_like",
+           "write_obj"]
 
 # --------------------------------------------------------------------------------------------
 # padding
@@ -292,9 +294,53 @@ def write_glb(
     return atomic_write_bytes(p, data)
 
 
+def write_gltf_like(
+    path: PathLike, source: PathLike, texture: np.ndarray, *,
+    filter_type: str = "bilinear", wrap_mode: str = "repeat",
+) -> Path | None:
+    """Write ``source`` (a .glb/.gltf) as a GLB at ``path`` with ``texture`` as the base-colour
+    image of the materials that were stylized (those using the scene's one base-colour image,
+    :func:`~sb_mitsuba.scene.scene.gltf_textured_nodes`); its nodes, transforms, meshes,
+    other materials and names as trimesh reads and writes them. An alpha channel of the old
+    image is kept (resized to the texture's size if needed).
+
+    Returns ``Path(path)``, or None (nothing written) when ``source`` has no such image (no
+    base-colour texture, or several different ones packed into an atlas when loaded).
+    """
+    import trimesh  # local: ~0.3 s to import
+    from PIL import Image
+
+    from ..scene.scene import base_colour_image, gltf_textured_nodes
+
+    scene = trimesh.load(str(source), force="scene", process=False)
+    old, nodes = gltf_textured_nodes(scene)
+    if old is None:
+        return None
+    image = Image.fromarray(np.ascontiguousarray(to_uint8(_check_rgb(texture))))
+    if "A" in old.getbands():
+        image.putalpha(old.getchannel("A").resize(image.size, Image.Resampling.BILINEAR))
+    for node in nodes:
+        material = scene.geometry[scene.graph[node][1]].visual.material
+        if base_colour_image(material) is not None:
+            if hasattr(material, "baseColorTexture"):
+                material.baseColorTexture = image
+            else:
+                material.image = image
+    data = glb_with_sampler(scene.export(file_type="glb"), filter_type, wrap_mode)
+    return atomic_write_bytes(Path(path), data)
+
+
+def _check_rgb(texture: np.ndarray) -> np.ndarray:
+    t = np.asarray(texture)
+    if t.ndim != 3 or t.shape[2] != 3 or 0 in t.shape:
+        raise ValueError(f"texture must be (H, W, 3), got {t.shape}")
+    return t
+
+
 def export_mesh(
     out_dir: PathLike, stem: str, mesh: trimesh.Trimesh, texture: np.ndarray, *,
     filter_type: str = "bilinear", wrap_mode: str = "repeat",
+    source: PathLike | None = None,
 ) -> dict[str, Path]:
     """Write ``mesh`` with ``texture`` as ``<stem>.obj/.mtl/_texture.png`` and ``<stem>.glb``.
 
@@ -306,6 +352,9 @@ def export_mesh(
         texture: (H, W, 3) float in [0, 1] or uint8, already padded.
         filter_type, wrap_mode: the scene bitmap's lookup, kept in the GLB's sampler (OBJ/MTL
             has no portable way to say it).
+        source: the scene's file. A .glb/.gltf gives a GLB of its own scene with ``texture``
+            as the stylized base colour (:func:`write_gltf_like`); anything else (or a glTF
+            without one base-colour image) a GLB of ``mesh``.
 
     Returns:
         ``{"obj": ..., "mtl": ..., "texture": ..., "glb": ...}`` paths.
@@ -320,7 +369,11 @@ def export_mesh(
     fcs = np.asarray(mesh.faces)
     normals = np.asarray(mesh.vertex_normals)
     obj, mtl, tex = write_obj(out / f"{stem}.obj", v, fcs, uv, normals, texture)
-    glb = write_glb(out / f"{stem}.glb", v, fcs, uv, texture, normals=normals,
-                    filter_type=filter_type, wrap_mode=wrap_mode)
+    glb = None
+    if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):
+        glb = write_gltf_like(out / f"{stem}.glb", source, texture,
+                              filter_type=filter_type, wrap_mode=wrap_mode)
+    if glb is None:
+        glb = write_glb(out / f"{stem}.glb", v, fcs, uv, texture, normals=normals,
+                        filter_type=filter_type, wrap_mode=wrap_mode)
     return {"obj": obj, "mtl": mtl, "texture": tex, "glb": glb}
-

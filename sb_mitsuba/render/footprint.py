@@ -258,3 +258,10 @@ class _ScaleGrad(torch.autograd.Function):
 def scale_gradient(img: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """Identity on ``img`` (R, R, C) whose backward multiplies the gradient by ``weight`` (R, R)."""
     return _ScaleGrad.apply(img, weight.to(img.device, img.dtype)[..., None])
+
+
+def loop_spp(spp: int, frags, tex_shape: tuple[int, int]) -> int:
+    """Samples per pixel of the Mitsuba render in the loop at one scale: ``spp``
+    (``Config.spp``), or for 0 from the views' texel density at ``tex_shape``
+    (:func:`samples_per_pixel`)."""
+    return spp or samples_per_pixel(texels_per_pixel(frags, tex_shape))

@@ -182,3 +182,14 @@ def render_fragments(mesh: MeshData, views: Views, *, cache_dir: str | Path | No
         return Fragments(uv_q, bits, r)
 
     return load_or_build(path, load, build, lambda p, frag: frag.save(p))
+
+
+def texel_counts(frags: Fragments, sub: Fragments | None, tex_shape: tuple[int, int],
+                 sampling: dict) -> np.ndarray:
+    """(H, W) int: the views whose pixels reach each texel (``Fragments.view_counts``), the
+    sub-pixel fragments' taps included when ``sub`` is given (they get gradient too: this keeps
+    them off the gutter fill)."""
+    counts = frags.view_counts(*tex_shape, **sampling)
+    if sub is not None:
+        counts = np.maximum(counts, sub.view_counts(*tex_shape, **sampling))
+    return counts

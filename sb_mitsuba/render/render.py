@@ -226,6 +226,17 @@ def wrap_index(i: torch.Tensor, n: int, wrap_mode: str = "repeat") -> torch.Tens
     raise ValueError(f"wrap_mode must be one of {WRAP_MODES}, got {wrap_mode!r}")
 
 
+def sample_nearest(labels: torch.Tensor, uv: torch.Tensor, mask: torch.Tensor,
+                   fill: int = -1, wrap_mode: str = "repeat") -> torch.Tensor:
+    """Integer texture ``(H, W)`` sampled at the texel under each fragment → ``(R, R)``
+    (UVs outside [0, 1] wrapped with the scene's ``wrap_mode``, :func:`render.wrap_index`)."""
+    h, w = labels.shape
+    col = wrap_index(torch.floor(uv[..., 0] * w).long(), w, wrap_mode)
+    row = wrap_index(torch.floor(uv[..., 1] * h).long(), h, wrap_mode)
+    out = labels[row, col]
+    return torch.where(mask, out, torch.full_like(out, fill))
+
+
 def _bilinear_taps(uv: torch.Tensor, h: int, w: int, *, filter_type: str = "bilinear",
                    wrap_mode: str = "repeat"):
     """Texel indices and weights of Mitsuba's bitmap lookup: ``(xs, ys, wx, wy)``, tuples of

@@ -233,3 +233,17 @@ def continue_across(texture: np.ndarray, mesh: MeshData | None = None,
                               wrap_mode=wrap_mode).numpy()
         out.reshape(h, w, -1)[gutter.rows, gutter.cols] = vals
     return out
+
+
+#: How far into each island the seam term ties the two sides, in texels of the scale: a band
+#: two texels wide, the texels a bilinear lookup near the border reads (docs/DESIGN.md §7 optim).
+SEAM_INSETS = (0.5, 1.5)
+
+
+def seam_points(mesh, tex_shape: tuple[int, int], weight: float) -> tuple | None:
+    """The seam term's points at this scale (``ScaleData.seams``), or None when it is off."""
+    if weight <= 0:
+        return None
+    pairs = [seam_samples(mesh, tex_shape, inset=i) for i in SEAM_INSETS]
+    ua, ub = np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs])
+    return (torch.from_numpy(ua), torch.from_numpy(ub)) if len(ua) else None

@@ -226,21 +226,77 @@ def _weld(mesh: MeshData) -> MeshData:
                     welded_normals(mesh.vertices, mesh.faces))
 
 
+def base_colour_image(material):
+    """A trimesh material's base-colour image (PIL), or None."""
+    return (getattr(material, "baseColorTexture", None)
+            or getattr(material, "image", None))
+
+
+def gltf_textured_nodes(scene) -> tuple[object | None, list[str]]:
+    """The base-colour image of a glTF/GLB scene (a ``trimesh.Scene``) and the nodes whose
+    geometry (with UVs) uses it: what is stylized, and what ``stylized.glb`` gets the stylized
+    image on. ``(None, [])`` when no material has one, or several different images do (then
+    the whole scene is stylized as one mesh, its materials packed into one atlas)."""
+    import hashlib
+
+    found: dict[bytes, tuple[object, list[str]]] = {}
+    for node in scene.graph.nodes_geometry:
+        geom = scene.geometry[scene.graph[node][1]]
+        visual = getattr(geom, "visual", None)
+        image = base_colour_image(getattr(visual, "material", None))
+        if image is None or getattr(visual, "uv", None) is None:
+            continue
+        key = hashlib.sha1(f"{image.size}{image.mode}".encode() + image.tobytes()).digest()
+        found.setdefault(key, (image, []))[1].append(node)
+    if len(found) != 1:
+        return None, []
+    ((image, nodes),) = found.values()
+    return image, sorted(nodes)
+
+
+def _concatenate(parts: list):
+    """One trimesh of ``parts`` (all textured with one image) keeping their own UVs: no atlas
+    (``trimesh.util.concatenate`` packs materials that are not the same object)."""
+    import trimesh
+
+    offsets = np.cumsum([0] + [len(m.vertices) for m in parts[:-1]])
+    tm = trimesh.Trimesh(np.concatenate([m.vertices for m in parts]),
+                         np.concatenate([m.faces + o for m, o in zip(parts, offsets, strict=True)]),
+                         vertex_normals=np.concatenate([m.vertex_normals for m in parts]),
+                         process=False)
+    tm.visual = trimesh.visual.TextureVisuals(uv=np.concatenate([m.visual.uv for m in parts]))
+    return tm
+
+
 def _load_with_trimesh(path: Path, notices: list[str]
                        ) -> tuple[MeshData, np.ndarray | None]:
-    """A glTF/GLB mesh (all its primitives as one) and its material's base-colour image."""
+    """A glTF/GLB mesh and its material's base-colour image: the nodes that use the scene's
+    one base-colour image (:func:`gltf_textured_nodes`, transforms applied), or else all
+    its primitives as one (materials packed into one atlas)."""
     import trimesh  # local: ~0.3 s to import
 
     try:
-        tm = trimesh.load(str(path), force="mesh", process=False)
+        scene = trimesh.load(str(path), force="scene", process=False)
+        image, nodes = gltf_textured_nodes(scene)
+        if image is None:
+            tm = trimesh.load(str(path), force="mesh", process=False)
+        else:
+            parts = [scene.geometry[scene.graph[n][1]].copy().apply_transform(scene.graph[n][0])
+                     for n in nodes]
+            tm = _concatenate(parts)
     except Exception as e:  # trimesh raises many kinds
         raise InputError(f"mesh {path} cannot be read: {e}; re-export it as glTF 2.0 "
                          "(.glb/.gltf), OBJ or PLY") from None
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
         raise InputError(no_faces(path, len(getattr(tm, "vertices", []))))
-    material = getattr(tm.visual, "material", None)
-    image = (getattr(material, "baseColorTexture", None)
-             or getattr(material, "image", None))
+    others = sorted(set(scene.graph.nodes_geometry) - set(nodes)) if nodes else []
+    if others:
+        notices.append(f"{path.name}: {len(others)} node(s) without its base-colour texture "
+                       f"({', '.join(others[:5])}{', ...' if len(others) > 5 else ''}) are "
+                       "not stylized; stylized.glb keeps them as they are")
+    if image is None:
+        material = getattr(tm.visual, "material", None)
+        image = base_colour_image(material)
     texture = None
     if image is not None:
         if image.mode not in ("RGB", "L"):

@@ -68,8 +68,9 @@ from ..scene.color import to_gray
 from .features import FeatureExtractor
 from .rotation import cell_labels, cell_mask, rotate_image, rotated_canvas_size
 
-# 2: checked files (cache.py); 3: feature-cell labels follow the hypercolumn grid (cell_labels)
-FORMAT_VERSION = 3
+# 2: checked files (cache.py); 3: feature-cell labels follow the hypercolumn grid (cell_labels);
+# 4: the principal axes of the search keys are stored (StyleDictionary.axes)
+FORMAT_VERSION = 4
 
 #: Integration scale (style pixels) of the structure tensor that checks each feature's strokes
 #: against its ETF angle (:func:`stroke_agreement`): the scale at which the stroke metrics of
@@ -80,8 +81,9 @@ STROKE_SIGMA = 2.0
 #: Rows converted at a time when deriving search keys (8192 × 1152 float32 = 36 MiB of
 #: temporaries; 65536 rows made a 600 MiB spike on the first step).
 _BLOCK = 8192
-#: Keys sampled (evenly strided) to estimate the search basis (StyleDictionary.search_basis):
-#: a 1152² second moment, ~0.5 s; more rows did not change the chosen neighbours.
+#: Keys sampled (evenly strided) to estimate the search basis (:func:`principal_axes`): a
+#: 1152² second moment and its eigh, ~1.5 s on 2 cores, once per build (the axes are saved);
+#: more rows did not change the chosen neighbours.
 _BASIS_ROWS = 32768
 
 
@@ -96,6 +98,9 @@ class StyleDictionary:
         concatenated), computed from the float32 features before the cast.
     layer_slices: channel ranges of the VGG layers in C.
     tau: angle-set width in degrees (n_sets = 180/τ).
+    axes: (C, C) float32 :func:`principal_axes` of the features, or None (computed on first
+        use); built and saved with the dictionary, so a loaded one does not recompute them.
+        Not counted in :attr:`nbytes` (C²·4 bytes, 5 MiB at C = 1152).
     """
 
     features: torch.Tensor
@@ -104,6 +109,7 @@ class StyleDictionary:
     mean: torch.Tensor
     layer_slices: tuple[slice, ...]
     tau: float
+    axes: torch.Tensor | None = None
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -128,21 +134,22 @@ class StyleDictionary:
         """The search's width: ``dims`` principal axes when 0 < dims < C, else 0 (all C)."""
         return int(dims) if 0 < int(dims) < self.features.shape[1] else 0
 
+    def full_basis(self) -> torch.Tensor:
+        """(C, C) float32 :attr:`axes`, computed (:func:`principal_axes`) if not yet known."""
+        if self.axes is None:
+            self.axes = principal_axes(self.features, self.mean)
+        return self.axes
+
     def search_basis(self, dims: int, device: torch.device | str) -> torch.Tensor:
         """(C, dims) float32 orthonormal columns: the top ``dims`` principal axes (of the
         uncentred second moment) of the search keys, so that q·k ≈ (qP)·(kP) for unit q, k.
 
-        Estimated from an evenly strided sample of at most ``_BASIS_ROWS`` keys (deterministic),
-        eigenvectors in float64. Cached per (dims, device).
+        The first ``dims`` columns of :attr:`axes` (no eigendecomposition once the dictionary
+        is built or loaded). Cached per (dims, device).
         """
         key = ("basis", int(dims), str(torch.device(device)))
         if key not in self._cache:
-            n = self.features.shape[0]
-            rows = torch.arange(0, n, max(1, -(-n // _BASIS_ROWS)), device=self.features.device)
-            x = F.normalize(self.features[rows].float() - self.mean.to(self.features.device),
-                            dim=1)
-            _, vecs = torch.linalg.eigh((x.T @ x).double())  # ascending eigenvalues
-            self._cache[key] = vecs[:, -dims:].flip(1).float().contiguous().to(device)
+            self._cache[key] = self.full_basis()[:, :dims].contiguous().to(device)
         return self._cache[key]
 
     def search_keys(self, device: torch.device | str, dtype: torch.dtype,
@@ -187,7 +194,8 @@ class StyleDictionary:
         """A copy on ``device`` (key cache not carried over)."""
         return StyleDictionary(self.features.to(device), self.sets.to(device),
                                self.offsets.to(device), self.mean.to(device),
-                               self.layer_slices, self.tau)
+                               self.layer_slices, self.tau,
+                               None if self.axes is None else self.axes.to(device))
 
     # --- persistence -----------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
@@ -198,6 +206,7 @@ class StyleDictionary:
             "sets": self.sets.cpu(),
             "offsets": self.offsets.cpu(),
             "mean": self.mean.cpu(),
+            "axes": self.full_basis().cpu(),
             "layer_slices": [[s.start, s.stop] for s in self.layer_slices],
             "tau": float(self.tau),
         })
@@ -211,17 +220,19 @@ class StyleDictionary:
             if not isinstance(state, dict) or state.get("format") != FORMAT_VERSION:
                 raise ValueError(f"format {getattr(state, 'get', dict().get)('format')!r} != "
                                  f"{FORMAT_VERSION}")
-            feats, sets, offsets, mean = (state[k] for k in ("features", "sets", "offsets",
-                                                             "mean"))
+            feats, sets, offsets, mean, axes = (state[k] for k in ("features", "sets", "offsets",
+                                                                   "mean", "axes"))
             n, c = feats.shape
             if sets.shape != (n,) or mean.shape != (c,) or int(offsets[-1]) != n:
                 raise ValueError("inconsistent shapes")
+            if axes.shape != (c, c) or axes.dtype != torch.float32:
+                raise ValueError(f"axes {tuple(axes.shape)} {axes.dtype} != ({c}, {c}) float32")
             if bool((offsets[1:] < offsets[:-1]).any()) or int(offsets[0]) != 0:
                 raise ValueError("offsets are not monotone")
             slices = tuple(slice(int(a), int(b)) for a, b in state["layer_slices"])
         except Exception as e:
             raise CorruptCacheError(f"{path}: corrupt dictionary ({e})") from e
-        return cls(feats, sets, offsets, mean, slices, float(state["tau"])).to(device)
+        return cls(feats, sets, offsets, mean, slices, float(state["tau"]), axes).to(device)
 
 
 # --- pure helpers ----------------------------------------------------------------------------
@@ -235,6 +246,21 @@ def estimate_dictionary_bytes(h: int, w: int, tau: float, downsample: int = 4,
     n_rot = n_angle_sets(tau)
     per = channels * torch.empty((), dtype=dtype).element_size() + 8
     return int(n_rot * math.ceil(h * w / downsample**2) * per + channels * 4)
+
+
+def principal_axes(features: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+    """(C, C) float32 eigenvectors, by descending eigenvalue, of the uncentred second moment of
+    the search keys (features − mean, L2-normalised) of (N, C) ``features``.
+
+    Estimated from an evenly strided sample of at most ``_BASIS_ROWS`` rows (deterministic),
+    eigenvectors in float64, on the features' device. Call it on the features as stored (after
+    their cast to the dictionary's dtype), so a built and a loaded dictionary agree bit for bit.
+    """
+    n = features.shape[0]
+    rows = torch.arange(0, n, max(1, -(-n // _BASIS_ROWS)), device=features.device)
+    x = F.normalize(features[rows].float() - mean.to(features.device), dim=1)
+    _, vecs = torch.linalg.eigh((x.T @ x).double())  # ascending eigenvalues
+    return vecs.flip(1).float()
 
 
 def _as_tensor(x, dtype=None) -> torch.Tensor:
@@ -429,7 +455,8 @@ def build_dictionary(
             progress(rot.k + 1, n)
     all_sets = torch.repeat_interleave(torch.arange(n, device=device), counts)
     mean = (total / count).float()
-    return StyleDictionary(feats, all_sets, offsets, mean, extractor.layer_slices, float(tau))
+    return StyleDictionary(feats, all_sets, offsets, mean, extractor.layer_slices, float(tau),
+                           principal_axes(feats, mean))  # saved: a load does not redo it
 
 
 def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,

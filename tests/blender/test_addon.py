@@ -1,6 +1,7 @@
 """The Blender add-on, headless in ``bpy``: the zip from ``blender/package.py`` installed as an
 extension, Spot imported, New/Load guidance, bad states, Stylize (``tiny``) through the real
-CLI, Cancel and Resume, and the run's GLB imported back.
+CLI with live updates, Cancel and Resume, the run's GLB imported back, and Restylize changes
+(``stylebrush touchup``) after an edit of the guidance, Previous result, nothing to do.
 
 The CLI is the project's: ``$STYLEBRUSH_PYTHON`` (else ``<repo>/.venv/bin/python``) running
 this checkout's code (the preference "Source folder" is set to the repo). The tests run in file
@@ -10,6 +11,7 @@ order and share one Blender session.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -68,6 +70,7 @@ def addon(tmp_path_factory):
     prefs.source = str(ROOT)
     prefs.cache = str(tmp_path_factory.mktemp("cache"))
     prefs.work = str(tmp_path_factory.mktemp("work"))
+    prefs.live_every = 2  # tiny runs 6 steps a scale: live textures at steps 2, 4, 6
     return sys.modules[ADDON]
 
 
@@ -111,6 +114,12 @@ class Layout:
     def __init__(self) -> None:
         self.calls: list[tuple[str, tuple, dict]] = []
 
+    def __setattr__(self, name, value):  # row.enabled = ...: recorded as ("set", (name, value))
+        if name == "calls":
+            object.__setattr__(self, name, value)
+        else:
+            self.calls.append(("set", (name, value), {}))
+
     def __getattr__(self, name):
         def call(*args, **kw):
             self.calls.append((name, args, kw))
@@ -125,6 +134,19 @@ def panel_draw(addon) -> tuple[list[str], list[str]]:
     labels = [kw.get("text", "") for n, _a, kw in lay.calls if n == "label"]
     ops = [a[0] for n, a, _kw in lay.calls if n == "operator"]
     return labels, ops
+
+
+def restylize_enabled(addon) -> bool:
+    """Whether the panel draws Restylize changes enabled (the last ``enabled`` set before it)."""
+    lay = Layout()
+    addon.panel.STYLEBRUSH_PT_panel.draw(type("P", (), {"layout": lay})(), bpy.context)
+    enabled = True
+    for n, a, _kw in lay.calls:
+        if n == "set" and a[0] == "enabled":
+            enabled = a[1]
+        if n == "operator" and a[0] == "stylebrush.restylize":
+            return enabled
+    raise AssertionError("the panel has no Restylize changes")
 
 
 # ------------------------------------------------------------------------------------------
@@ -224,6 +246,10 @@ def test_new_guidance(addon, spot, original):
             "stylebrush.preview_guidance", "stylebrush.stylize"} <= set(ops)
     assert not any("no " in t.lower() for t in labels), labels
     assert tuple(ip.brush.color) == (0.0, 0.0, 0.0) and ip.brush.size <= 4
+    # No result yet: Restylize changes is greyed out and says why; no previous result.
+    assert not restylize_enabled(addon) and "stylebrush.swap_result" not in ops
+    assert "Stylize first" in error_of(bpy.ops.stylebrush.restylize)
+    assert "No previous result" in error_of(bpy.ops.stylebrush.swap_result)
     # The base colour still comes from the original texture.
     bsdf = nt.nodes["Principled BSDF"]
     assert bsdf.inputs["Base Color"].links[0].from_node.name == original["node"]
@@ -372,15 +398,21 @@ def test_stylize_cancel_resume(addon, spot, original):
     assert '"status": "interrupted"' in (run / "run.json").read_text()
     assert not (run / "stylized.glb").exists()
     # Nothing changed in Blender: base colour still from the original, no new image.
-    assert len(bpy.data.images) == n_images
+    assert len(bpy.data.images) == n_images  # a live texture shown meanwhile is gone too
     nt = spot.active_material.node_tree
     assert nt.nodes["Principled BSDF"].inputs["Base Color"].links[0].from_node.name \
         == original["node"]
     assert_original_kept(spot, original)
     # Resume (the blocking execute path) continues the checkpoint to the end.
+    assert not s.last_result  # no result yet: nothing for Restylize changes
     assert bpy.ops.stylebrush.resume() == {"FINISHED"}, s.status
     assert s.status.startswith("done") and Path(s.last_run) == run, s.status
     check_result(addon, spot, original, run)
+    # The CLI's live textures (--live-every 2) were shown on the way; the live node is gone.
+    assert ops.RUN["live"] >= 1 and (run / "live.png").is_file()
+    assert not any(n.label == addon.blendio.LIVE_LABEL for n in nt.nodes)
+    assert Path(s.last_result) == run and s.result_object == spot.name
+    assert restylize_enabled(addon)
     assert (run / "stylized.glb").is_file()
     # The inputs the add-on wrote: the texture and the painted guidance, pixel for pixel.
     for name, ref in (("texture.png", SPOT / "spot_texture.png"),
@@ -442,6 +474,111 @@ def test_render_example_height_moves_the_camera(tmp_path):
         px[name] = pixels(bpy.data.images.load(str(out)))[..., :3]
     assert np.abs(px["default"] - px["same"]).max() < 1e-6
     assert np.abs(px["default"] - px["below"]).mean() > 0.01
+
+
+# ------------------------------------------------------------------------------------------
+# Restylize changes: stylebrush touchup of the last result with the edited guidance
+# ------------------------------------------------------------------------------------------
+
+
+def load_px(path: Path) -> np.ndarray:
+    img = bpy.data.images.load(str(path), check_existing=False)
+    try:
+        return pixels(img).copy()
+    finally:
+        bpy.data.images.remove(img)
+
+
+def paint_stripes(img) -> None:
+    """What an artist's strokes do to the guidance: a square around the middle of the painted
+    lines (on the chart) cleared and repainted with diagonal dark stripes."""
+    px = pixels(img).copy()
+    h, w = px.shape[:2]
+    dark = np.argwhere(px[..., 0] < 0.5)
+    cy, cx = dark[np.abs(dark - np.median(dark, 0)).sum(1).argmin()]
+    r = w // 16
+    y0, y1, x0, x1 = max(0, cy - r), min(h, cy + r), max(0, cx - r), min(w, cx + r)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    sq = px[y0:y1, x0:x1]
+    sq[..., :3] = 1.0
+    sq[((yy - xx) // 5) % 8 == 0, :3] = 0.0  # 5 px wide every 40 px, at -45 degrees
+    img.pixels.foreach_set(px.ravel())
+    img.update()
+
+
+def test_restylize_changes(addon, spot, original):
+    """After the Stylize above: the guidance repainted in a square, Restylize changes as the
+    modal operator runs it: live textures shown, the touch-up's result on the Base Color, the
+    previous result kept (Previous result swaps them), the texels outside the touch-up's
+    region exactly the previous result's."""
+    ops, bio = addon.operators, addon.blendio
+    s = bpy.context.scene.stylebrush
+    activate(spot)
+    prev_run = Path(s.last_result)
+    nt = spot.active_material.node_tree
+    before = bio.shown_node(spot).image
+    paint_stripes(s.guidance)
+    n_images = len(bpy.data.images)
+    ops.begin(bpy.context, "stylize", ops.start_touchup, ops.finish_stylize)
+    job = ops.RUN["job"]
+    assert job.cmd[job.cmd.index("touchup") + 1] == str(prev_run)
+    assert "run is in progress" in error_of(bpy.ops.stylebrush.restylize)
+    assert "run is in progress" in error_of(bpy.ops.stylebrush.swap_result)
+    res, t0, seen_live, cancel_shown = None, time.time(), False, False
+    while res is None and time.time() - t0 < 300:
+        res = ops.tick(bpy.context)
+        if res is None:
+            live = next((n for n in nt.nodes if n.label == bio.LIVE_LABEL), None)
+            if live is not None:  # on the Base Color while the touch-up runs
+                seen_live |= bio.shown_node(spot) == live
+            cancel_shown |= "stylebrush.cancel" in panel_draw(addon)[1]
+        time.sleep(0.1)
+    assert res is not None and res[0] == "INFO", (res, job.error_text())
+    assert "Restylized" in res[1] and "% of the texture redone" in s.status, s.status
+    assert cancel_shown and ops.RUN["live"] >= 1, ops.RUN["live"]
+    print(f"live textures shown: {ops.RUN['live']} (seen between ticks: {seen_live})")
+    new = Path(s.last_result)
+    assert new.parent == prev_run.parent and new.name == "touchup_1", new
+    info = json.loads((new / "run.json").read_text())
+    assert info["status"] == "done" and Path(info["touchup_of"]) == prev_run.resolve()
+    assert 0 < info["region"]["changed_share"] < info["region"]["share"] < 0.9, info["region"]
+    assert (prev_run.parent / "guide_edit_1.png").is_file()
+    # The touch-up is on the Base Color; the previous result is kept, unlinked.
+    res_img = check_result(addon, spot, original, new)
+    prev = bio.previous_node(spot)
+    assert prev is not None and prev.image == before and not prev.outputs["Color"].is_linked
+    assert Path(prev.image.filepath_raw).resolve() == (prev_run / "texture.png").resolve()
+    assert not any(n.label == bio.LIVE_LABEL for n in nt.nodes)
+    assert len(bpy.data.images) == n_images + 1  # the result; the live image is gone
+    # Outside the region the texels are the previous result's, exactly; inside they moved.
+    a, b = load_px(new / "texture.png"), load_px(prev_run / "texture.png")
+    region = load_px(new / "region.png")[..., 0] > 0
+    assert region.any() and (~region).any()
+    np.testing.assert_array_equal(a[~region][:, :3], b[~region][:, :3])
+    assert np.abs(a[region][:, :3] - b[region][:, :3]).max() > 0.05
+    # Previous result: one click back (and Restylize changes starts from it), one forward.
+    assert "stylebrush.swap_result" in panel_draw(addon)[1]
+    assert bpy.ops.stylebrush.swap_result() == {"FINISHED"}
+    assert bio.shown_node(spot).image == before and Path(s.last_result) == prev_run
+    assert bio.previous_node(spot).image == res_img
+    assert bpy.ops.stylebrush.swap_result() == {"FINISHED"}
+    assert bio.shown_node(spot).image == res_img and Path(s.last_result) == new
+    assert bio.previous_node(spot).image == before
+
+
+def test_restylize_nothing_to_do(addon, spot):
+    """Restylize changes with the guidance as the last result had it (a touch-up's, so this
+    touches up a touch-up): the CLI says there is nothing to do; the result stays."""
+    bio = addon.blendio
+    s = bpy.context.scene.stylebrush
+    last, shown = s.last_result, bio.shown_node(spot).image
+    nodes, n_images = len(spot.active_material.node_tree.nodes), len(bpy.data.images)
+    assert bpy.ops.stylebrush.restylize() == {"FINISHED"}
+    assert s.status.startswith("nothing to do") and "result is kept" in s.status, s.status
+    assert s.last_result == last and bio.shown_node(spot).image == shown
+    assert len(spot.active_material.node_tree.nodes) == nodes
+    assert len(bpy.data.images) == n_images
+    assert not (Path(last).parent / "touchup_2").exists()
 
 
 # ------------------------------------------------------------------------------------------

@@ -313,7 +313,7 @@ def test_texture_space_sets_agree_with_the_rendered_guide_where_it_resolves(vari
     """On the UV plane with lines the views resolve (48 texels apart, ~13 px at 96²), the
     texture-space sets match the paper's per-view contour field in the frontal views."""
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.optim.precompute import _contour_sets
+    from sb_mitsuba.guidance.contour_sets import contour_sets
     from sb_mitsuba.render.footprint import footprint_cosine
     from sb_mitsuba.render.fragments import render_fragments
     from sb_mitsuba.scene.synthetic import line_guide as uv_lines
@@ -323,8 +323,8 @@ def test_texture_space_sets_agree_with_the_rendered_guide_where_it_resolves(vari
     scene = plane_scene(uv_lines(256, 30.0, period=48.0, width=4.0))
     frags = render_fragments(scene.mesh, make_views(scene.mesh.vertices, 12, 96))
     cfg = make_config("tiny", tau=10.0)
-    view = _contour_sets(scene, frags, cfg.replace(guide_space="view"), None, None).long()
-    tex = _contour_sets(scene, frags, cfg.replace(guide_space="texture"), None, None).long()
+    view = contour_sets(scene, frags, cfg.replace(guide_space="view"), None, None).long()
+    tex = contour_sets(scene, frags, cfg.replace(guide_space="texture"), None, None).long()
     n, checked = cfg.n_sets, 0
     for i in range(len(frags)):
         m = frags.mask(i).numpy()

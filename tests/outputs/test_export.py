@@ -205,3 +205,91 @@ def test_glb_keeps_the_scene_bitmap_lookup(tmp_path, filter_type, wrap_mode, gl)
     np.testing.assert_allclose(_glb_texcoords(p), np.c_[uv[:, 0], 1 - uv[:, 1]], atol=1e-6)
     m = trimesh.load(p, force="mesh", process=False)
     np.testing.assert_allclose(m.visual.uv, uv, atol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# a GLB in gives a GLB out (issue 33)
+# --------------------------------------------------------------------------------------------
+
+
+def _two_node_glb(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A GLB with a textured quad under a transformed parent node and an untextured quad (a
+    base-colour factor only); returns the parent's and the textured node's transforms."""
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    painted = trimesh.visual.material.PBRMaterial(
+        name="painted", baseColorTexture=Image.fromarray(rng.integers(0, 256, (8, 8, 3), np.uint8)))
+    plain = trimesh.visual.material.PBRMaterial(name="plain", baseColorFactor=[200, 50, 50, 255])
+    quad = trimesh.Trimesh(v, f, visual=trimesh.visual.TextureVisuals(uv=uv, material=painted),
+                           process=False)
+    other = trimesh.Trimesh(v + [0, 0, 1], f, process=False,
+                            visual=trimesh.visual.TextureVisuals(material=plain))
+    tf = trimesh.transformations
+    parent = tf.translation_matrix([1, 2, 3])
+    child = tf.rotation_matrix(0.5, [0, 0, 1]) @ tf.scale_matrix(2.0)
+    scene = trimesh.Scene()
+    scene.graph.update(frame_to="rig", frame_from=scene.graph.base_frame, matrix=parent)
+    scene.add_geometry(quad, node_name="quad_node", geom_name="quad", parent_node_name="rig",
+                       transform=child)
+    scene.add_geometry(other, node_name="plain_node", geom_name="plain")
+    path.write_bytes(scene.export(file_type="glb"))
+    return parent, child
+
+
+def _gltf_json(path: Path) -> dict:
+    data = path.read_bytes()
+    (n,) = struct.unpack_from("<I", data, 12)
+    return json.loads(data[20 : 20 + n])
+
+
+def test_glb_in_gives_its_own_scene_out(tmp_path):
+    """stylized.glb of a GLB input is that GLB's scene (nodes, transforms, meshes, materials,
+    names) with the stylized texture as the textured material's base colour; the other
+    material is unchanged (issue 33)."""
+    src = tmp_path / "in.glb"
+    parent, child = _two_node_glb(src)
+    stylized = np.random.default_rng(1).integers(0, 256, (8, 8, 3)).astype(np.float32) / 255
+    merged = trimesh.load(src, force="mesh", process=False)  # any UV-mapped mesh will do
+    out = export_mesh(tmp_path / "out", "stylized", merged, stylized, source=src)
+
+    before, after = _gltf_json(src), _gltf_json(out["glb"])
+    assert sorted(n.get("name") for n in after["nodes"]) == sorted(
+        n.get("name") for n in before["nodes"]) == ["plain_node", "quad_node", "rig"]
+    assert len(after["meshes"]) == len(before["meshes"]) == 2
+    assert len(after["materials"]) == len(before["materials"]) == 2
+    assert len(after["images"]) == 1
+    assert sorted(m["name"] for m in after["materials"]) == ["painted", "plain"]
+
+    back = trimesh.load(out["glb"], force="scene", process=False)
+    assert set(back.graph.nodes_geometry) == {"quad_node", "plain_node"}
+    np.testing.assert_allclose(back.graph["rig"][0], parent, atol=1e-6)
+    np.testing.assert_allclose(back.graph["quad_node"][0], parent @ child, atol=1e-6)
+    np.testing.assert_allclose(back.graph["plain_node"][0], np.eye(4), atol=1e-6)
+    quad = back.geometry[back.graph["quad_node"][1]]
+    plain = back.geometry[back.graph["plain_node"][1]]
+    assert quad.visual.material.name == "painted" and plain.visual.material.name == "plain"
+    image = np.asarray(quad.visual.material.baseColorTexture.convert("RGB"))
+    np.testing.assert_array_equal(image, np.round(stylized * 255).astype(np.uint8))
+    np.testing.assert_allclose(quad.visual.uv, [[0, 0], [1, 0], [1, 1], [0, 1]], atol=1e-6)
+    assert plain.visual.material.baseColorTexture is None
+    np.testing.assert_array_equal(plain.visual.material.baseColorFactor, [200, 50, 50, 255])
+    assert after["samplers"] and all(t["sampler"] == 0 for t in after["textures"])
+    # the OBJ is still the merged mesh
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {
+        "stylized.glb", "stylized.mtl", "stylized.obj", "stylized_texture.png"}
+
+
+def test_glb_without_one_base_colour_image_gives_the_mesh(tmp_path):
+    """An untextured GLB (its texture given with --texture) falls back to the mesh's GLB."""
+    src = tmp_path / "bare.glb"
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False).export(src)
+    mesh = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=v[:, :2])
+    out = export_mesh(tmp_path / "o", "s", mesh, _quadrant_texture(), source=src)
+    back = trimesh.load(out["glb"], force="mesh", process=False)
+    assert back.visual.material.baseColorTexture.size == (16, 16)

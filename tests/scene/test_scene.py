@@ -288,3 +288,34 @@ def test_ply_names_its_texture_in_a_comment(assets, variant):
                                   "end_header\n0 0 0 0 0\n1 0 0 1 0\n0 1 0 0 1\n3 0 1 2\n")
     sc = load_scene(assets / "t.ply")
     assert sc.texture_path == assets / "tex.png" and sc.mesh.faces.shape == (1, 3)
+
+
+def test_glb_stylizes_the_nodes_with_its_base_colour_image(tmp_path, variant):
+    """A GLB with a textured node and an untextured one: the mesh is the textured node (its
+    transform applied, its own UVs), the texture its image itself, not an atlas (issue 33)."""
+    import trimesh
+
+    tf = trimesh.transformations
+    parent, child = tf.translation_matrix([1, 2, 3]), tf.rotation_matrix(0.5, [0, 0, 1])
+    plain = _textured_trimesh()
+    plain.visual = trimesh.visual.TextureVisuals(
+        material=trimesh.visual.material.PBRMaterial(baseColorFactor=[200, 50, 50, 255]))
+    scene = trimesh.Scene()
+    scene.graph.update(frame_to="rig", frame_from=scene.graph.base_frame, matrix=parent)
+    scene.add_geometry(_textured_trimesh(), node_name="quad_node", parent_node_name="rig",
+                       transform=child)
+    scene.add_geometry(plain, node_name="plain_node")
+    scene.export(tmp_path / "two.glb")
+    sc = load_scene(tmp_path / "two.glb")
+    assert sc.texture.shape == (8, 8, 3) and sc.mesh.faces.shape == (2, 3)
+    corners = np.array([[0, 0, 0, 1], [1, 0, 0, 1], [1, 1, 0, 1], [0, 1, 0, 1]], float)
+    np.testing.assert_allclose(sc.mesh.vertices, (corners @ (parent @ child).T)[:, :3],
+                               atol=1e-5)
+    np.testing.assert_allclose(sc.mesh.uvs, [[0, 1], [1, 1], [1, 0], [0, 0]], atol=1e-6)
+    assert any("plain_node" in n and "not stylized" in n for n in sc.notices)
+    # two nodes with the same image: both stylized, still the image itself
+    scene.add_geometry(_textured_trimesh(), node_name="again", transform=parent)
+    scene.export(tmp_path / "three.glb")
+    sc = load_scene(tmp_path / "three.glb")
+    assert sc.texture.shape == (8, 8, 3) and sc.mesh.faces.shape == (4, 3)
+    assert np.allclose(sc.mesh.uvs[4:], sc.mesh.uvs[:4]) and sc.mesh.faces.max() == 7

@@ -273,3 +273,35 @@ def test_stroke_check_keeps_only_the_stroked_features(ex):
     k = dict(tau=45.0, etf_radius=3, etf_iterations=2)
     assert cache_key(style, **k) != cache_key(style, stroke_check=15.0, **k)
     assert cache_key(style, **k) == cache_key(style, stroke_check=0.0, **k)
+
+
+def test_loaded_dictionary_reuses_the_saved_search_basis(tmp_path, ex, monkeypatch):
+    """The principal axes are computed once, at the build, and stored in the cache file: the
+    loaded dictionary's search basis is the built one's and the former per-process formula's,
+    bit for bit, and loading and searching never run the eigendecomposition."""
+    g = stripes(40, 40, 30)
+    style = torch.stack([g, 1 - g, g * 0.5], -1)
+    kw = dict(tau=45.0, etf_radius=2, etf_iterations=1)
+    built = build_or_load(style, cache_dir=tmp_path, extractor=ex, **kw)
+    fresh = build_dictionary(style, extractor=ex, **kw)  # another build: the same axes
+    # the formula search_basis used before the axes were saved, on the stored float16 features
+    n = built.features.shape[0]
+    x = torch.nn.functional.normalize(
+        built.features[torch.arange(0, n, max(1, -(-n // 32768)))].float() - built.mean, dim=1)
+    vecs = torch.linalg.eigh((x.T @ x).double())[1]
+
+    def no_eigh(*a, **k):
+        raise AssertionError("eigh called after the build")
+
+    monkeypatch.setattr(torch.linalg, "eigh", no_eigh)
+    loaded = build_or_load(style, cache_dir=tmp_path, extractor=ex, **kw)
+    assert loaded is not built and torch.equal(loaded.features, built.features)
+    assert torch.equal(loaded.axes, vecs.flip(1).float())
+    for dims in (1, 16, 128):
+        old = vecs[:, -dims:].flip(1).float().contiguous()
+        p = loaded.search_basis(dims, "cpu")
+        assert p.is_contiguous() and p.dtype == torch.float32 and p.shape == (1152, dims)
+        assert torch.equal(p, old) and torch.equal(p, built.search_basis(dims, "cpu"))
+        assert torch.equal(p, fresh.search_basis(dims, "cpu"))
+    assert loaded.search_keys("cpu", torch.float32, 16).shape == (n, 16)
+    assert torch.equal(loaded.to("cpu").search_basis(16, "cpu"), built.search_basis(16, "cpu"))
