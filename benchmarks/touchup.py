@@ -6,19 +6,20 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
         [--shares 0.002 0.02 0.1] [--reuse] [--no-full] [--touchup-steps F --tag _F]
 
 1. A full ``stylebrush run`` (``OUT/full``), timed.
-2. For each share f: the scene's guide with its lines turned by 90° inside a square of the chart
-   covering f of it (``OUT/guide_f.png``); ``stylebrush touchup OUT/full --guide guide_f.png``
-   as a new process with a warm cache, wall time measured around the process; and (unless
-   ``--no-full``) a full run from scratch with that guide, for comparison.
-3. Per touch-up: wall seconds and their share of the full run's, the region's share of the
-   chart (run.json), alignment to the new guide on the suite's 16 held-out views counted only
-   where they see the changed texels (``stylebrush eval``'s metrics with a region) for the
-   touch-up and for the full run with the new guide, and the border metrics: the texture's mean
-   squared gradient in the blend band over the previous texture's there (1 = the band adds no
-   edge) and over the touch-up's inside the region.
+2. For each share f: the scene's guide repainted with straight 45° lines inside a square of the
+   chart covering f of it (``OUT/guide_f.png``, :func:`edited_guide`); ``stylebrush touchup
+   OUT/full --guide guide_f.png`` as a new process with a warm cache, wall time measured around
+   the process; and (unless ``--no-full``) a full run from scratch with that guide.
+3. Per touch-up: wall seconds beside the full rerun's (both warm-cache processes), the
+   region's share of the chart (run.json), alignment to the new guide on the suite's 16
+   held-out views counted only where they see the changed texels (``stylebrush eval``'s
+   metrics with a region) for the touch-up and the full rerun, and the border metrics: the
+   texture's mean squared gradient in the blend band over the previous texture's there (1 =
+   the band adds no edge) and over the touch-up's inside the region.
 
-Prints a markdown table and writes it to ``OUT/touchup.md``, with ``OUT/touchup.png``: the new
-guide, the full run, the touch-up and its region, cropped to the largest square.
+Prints a markdown table and writes it to ``OUT/touchup.md``, with ``OUT/touchup.png``: crops of
+the new guide, the previous result, the touch-up, the full rerun and the region, around the
+largest edit.
 """
 
 from __future__ import annotations
@@ -42,10 +43,19 @@ from sb_mitsuba.scene.imageio import load_image, save_image  # noqa: E402
 from sb_mitsuba.scene.scene import load_scene  # noqa: E402
 
 
-def edited_guide(guide: np.ndarray, chart: np.ndarray, share: float) -> tuple[np.ndarray, tuple]:
-    """``guide`` with its lines turned by 90° in the square around the chart's centre of mass
-    that covers ``share`` of the chart texels; returns (guide, (y0, x0, side))."""
+def edited_guide(guide: np.ndarray, chart: np.ndarray, share: float,
+                 angle_deg: float = 45.0) -> tuple[np.ndarray, tuple]:
+    """``guide`` repainted, as an artist would, inside the square around the chart's centre of
+    mass that covers ``share`` of the chart texels: its lines there replaced by straight lines
+    at ``angle_deg`` (image frame), as far apart as the guide's own (twice the chart texels'
+    median distance to a line) and as wide as its lines; off-chart texels keep their grey.
+    Returns (guide, (y0, x0, side))."""
+    from scipy.ndimage import distance_transform_edt
+
     h, w = guide.shape
+    line = guide < 0.4
+    period = max(6.0, 2 * float(np.median(distance_transform_edt(~line)[chart & ~line])))
+    width = max(1.0, float(line[chart].sum() / max(1, (chart & ~line).sum())) * period)
     ys, xs = np.nonzero(chart)
     cy, cx = int(ys.mean()), int(xs.mean())
     total = chart.sum()
@@ -54,12 +64,14 @@ def edited_guide(guide: np.ndarray, chart: np.ndarray, share: float) -> tuple[np
         y0, x0 = max(0, cy - side // 2), max(0, cx - side // 2)
         if chart[y0:y0 + side, x0:x0 + side].sum() >= share * total:
             break
-        side += 8
+        side += 4
+    yy, xx = np.mgrid[y0:y0 + side, x0:x0 + side].astype(np.float64)
+    a = np.radians(angle_deg)
+    stripes = np.mod(-xx * np.sin(a) + yy * np.cos(a), period) < width
     new = guide.copy()
-    patch = guide[y0:y0 + side, x0:x0 + side]
-    turned = np.rot90(patch) if patch.shape[0] == patch.shape[1] else patch.T[:, ::-1]
+    box = new[y0:y0 + side, x0:x0 + side]
     m = chart[y0:y0 + side, x0:x0 + side]
-    new[y0:y0 + side, x0:x0 + side] = np.where(m, turned[:m.shape[0], :m.shape[1]], patch)
+    box[m] = np.where(stripes[:m.shape[0], :m.shape[1]][m], 0.0, 1.0)
     return new, (y0, x0, side)
 
 
@@ -160,14 +172,16 @@ def main() -> None:
             figure(out, new, box, name, None if args.no_full else f"full_{f:g}")
     lines = [f"Full run: {full_s:.1f} s ({args.preset}, {Path(args.scene).name} × "
              f"{Path(args.style).name}).", "",
-             "| edited | region | touch-up s | × full run | band ÷ before | band ÷ inside | "
-             "align touch-up ° | align full rerun ° |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| edited | region | touch-up s | full rerun s | ratio | band ÷ before | "
+             "band ÷ inside | align touch-up ° | align full rerun ° |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    nan = float("nan")
     for r in rows:
+        rerun = r.get("full_seconds", nan)
         lines.append(f"| {r['share']:.1%} | {r['region']:.1%} | {r['seconds']:.1f} | "
-                     f"{r['of_full']:.2f} | {r['band_vs_before']:.2f} | "
+                     f"{rerun:.1f} | {r['seconds'] / rerun:.2f} | {r['band_vs_before']:.2f} | "
                      f"{r['band_vs_inside']:.2f} | {r['align_touchup']:.1f} | "
-                     f"{r.get('align_full', float('nan')):.1f} |")
+                     f"{r.get('align_full', nan):.1f} |")
     text = "\n".join(lines)
     (out / f"touchup{args.tag}.md").write_text(text + "\n")
     print(text)

@@ -171,7 +171,7 @@ class Config:
     color_match: bool = _f(True, "match texture colours to the style before optimizing")
     seed: int = _f(0, "random seed (views, random init)")
     # --- touch-ups (stylebrush touchup: optim/touchup.py) ----------------------------------
-    touchup_steps: float = _f(0.25, "a touch-up runs this share of the iterations at each "
+    touchup_steps: float = _f(0.5, "a touch-up runs this share of the iterations at each "
                               "scale, warm-started from the previous result")
     touchup_band: float = _f(0.5, "a touch-up blends its texels into the untouched texture "
                              "across a band this many times the loss's reach wide")

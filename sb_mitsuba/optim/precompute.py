@@ -40,6 +40,7 @@ from ..scene.charts import chart_texels
 from ..scene.color import match_colors, match_colors_regions
 from ..scene.imageio import resize_image, scaled_size
 from ..scene.scene import SceneInput
+from ..scene.synthetic import random_texture
 from ..scene.views import Views, make_views
 from ..style.dictionary import build_or_load, estimate_dictionary_bytes
 from ..style.features import get_extractor
@@ -79,12 +80,6 @@ def style_regions(style_mask: np.ndarray, n_styles: int) -> np.ndarray:
     rgb = rgb[np.argsort(rgb @ np.array([0.299, 0.587, 0.114]))]
     d = ((q[:, None, :].astype(np.float32) - rgb[None]) ** 2).sum(-1)
     return d.argmin(1).reshape(style_mask.shape[:2]).astype(np.int64)
-
-
-def random_texture(shape: tuple[int, int], seed: int) -> np.ndarray:
-    """Uniform noise in [0, 1] (the paper's "random initial texture" ablation)."""
-    g = np.random.default_rng(seed)
-    return g.random((*shape, 3), dtype=np.float32)
 
 
 def preflight(scene: SceneInput, styles: list[Style], cfg: Config, *,
@@ -269,11 +264,11 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         notices.append("the style-mask texture is unused: it chooses between several styles and "
                        "one was given")
 
+    regions_tex = style_regions(scene.style_mask, len(styles)) if multi else None
     full_views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     # The dictionary's features in the precision of the render's (precision.py).
     extractor = get_extractor(device, cfg.feature_downsample, vgg_dtype(cfg.vgg_precision, device))
     tau = cfg.tau if cfg.method in ("stylebrush", "wu2019") else 180.0
-    regions_tex = style_regions(scene.style_mask, len(styles)) if multi else None
 
     # The dictionaries first, while the process is small: a build's temporaries (VGG on the
     # rotated canvases) then no longer stack on the fragments and contour fields (the paper

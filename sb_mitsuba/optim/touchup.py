@@ -8,10 +8,11 @@ result (``stylebrush touchup``).
    far. Or a painted ``--region`` mask. The region is grown by the loss's reach on the surface
    (:data:`~sb_mitsuba.render.window.RECEPTIVE_RADIUS` rendered pixels, in texels at the views'
    median density), then by a blend band of ``touchup_band`` × that reach (:func:`plan_region`).
-2. **Only those texels move**: every scale starts from the previous result resized to it (the
-   coarse scale keeps its role: it re-lays the large patterns along the new guide, then its
-   result is blended in with β as a full run does, but with the previous result instead of
-   the colour-matched original); after each Adam step every texel outside region + band is put
+2. **Only those texels move**: every scale starts from the previous result resized to it,
+   except the texels whose guide changed, which start from the colour-matched original as in a
+   full run (their old strokes otherwise held: see :data:`MAX_VIEWS`). The coarse scale keeps
+   its role: it re-lays the large patterns along the new guide, then its result is blended in
+   with β as a full run does. After each Adam step every texel outside region + band is put
    back (:class:`ScaleLimit`), so nothing outside them can drift.
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
@@ -62,9 +63,10 @@ from .precompute import ScaleData, prepare, scale_sizes
 REGION_FIELD_SIZE = 256
 #: A view whose region pixels are fewer than this share of the best view's is not drawn.
 MIN_VIEW_SHARE = 0.1
-#: At most this many views are drawn (those with the most region pixels): a touch-up's steps
-#: are few, and each view's contour sets cost ~0.1 s to compute.
-MAX_VIEWS = 16
+#: At most this many views are drawn (those with the most region pixels). With the 16 that saw
+#: it most, the strokes of a repainted square turned too little: held-out alignment 36° against
+#: a full rerun's 18° (64: 18°, with the fresh start below; benchmarks/touchup.py).
+MAX_VIEWS = 64
 #: A region covering at least this share of the chart is a full run, not a touch-up.
 FULL_RUN_SHARE = 0.9
 
@@ -159,13 +161,21 @@ class ScaleLimit:
         self.movable = movable_texels(region, data.tex_shape)[..., None]
         self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
         self.views, self.windows = picked
+        # Where the guide changed, the previous strokes run the old way and the warm start held
+        # them (29° against 18° with all views): those texels start from the colour-matched
+        # original, as a full run does; the rest of the region from the previous result.
+        fresh = resize_image(region.changed.astype(np.float32), data.tex_shape) > 0
+        self.fresh = fresh[..., None] & self.movable.numpy()
+        self.original = np.asarray(data.original, np.float32)
 
     def start(self, up: np.ndarray | None, beta: float) -> np.ndarray:
-        """The warm start: the previous result, blended where the region is with the coarser
-        scale's result ``up`` (at this scale's shape) as a full run blends: (1 − β)·up + β·prev."""
+        """The start: the previous result (the colour-matched original where the guide
+        changed), blended where the region is with the coarser scale's result ``up`` (at this
+        scale's shape) as a full run blends: (1 − β)·up + β·start."""
+        base = np.where(self.fresh, self.original, self.previous)
         if up is None:
-            return self.previous
-        blend = (1 - beta) * up + beta * self.previous
+            return base.astype(np.float32)
+        blend = (1 - beta) * up + beta * base
         return np.where(self.movable.numpy(), blend, self.previous).astype(np.float32)
 
     def draw(self, rng: np.random.Generator, k: int) -> np.ndarray:

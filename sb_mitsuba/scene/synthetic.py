@@ -1,7 +1,7 @@
 """Synthetic inputs with known answers: a flat UV plane, analytic guides, oriented styles.
 
-Used by the direction and texel-noise tests and by ``benchmarks/plane.py``. Everything here is
-pure numpy and deterministic (seeded).
+Used by the direction and texel-noise tests, ``benchmarks/plane.py`` and ``init = "random"``.
+Everything here is pure numpy and deterministic (seeded).
 
 Angle convention (the project's image frame, as ``etf.edge_tangent_flow`` and
 ``metrics.orientation_field`` use it): x = texture columns to the right, y = rows *down*,
@@ -138,3 +138,10 @@ def plane_scene(guide: np.ndarray, texture: np.ndarray | None = None, *,
         texture = np.clip(0.5 + 0.25 * noise / max(float(noise.std()), 1e-9), 0, 1)
     return SceneInput(plane_mesh(n), np.asarray(texture, np.float32),
                       np.asarray(guide, np.float32))
+
+
+def random_texture(shape: tuple[int, int], seed: int) -> np.ndarray:
+    """(H, W, 3) float32 uniform noise in [0, 1] (the paper's "random initial texture"
+    ablation, ``Config.init = "random"``)."""
+    g = np.random.default_rng(seed)
+    return g.random((*shape, 3), dtype=np.float32)
