@@ -3,7 +3,7 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
 
     python benchmarks/touchup.py --scene scenes/spot/spot.xml \\
         --style scenes/styles/starry_night.jpg --preset preview --out out/touchup \\
-        [--shares 0.002 0.02 0.1] [--reuse] [--no-full] [--touchup-steps F --tag _F]
+        [--shares 0.002 0.02 0.08] [--reuse] [--no-full] [--touchup-steps F --tag _F]
 
 1. A full ``stylebrush run`` (``OUT/full``), timed.
 2. For each share f: the scene's guide repainted with straight 45° lines inside a square of the
@@ -105,7 +105,7 @@ def main() -> None:
     ap.add_argument("--style", default="scenes/styles/starry_night.jpg")
     ap.add_argument("--preset", default="preview")
     ap.add_argument("--out", default="out/touchup")
-    ap.add_argument("--shares", type=float, nargs="+", default=[0.002, 0.02, 0.1],
+    ap.add_argument("--shares", type=float, nargs="+", default=[0.002, 0.02, 0.08],
                     help="shares of the chart whose guide lines are turned (the region, grown "
                          "by the loss's reach, is larger: run.json says how much)")
     ap.add_argument("--reuse", action="store_true", help="keep finished runs in OUT")

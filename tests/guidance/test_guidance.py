@@ -260,9 +260,11 @@ def test_the_guide_is_rendered_with_the_scenes_bitmap_lookup(spot, monkeypatch):
     torch.testing.assert_close(near[1][masks[1]], want[masks[1]])
     assert (near - bil)[masks].abs().max() > 0.1
 
+    from sb_mitsuba.guidance import contour_sets
+
     seen = []
-    real = precompute.rendered_guides
-    monkeypatch.setattr(precompute, "rendered_guides",
+    real = contour_sets.rendered_guides
+    monkeypatch.setattr(contour_sets, "rendered_guides",
                         lambda *a, **k: seen.append(k) or real(*a, **k))
     scene = dataclasses.replace(spot, filter_type="nearest", wrap_mode="mirror")
     precompute.prepare(scene, [Style(load_image(ROOT / "scenes/styles/starry_night.jpg"))],
