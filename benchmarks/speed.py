@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb_mitsuba import Style
     from sb_mitsuba.cache import default_cache_dir
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.optim.objectives import make_objective
+    from sb_mitsuba.optim.objectives import objective_for
     from sb_mitsuba.optim.optimize import view_loss
     from sb_mitsuba.optim.precompute import prepare, rare_texel_blurs
     from sb_mitsuba.optim.pyramid import StepBlur, blur_step
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             blur = StepBlur.plan(d.step_sigma, d.used, "cpu", step_mask=d.step_mask,
                                  sigma_map=d.sigma_map, confidence=d.confidence)
             state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
-                           make_objective(cfg, d), wins, {}, rend, blur)
+                           objective_for(cfg, d), wins, {}, rend, blur)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
 
         def step(name: str, v: int, state=state, used=used) -> tuple[float, float]:

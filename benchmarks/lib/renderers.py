@@ -72,10 +72,11 @@ def run(a: argparse.Namespace) -> None:
     res = cfg0.render_size or 512
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, variant {variant}, "
           f"preset {a.preset}, {a.iterations} iterations/scale")
-    from sb_mitsuba.optim.precompute import scale_sizes
+    from sb_mitsuba.render.footprint import scale_sizes
     from sb_mitsuba.scene.imageio import resize_image
 
-    tex = resize_image(scene.texture, scale_sizes(cfg0, res, scene.texture.shape[:2], 1.0)[1])
+    shape = scale_sizes(res, scene.texture.shape[:2], 1.0, cfg0.texture_size)[1]
+    tex = resize_image(scene.texture, shape)
     tex = np.asarray(tex, np.float32)
     print(f"texture {a.scene}: {tex.shape[1]}x{tex.shape[0]} (preset {a.preset})")
     for kind in ("fragments", "mitsuba"):

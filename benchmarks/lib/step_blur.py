@@ -36,9 +36,9 @@ def configure(ap: argparse.ArgumentParser) -> None:
 
 def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.config import make_config, scale_factors
-    from sb_mitsuba.optim.precompute import rare_texel_blurs, scale_sizes
+    from sb_mitsuba.optim.precompute import rare_texel_blurs
     from sb_mitsuba.optim.pyramid import StepBlur
-    from sb_mitsuba.render.footprint import density_matched_shape
+    from sb_mitsuba.render.footprint import density_matched_shape, scale_sizes
     from sb_mitsuba.render.fragments import render_fragments, texel_counts
     from sb_mitsuba.render.variant import choose_variant
     from sb_mitsuba.scene.scene import load_scene
@@ -51,7 +51,7 @@ def run(a: argparse.Namespace) -> int:
         scene = load_scene(path)
         full = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
         for s, f in enumerate(scale_factors(cfg.scales)):
-            res, shape = scale_sizes(cfg, full.resolution, scene.texture.shape[:2], f)
+            res, shape = scale_sizes(full.resolution, scene.texture.shape[:2], f, cfg.texture_size)
             frags = render_fragments(scene.mesh, full.with_resolution(res))
             if cfg.texel_density:  # as prepare does
                 shape = density_matched_shape(shape, frags)

@@ -27,8 +27,12 @@ def checkpoint_state(scale: int, it: int, tex: torch.Tensor, opt: torch.optim.Op
             "history": list(history), "config": cfg.to_dict(), "format": FORMAT}
 
 
-def save_checkpoint(path: str | Path, state: dict) -> None:
-    """Write a checkpoint atomically as a checked file (:func:`sb_mitsuba.cache.save_state`)."""
+def save_checkpoint(path: str | Path, scale: int, it: int, tex: torch.Tensor,
+                    opt: torch.optim.Optimizer, rng: np.random.Generator, history: list,
+                    cfg: Config) -> None:
+    """Write the state at (scale, it) (:func:`checkpoint_state`) atomically as a checked file
+    (:func:`sb_mitsuba.cache.save_state`)."""
+    state = checkpoint_state(scale, it, tex, opt, rng, history, cfg)
     save_state(path, state)
 
 
@@ -45,3 +49,15 @@ def load_checkpoint(path: str | Path) -> dict:
     except CorruptCacheError as e:
         raise InputError(f"checkpoint {path} is corrupt ({e}); start a new run instead") from None
     return state
+
+
+def check_resumable(state: dict, cfg: Config) -> None:
+    """Raise InputError unless ``state`` was made with ``cfg`` (its step counts aside)."""
+    saved = dict(state.get("config", {}))
+    for k in ("iterations", "checkpoint_every"):
+        saved.pop(k, None)
+    now = {k: v for k, v in cfg.to_dict().items() if k in saved}
+    diff = sorted(k for k in saved if saved[k] != now.get(k))
+    if diff:
+        raise InputError(f"--resume: the checkpoint was made with other parameters "
+                         f"({', '.join(diff)}); resume with the same config")

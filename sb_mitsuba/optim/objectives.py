@@ -56,11 +56,10 @@ def direction_term(img: torch.Tensor, mask: torch.Tensor, sets: torch.Tensor,
 class Objective:
     """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
 
-    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+    def __init__(self, cfg: Config, data: ScaleData, extractor) -> None:
         self.cfg = cfg
         self.data = data
-        self.extractor = get_extractor(device, cfg.feature_downsample,
-                                       vgg_dtype(cfg.vgg_precision, device))
+        self.extractor = extractor  # features.FeatureExtractor
         self.centres = set_angles(cfg.tau)
 
     def __call__(self, img: torch.Tensor, view: int,
@@ -121,14 +120,13 @@ class GramObjective:
     start O(1) (style ≈ 0.3–1 on the colour-matched texture, content 0) and meet halfway.
     """
 
-    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
+    def __init__(self, cfg: Config, data: ScaleData, extractor, device: str = "cpu") -> None:
         if not data.style_images:
             raise ValueError(f"method {cfg.method} needs ScaleData.style_images (prepare())")
         self.cfg = cfg
         self.data = data
         self.device = device
-        self.extractor = get_extractor(device, cfg.feature_downsample,
-                                       vgg_dtype(cfg.vgg_precision, device))
+        self.extractor = extractor  # features.FeatureExtractor
         self.style_grams = [style_layer_grams(self.extractor, img, m, GRAM_LAYERS)
                             for img, m in zip(data.style_images, data.style_masks, strict=True)]
         self._original = torch.from_numpy(np.ascontiguousarray(data.original, np.float32))
@@ -226,8 +224,8 @@ class Wu2019Objective(GramObjective):
     each pixel's angle set (width τ, from prepare()), i.e. quantized to ±τ/2.
     """
 
-    def __init__(self, cfg: Config, data: ScaleData, device: str = "cpu") -> None:
-        super().__init__(cfg, data, device)
+    def __init__(self, cfg: Config, data: ScaleData, extractor, device: str = "cpu") -> None:
+        super().__init__(cfg, data, extractor, device)
         self.centres = set_angles(cfg.tau)
         self.sigma = float(cfg.feature_downsample)
 
@@ -248,13 +246,21 @@ class Wu2019Objective(GramObjective):
         return super().combine(t) + self.cfg.direction_weight * t["direction"]
 
 
-def make_objective(cfg: Config, data: ScaleData, device: str = "cpu"):
+def make_objective(cfg: Config, data: ScaleData, extractor, device: str = "cpu"):
     """The loss of ``cfg.method``: callables ``(img (h, w, 3), view, window=None) → (loss,
-    terms)``."""
+    terms)``. ``extractor``: the VGG features (:func:`features.get_extractor`), shared by
+    every scale."""
     if cfg.method in ("stylebrush", "nnfm"):
-        return Objective(cfg, data, device)
+        return Objective(cfg, data, extractor)
     if cfg.method == "gram":
-        return GramObjective(cfg, data, device)
+        return GramObjective(cfg, data, extractor, device)
     if cfg.method == "wu2019":
-        return Wu2019Objective(cfg, data, device)
+        return Wu2019Objective(cfg, data, extractor, device)
     raise ValueError(f"unknown method {cfg.method!r}")
+
+
+def objective_for(cfg: Config, data: ScaleData, device: str = "cpu"):
+    """:func:`make_objective` with the extractor of ``cfg`` on ``device`` (for one-off use:
+    ``optimize`` passes the run's own)."""
+    extractor = get_extractor(device, cfg.feature_downsample, vgg_dtype(cfg.vgg_precision, device))
+    return make_objective(cfg, data, extractor, device)

@@ -25,8 +25,8 @@ import numpy as np
 import torch
 
 from ..config import Config
-from ..errors import InputError
 from ..memory import release_free_memory, take_peak
+from ..precision import vgg_dtype
 from ..progress import Callback, Event
 from ..render.footprint import scale_gradient, view_weights
 from ..render.render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
@@ -36,8 +36,9 @@ from ..render.window import Window, foreground_window, full_window, subpixel_win
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
 from ..scene.views import Views
+from ..style.features import get_extractor
 from ..style.style import Style
-from .checkpoint import checkpoint_state, save_checkpoint
+from .checkpoint import check_resumable, save_checkpoint
 from .objectives import make_objective
 from .precompute import ScaleData, prepare
 from .pyramid import StepBlur, cosine_lr, make_optimizer, set_lr, smooth_gradient
@@ -91,11 +92,9 @@ def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: 
     """The loss of one view (one term of a step): render the view's window, weight the
     gradient per pixel, evaluate the objective → (loss, terms).
 
-    ``windows`` and ``weights`` are per-view caches (window.py, footprint.py), filled on a
-    view's first draw; a window put there beforehand is used as it is.
+    ``windows``: each view's crop (window.py); ``weights``: a per-view cache of the pixel
+    weights (footprint.py), filled on a view's first draw.
     """
-    if view not in windows:
-        windows[view] = foreground_window(data.fragments.mask(view), cfg.feature_downsample)
     win = windows[view]
     img = _render(cfg, data, tex, view, step, renderer, win)
     if cfg.view_weight_cos > 0:
@@ -133,8 +132,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
     if resume is not None:
         start_scale, start_it = int(resume["scale"]), int(resume["iteration"])
         rng.bit_generator.state = resume["rng"]
-    interrupted = False
-    tex = None
+    interrupted, tex = False, None
     for s in range(start_scale, len(scales)):
         data = scales[s]
         phase = f"scale {s + 1}/{len(scales)}"
@@ -156,7 +154,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             start_it = 0
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
         # Per view: the crop the loss needs (window.py) and its pixel weights (footprint.py).
-        windows: dict[int, Window] = dict(lim.windows) if lim is not None else {}
+        windows = {v: foreground_window(data.fragments.mask(v), cfg.feature_downsample)
+                   for v in range(len(data.views)) if lim is None or v not in lim.windows}
+        windows.update(lim.windows if lim is not None else {})
         keep = torch.from_numpy(lim.start(None, cfg.beta)).to(device) if lim else None
         weights: dict[int, torch.Tensor] = {}
         if resume is not None and s == start_scale:
@@ -166,7 +166,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if mesh is None:
                 raise ValueError("renderer='mitsuba' needs the mesh")
             renderer = TextureRenderer(mesh, data.views, data.original, **data.sampling)
-        objective = make_objective(cfg, data, device)
+        extractor = get_extractor(device, cfg.feature_downsample,
+                                  vgg_dtype(cfg.vgg_precision, device))  # cached: one per run
+        objective = make_objective(cfg, data, extractor, device)
         used = torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
         blur = StepBlur.plan(data.step_sigma, data.used, device, step_mask=data.step_mask,
                              sigma_map=data.sigma_map, confidence=data.confidence)
@@ -179,8 +181,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if should_stop is not None and should_stop():
                 interrupted = True
                 if checkpoint_path is not None:
-                    save_checkpoint(checkpoint_path,
-                                    checkpoint_state(s, it, tex, opt, rng, history, cfg))
+                    save_checkpoint(checkpoint_path, s, it, tex, opt, rng, history, cfg)
                 break
             views = (lim.draw(rng, cfg.views_per_iter) if lim is not None else
                      rng.choice(len(data.views), size=cfg.views_per_iter, replace=False))
@@ -235,8 +236,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             if callback is not None:
                 callback(Event(phase, it + 1, cfg.iterations, loss=terms_sum))
             if checkpoint_path is not None and (it + 1) % cfg.checkpoint_every == 0:
-                save_checkpoint(checkpoint_path,
-                                checkpoint_state(s, it + 1, tex, opt, rng, history, cfg))
+                save_checkpoint(checkpoint_path, s, it + 1, tex, opt, rng, history, cfg)
         timings[phase] = time.perf_counter() - t0
         for d in data.dictionaries:  # this scale's search keys are not needed again
             d.drop_search_cache()
@@ -281,14 +281,7 @@ def stylize(scene: SceneInput, styles: list[Style], config: Config | None = None
                                        callback=callback, device=dev, memory=memory)
     timings["precompute"] = time.perf_counter() - t0
     if resume is not None:
-        saved = dict(resume.get("config", {}))
-        for k in ("iterations", "checkpoint_every"):
-            saved.pop(k, None)
-        now = {k: v for k, v in cfg.to_dict().items() if k in saved}
-        diff = sorted(k for k in saved if saved[k] != now.get(k))
-        if diff:
-            raise InputError(f"--resume: the checkpoint was made with other parameters "
-                             f"({', '.join(diff)}); resume with the same config")
+        check_resumable(resume, cfg)
     result = optimize(cfg, scales, callback=callback, should_stop=should_stop,
                       checkpoint_path=checkpoint_path, resume=resume, device=dev,
                       mesh=scene.mesh, release=True, live=live)

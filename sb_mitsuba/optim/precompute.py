@@ -32,13 +32,14 @@ from ..render.footprint import (
     best_footprint,
     density_matched_shape,
     loop_spp,
+    scale_sizes,
 )
 from ..render.fragments import Fragments, render_fragments, texel_counts
 from ..render.render import sample_nearest
 from ..render.seams import seam_points
 from ..scene.charts import chart_texels
 from ..scene.color import match_colors, match_colors_regions
-from ..scene.imageio import resize_image, scaled_size
+from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
 from ..scene.synthetic import random_texture
 from ..scene.views import Views, make_views
@@ -181,15 +182,6 @@ class ScaleData:
     seams: tuple | None = None
 
 
-def scale_sizes(cfg: Config, render_size: int, texture_shape: tuple[int, int],
-                factor: float) -> tuple[int, tuple[int, int]]:
-    """``(resolution, (H, W))`` of one scale (``factor`` in (0, 1]) before the density match:
-    the views' side (px, ≥ 32) and the texture's (long side ``texture_size`` or the input's)."""
-    tex_long = cfg.texture_size or max(texture_shape)
-    res = max(32, int(round(render_size * factor)))
-    return res, scaled_size(texture_shape, max(8, int(round(tex_long * factor))))
-
-
 def rare_texel_blurs(cfg: Config, mesh, frags: Fragments, counts: np.ndarray,
                      tex_shape: tuple[int, int], sigma: float
                      ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -299,7 +291,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
     for s, f in enumerate(scale_factors(cfg.scales)):
         tag = f" {s + 1}/{cfg.scales}"
         dicts = dictionaries[s]
-        res, tex_shape = scale_sizes(cfg, full_views.resolution, scene.texture.shape[:2], f)
+        res, tex_shape = scale_sizes(full_views.resolution, scene.texture.shape[:2], f,
+                                    cfg.texture_size)
         views = full_views.with_resolution(res)
 
         t0 = time.perf_counter()

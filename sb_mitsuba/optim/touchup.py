@@ -44,7 +44,7 @@ from ..config import Config
 from ..errors import InputError
 from ..guidance.guidance import LINE_THRESHOLD, texture_contour_field
 from ..progress import Callback
-from ..render.footprint import texels_per_pixel
+from ..render.footprint import scale_sizes, texels_per_pixel
 from ..render.fragments import render_fragments
 from ..render.render import sample_nearest
 from ..render.variant import choose_variant, torch_device
@@ -55,7 +55,7 @@ from ..scene.scene import SceneInput
 from ..scene.views import make_views
 from ..style.style import Style
 from .optimize import Result, optimize
-from .precompute import ScaleData, prepare, scale_sizes
+from .precompute import ScaleData, prepare
 
 #: The contour fields compared for the region are computed at most this many texels on a side
 #: (texture_contour_field's min-filter reduction): the region is grown by the loss's reach,
@@ -253,7 +253,7 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
     t0 = time.perf_counter()
     # The region's reach: the loss's receptive field at the finest scale's texel density.
     views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
-    res, _ = scale_sizes(cfg, views.resolution, shape, 1.0)
+    res, _ = scale_sizes(views.resolution, shape, 1.0, cfg.texture_size)
     fine = render_fragments(scene.mesh, views.with_resolution(res), cache_dir=cache_dir)
     plan = plan_region(changed, chart, RECEPTIVE_RADIUS * texels_per_pixel(fine, shape),
                        cfg.touchup_band)

@@ -42,6 +42,8 @@ import numpy as np
 import torch
 from scipy.ndimage import distance_transform_edt, gaussian_filter, grey_erosion
 
+from ..scene.imageio import scaled_size
+
 #: Pixels seen more obliquely than this (cos̃ below it, ≈ 73° from the normal) get no gradient.
 COS_MIN = 0.3
 #: A UV step over this many times the view's median texel density is a seam, not a derivative.
@@ -127,6 +129,16 @@ def samples_per_pixel(texels: float) -> int:
     texel of the footprint gets gradient), within [:data:`MIN_SPP`, :data:`MAX_SPP`]."""
     k = math.ceil(texels) if math.isfinite(texels) and texels > 0 else 1
     return int(min(MAX_SPP, max(MIN_SPP, k * k)))
+
+
+def scale_sizes(render_size: int, texture_shape: tuple[int, int], factor: float,
+                texture_size: int = 0) -> tuple[int, tuple[int, int]]:
+    """``(resolution, (H, W))`` of one scale (``factor`` in (0, 1]) before the density match
+    (:func:`density_matched_shape`): the views' side (px, ≥ 32) and the texture's, whose long
+    side is ``factor`` × ``texture_size`` (``Config.texture_size``; 0: the input's)."""
+    tex_long = texture_size or max(texture_shape)
+    res = max(32, int(round(render_size * factor)))
+    return res, scaled_size(texture_shape, max(8, int(round(tex_long * factor))))
 
 
 def density_matched_shape(tex_shape: tuple[int, int], frags) -> tuple[int, int]:

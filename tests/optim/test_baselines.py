@@ -49,11 +49,11 @@ def test_prepare_keeps_style_images_and_skips_dictionaries(prepared, method):
 
 @pytest.mark.parametrize("method", ["gram", "wu2019"])
 def test_loss_decreases_and_gradients_reach_the_texture(prepared, method):
-    from sb_mitsuba.optim.objectives import GramObjective, Wu2019Objective, make_objective
+    from sb_mitsuba.optim.objectives import GramObjective, Wu2019Objective, objective_for
     from sb_mitsuba.optim.optimize import _render
 
     cfg, data = prepared[method]
-    obj = make_objective(cfg, data)
+    obj = objective_for(cfg, data)
     assert type(obj) is {"gram": GramObjective, "wu2019": Wu2019Objective}[method]
     view = _view_with_most_guidance(data)
     tex = torch.tensor(data.original, requires_grad=True)
@@ -87,14 +87,14 @@ def _stripes(theta: float, size: int) -> torch.Tensor:
 
 def test_direction_term_follows_the_guide(prepared):
     from sb_mitsuba.flow.etf import set_angles
-    from sb_mitsuba.optim.objectives import Wu2019Objective
+    from sb_mitsuba.optim.objectives import objective_for
 
     cfg, data = prepared["wu2019"]
     r = data.fragments.resolution
     k = 2  # a constant guidance field: angle set 2 everywhere on the mesh
     masks = data.fragments.masks()
     const = dataclasses.replace(data, sets=torch.where(masks, k, -1).to(torch.int8))
-    obj = Wu2019Objective(cfg, const)
+    obj = objective_for(cfg, const)
     view = int(masks.flatten(1).sum(1).argmax())
     theta = float(set_angles(cfg.tau)[k])
     along = obj.direction_term(_stripes(theta, r), view)
@@ -108,10 +108,10 @@ def test_direction_term_follows_the_guide(prepared):
 def test_direction_term_on_the_real_guidance(prepared):
     """Stripes along each view's own contour field score better than perpendicular ones."""
     from sb_mitsuba.flow.etf import set_angles
-    from sb_mitsuba.optim.objectives import Wu2019Objective
+    from sb_mitsuba.optim.objectives import objective_for
 
     cfg, data = prepared["wu2019"]
-    obj = Wu2019Objective(cfg, data)
+    obj = objective_for(cfg, data)
     view = _view_with_most_guidance(data)
     r = data.fragments.resolution
     sets = data.sets[view].long()
@@ -133,10 +133,10 @@ def test_direction_term_on_the_real_guidance(prepared):
 
 
 def test_make_objective_keeps_the_nnfm_methods(prepared):
-    from sb_mitsuba.optim.objectives import Objective, make_objective
+    from sb_mitsuba.optim.objectives import Objective, objective_for
 
     cfg, data = prepared["gram"]
-    assert type(make_objective(cfg.replace(method="nnfm"), data)) is Objective
+    assert type(objective_for(cfg.replace(method="nnfm"), data)) is Objective
 
 
 def test_wu2019_needs_guidance(spot):
@@ -149,3 +149,4 @@ def test_wu2019_needs_guidance(spot):
     style = Style(np.random.default_rng(0).random((64, 64, 3), dtype=np.float32))
     with pytest.raises(InputError, match="wu2019 needs a guidance texture"):
         prepare(no_guide, [style], make_config("tiny", method="wu2019"))
+

@@ -36,20 +36,21 @@ def _stripes(theta: float, size: int) -> torch.Tensor:
 
 def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared):
     from sb_mitsuba.flow.etf import set_angles
-    from sb_mitsuba.optim.objectives import Objective, direction_term
+    from sb_mitsuba.optim.objectives import direction_term, objective_for
 
     cfg, data, view = prepared
     r = data.fragments.resolution
     img = _stripes(0.3, r)
-    base, t0 = Objective(cfg.replace(orient_weight=0.0), data)(img, view)
-    loss, t1 = Objective(cfg.replace(orient_weight=0.5), data)(img, view)
+    base, t0 = objective_for(cfg.replace(orient_weight=0.0), data)(img, view)
+    loss, t1 = objective_for(cfg.replace(orient_weight=0.5), data)(img, view)
     assert "orient" not in t0
     want = direction_term(img, data.fragments.mask(view), data.sets[view].long(),
                           set_angles(cfg.tau), float(cfg.feature_downsample))
     assert 0.05 < float(want) < 2
     assert t1["orient"] == pytest.approx(float(want), rel=1e-6)
     assert float(loss) == pytest.approx(float(base) + 0.5 * float(want), rel=1e-5)
-    _, tn = Objective(cfg.replace(method="nnfm", orient_weight=0.5), data)(img, view)
+    nnfm = cfg.replace(method="nnfm", orient_weight=0.5)
+    _, tn = objective_for(nnfm, data)(img, view)
     assert "orient" not in tn  # undirected nnfm has no guide to follow
 
 
@@ -86,3 +87,4 @@ def test_the_orientation_terms_gradient_turns_stripes_towards_the_guide(prepared
     end = alignment_report(img.detach().clamp(0, 1).numpy(), m, theta, 4.0)
     assert start["error_deg"] == pytest.approx(30, abs=3)
     assert end["error_deg"] < 15
+

@@ -7,7 +7,8 @@ import pytest
 
 from sb_mitsuba.config import make_config, scale_factors
 from sb_mitsuba.optim.optimize import stylize
-from sb_mitsuba.optim.precompute import prepare, scale_sizes, style_regions
+from sb_mitsuba.optim.precompute import prepare, style_regions
+from sb_mitsuba.render.footprint import scale_sizes
 from sb_mitsuba.scene.imageio import load_image, scaled_size
 from sb_mitsuba.style.style import Style
 
@@ -19,9 +20,9 @@ def test_scale_factors_and_sizes():
     assert scale_factors(3) == [0.25, 0.5, 1.0]
     assert scaled_size((1024, 512), 256) == (256, 128)
     cfg = make_config("preview")  # texture_size 1024: the long side at the last scale
-    assert scale_sizes(cfg, 256, (512, 256), 0.5) == (128, (512, 256))
-    assert scale_sizes(cfg, 256, (512, 256), 1.0) == (256, (1024, 512))
-    assert scale_sizes(make_config("preview", texture_size=0), 40, (300, 600), 0.5) == (
+    assert scale_sizes(256, (512, 256), 0.5, cfg.texture_size) == (128, (512, 256))
+    assert scale_sizes(256, (512, 256), 1.0, cfg.texture_size) == (256, (1024, 512))
+    assert scale_sizes(40, (300, 600), 0.5, 0) == (
         32, (150, 300))  # 0 = the input's size; 32 px at least
 
 
@@ -48,7 +49,7 @@ def test_loss_falls_on_every_view(spot):
     than for the colour-matched start (views are random per step, so compare on all)."""
     import torch
 
-    from sb_mitsuba.optim.objectives import make_objective
+    from sb_mitsuba.optim.objectives import objective_for
     from sb_mitsuba.optim.optimize import optimize
     from sb_mitsuba.render.render import render_from_fragments
 
@@ -56,7 +57,7 @@ def test_loss_falls_on_every_view(spot):
     scales, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg)
     data = scales[-1]
     result = optimize(cfg, scales)
-    objective = make_objective(cfg, data)
+    objective = objective_for(cfg, data)
 
     def mean_loss(tex):
         t = torch.from_numpy(np.ascontiguousarray(tex, np.float32))

@@ -108,8 +108,8 @@ def test_non_finite_loss_is_skipped_and_rolled_back(spot, style, cache, tmp_path
     real = optimize.make_objective
     calls = {"n": 0}
 
-    def nan_at_step_5(cfg, data, device="cpu"):
-        obj = real(cfg, data, device)
+    def nan_at_step_5(cfg, data, extractor, device="cpu"):
+        obj = real(cfg, data, extractor, device)
 
         def call(img, view, window=None):
             loss, terms = obj(img, view, window)

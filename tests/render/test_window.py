@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from sb_mitsuba.config import make_config
-from sb_mitsuba.optim.objectives import make_objective
+from sb_mitsuba.optim.objectives import objective_for
 from sb_mitsuba.optim.precompute import prepare
 from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
 from sb_mitsuba.render.window import (
@@ -52,7 +52,7 @@ def scale(spot):
 def test_cropped_loss_and_gradient_equal_the_whole_views(spot, scale, method):
     cfg, data = scale
     cfg = cfg.replace(method=method)
-    objective = make_objective(cfg, data)
+    objective = objective_for(cfg, data)
     tex0 = torch.tensor(np.asarray(data.original, np.float32))
     r = data.fragments.resolution
     checked = 0
@@ -80,7 +80,7 @@ def test_cropped_loss_and_gradient_equal_the_whole_views(spot, scale, method):
 def test_a_margin_below_vggs_reach_changes_the_loss(scale):
     """The check above can fail: a window without VGG's margin gives another loss."""
     cfg, data = scale
-    objective = make_objective(cfg, data)
+    objective = objective_for(cfg, data)
     tex = torch.tensor(np.asarray(data.original, np.float32))
     r = data.fragments.resolution
     diffs = []
