@@ -83,6 +83,9 @@ def scene_args(q: argparse.ArgumentParser, scene_required: bool = True) -> None:
     q.add_argument("--guide", help="guidance texture with painted contour lines")
     q.add_argument("--unwrap", action="store_true",
                    help="unwrap a mesh without UVs automatically (xatlas)")
+    q.add_argument("--shape", action="append", default=[], metavar="ID",
+                   help="stylize only this textured shape of the scene (repeatable); the "
+                        "other shapes stay as they are and still occlude")
 
 
 def run_args(r: argparse.ArgumentParser) -> None:

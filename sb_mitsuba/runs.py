@@ -34,6 +34,7 @@ from .outputs.outputs import (
     final_texture,
     lit_previews,
     loss_plot,
+    save_parts,
     write_run_json,
 )
 from .progress import Event
@@ -92,7 +93,7 @@ def load_scene_args(args: argparse.Namespace, style_mask: str | None = None) -> 
     if args.scene and args.mesh:
         raise InputError("give either SCENE or --mesh, not both")
     return load_scene(src, texture=args.texture, guide=args.guide, style_mask=style_mask,
-                      unwrap=args.unwrap)
+                      unwrap=args.unwrap, shapes=getattr(args, "shape", None) or None)
 
 
 def _on_signals(stop: dict, resume_hint: str):
@@ -128,6 +129,7 @@ def _write_outputs(out: Path, scene: SceneInput, styles: list, cfg: Config, resu
     export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, source=scene.source,
                 **scene.sampling)
     save_texture(out / "texture_color_matched.png", orig, scene.texture_format)
+    save_parts(out, scene, tex)
     if scene.guide is not None:  # what a touch-up of this run compares its new guide with
         save_image(out / "guide.png", scene.guide)
     loss_plot(result.history, out / "loss.png")
@@ -236,8 +238,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 #: The run folder's record of what a run read (run.json "invocation"), restored by --resume
 #: and read by touchup.
-INVOCATION = ("scene", "mesh", "texture", "guide", "unwrap", "style", "style_mask_texture",
-              "style_image_mask", "cache", "no_previews", "preset")
+INVOCATION = ("scene", "mesh", "texture", "guide", "unwrap", "shape", "style",
+              "style_mask_texture", "style_image_mask", "cache", "no_previews", "preset")
 
 
 def _styles(args: argparse.Namespace, scene: SceneInput, cfg: Config) -> list:

@@ -86,6 +86,39 @@ def test_two_styles_by_style_mask_texture_land_in_their_regions(tmp_path, cache,
     assert means[0][2] > means[0][0] and means[1][0] > means[1][2] + 0.1
 
 
+def test_a_scene_with_two_textured_shapes_and_a_ground(tmp_path, cache, variant):
+    """Two spots with their own (small) textures on a ground plane, stylized together: each
+    texture comes out at its own size, cut out of the atlas, stylized (scenes/pair is the
+    bundled example of such a scene, tested in tests/scene/test_shapes.py)."""
+    obj = SPOT / "spot_triangulated.obj"
+    sizes = {"left": (64, 64), "right": (32, 48)}
+    for name, (h, w) in sizes.items():
+        Image.open(SPOT / "spot_texture.png").convert("RGB").resize((w, h)).save(
+            tmp_path / f"{name}.png")
+    shapes = "".join(
+        f'<shape type="obj" id="{name}"><string name="filename" value="{obj}"/>'
+        f'<transform name="to_world"><translate x="{x}"/></transform><bsdf type="diffuse">'
+        f'<texture type="bitmap" name="reflectance"><string name="filename" '
+        f'value="{name}.png"/></texture></bsdf></shape>'
+        for name, x in (("left", -0.6), ("right", 0.6)))
+    ground = ('<shape type="rectangle"><transform name="to_world"><scale value="2"/>'
+              '<rotate x="1" angle="-90"/><translate y="-0.737"/></transform></shape>')
+    (tmp_path / "two.xml").write_text(f'<scene version="3.0.0">{shapes}{ground}</scene>')
+    out = tmp_path / "out"
+    assert main(["run", str(tmp_path / "two.xml"), "--style", str(STYLES / "starry_night.jpg"),
+                 *MICRO, "--texture-size", "0", "--method", "nnfm", "--out", str(out),
+                 "--cache", str(cache)]) == 0
+    atlas = rgb(out / "texture.png")
+    run = check_run_outputs(out, atlas.shape[:2])
+    assert [t["file"] for t in run["textures"]] == ["texture_left.png", "texture_right.png"]
+    for t, name in zip(run["textures"], sizes, strict=True):
+        got, before = rgb(out / t["file"]), rgb(tmp_path / f"{name}.png")
+        assert got.shape[:2] == sizes[name], t
+        y0, x0, h, w = t["atlas_box"]
+        assert np.array_equal(got, atlas[y0:y0 + h, x0:x0 + w]), t  # cut out of the atlas
+        assert np.abs(got - before).mean() > 0.05, t  # and stylized
+
+
 def red_stripes_left(n: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An (n, n, 3) float32 painting with oblique red stripes (period 9 px) on its left half and
     black on the right, the (n, n) bool left half and the (n, n) stripe pattern in [0, 1]."""

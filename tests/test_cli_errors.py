@@ -267,9 +267,9 @@ def test_mesh_without_faces(run, assets, tmp_path):
     assert "texture coordinates" not in err
 
 
-def test_several_shapes(run):
-    rc, err, out = run(scene="two.xml")
-    refused(rc, err, out, "two.xml", "2 mesh shapes", "exactly one")
+def test_unknown_shape(run):
+    rc, err, out = run("--shape", "nope", scene="two.xml")
+    refused(rc, err, out, "two.xml", "--shape nope", "one of shape0, shape1")
 
 
 def test_degenerate_geometry(run, assets):

@@ -27,8 +27,9 @@ from ..memory import take_peak
 from ..render.fragments import render_fragments
 from ..render.render import render_lit
 from ..render.seams import GutterMap, continue_across
-from ..scene.imageio import resize_image, save_image
+from ..scene.imageio import resize_image, save_image, save_texture
 from ..scene.scene import SceneInput
+from ..scene.shapes import split
 from ..scene.views import Views, heldout_view_groups, make_views, turntable_views
 from .export import pad_texture
 
@@ -50,6 +51,17 @@ def final_texture(result_texture: np.ndarray, used: np.ndarray, shape: tuple[int
     if scene is not None:
         tex = continue_across(tex, scene.mesh, gutter=gutter, **scene.sampling)
     return np.clip(tex, 0, 1).astype(np.float32)
+
+
+def save_parts(out: Path, scene: SceneInput, texture: np.ndarray) -> list[Path]:
+    """A multi-shape scene's stylized textures, each cut out of the atlas ``texture`` (at
+    the input atlas's size) at its own size and format: ``texture_<name>.png`` (and the
+    input's EXR/HDR suffix for a linear one, :func:`save_texture`). None for one texture."""
+    if len(scene.parts) < 2:
+        return []
+    return [save_texture(out / f"texture_{part.name}.png", img, part.fmt)
+            for part, img in zip(scene.parts, split(texture, scene.parts, texture.shape[:2]),
+                                 strict=True)]
 
 
 def package_versions() -> dict[str, str]:
@@ -231,6 +243,10 @@ def write_run_json(path: Path, cfg: Config, *, scene: SceneInput, styles: list[s
         "final_losses": final, "steps": len(history),
         "notices": scene.notices,
     }
+    if len(scene.parts) > 1:  # a multi-shape scene's textures (save_parts)
+        data["textures"] = [{"file": f"texture_{p.name}.png", "shapes": list(p.shapes),
+                             "input": str(p.path), "atlas_box": list(p.box)}
+                            for p in scene.parts]
     if path.exists():
         try:
             old = json.loads(path.read_text())

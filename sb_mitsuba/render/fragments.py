@@ -28,7 +28,7 @@ import torch
 
 from .. import __version__
 from ..cache import CorruptCacheError, load_arrays, load_or_build, save_arrays
-from ..scene.scene import MeshData
+from ..scene.mesh import MeshData
 from ..scene.views import Views
 from .render import BACKGROUND, TextureRenderer, render_from_fragments, used_texel_mask
 

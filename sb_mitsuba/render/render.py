@@ -24,7 +24,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..scene.scene import FILTER_TYPES, WRAP_MODES, MeshData
+from ..scene.mesh import MeshData
+from ..scene.scene import FILTER_TYPES, WRAP_MODES
 from ..scene.views import Views
 
 TEXTURE_KEY = "mesh.bsdf.reflectance.data"
@@ -66,6 +67,15 @@ def mitsuba_mesh(mesh: MeshData, bsdf=None, name: str = "mesh"):
         p["vertex_normals"] = mi.Float(np.ascontiguousarray(mesh.normals, np.float32).ravel())
     p.update()
     return m
+
+
+def with_occluders(shapes: dict, mesh: MeshData, albedo: float = 0.5) -> dict:
+    """``shapes`` (a scene dict's entries) plus ``mesh.occluders`` (a multi-shape scene's
+    untextured shapes, scene/shapes.py) as key ``occluders``: grey diffuse."""
+    if mesh.occluders is None:
+        return shapes
+    bsdf = _mi().load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": albedo}})
+    return {**shapes, "occluders": mitsuba_mesh(mesh.occluders, bsdf, name="occluders")}
 
 
 def _bitmap(texture: np.ndarray, raw: bool = True, filter_type: str = "bilinear",
@@ -112,13 +122,18 @@ class TextureRenderer:
         # re-renders with the sensor it was given, so re-posing one shared sensor before the
         # backward pass of an earlier view would send that view's gradients to wrong texels.
         self._ad_sensors: dict[tuple, object] = {}
-        self.scene = mi.load_dict({
+        self.scene = mi.load_dict(with_occluders({
             "type": "scene",
             "integrator": {"type": "sb_fragments", "background": background},
             "frag_sensor": sensor({"type": "stratified", "sample_count": 1, "jitter": False}),
             "mesh": mitsuba_mesh(mesh, bsdf),
-        })
+        }, mesh))
         self.params = mi.traverse(self.scene)
+        if mesh.occluders is not None:  # its registry id, as the shape_id AOV writes it
+            import drjit as dr
+
+            target = next(sh for sh in self.scene.shapes() if sh.id() == "mesh")
+            self._mesh_id = float(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(target))[0])
         self._view = 0
         self._shape_ids: set[int] | None = None
 
@@ -155,6 +170,8 @@ class TextureRenderer:
         img = np.array(mi.render(self.scene, sensor=0, spp=1, seed=0))
         uv = img[..., 3:5].astype(np.float32)
         mask = img[..., 5] > 0.5
+        if self.mesh.occluders is not None:  # only the stylized mesh's pixels are fragments
+            mask &= img[..., 6] == self._mesh_id
         uv[~mask] = 0.0
         return uv, mask
 
@@ -385,7 +402,7 @@ def render_lit(mesh: MeshData, texture: np.ndarray, views: Views, spp: int = 64,
     bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(
         srgb_to_linear(texture), filter_type=filter_type, wrap_mode=wrap_mode)})
     res = views.resolution
-    scene = mi.load_dict({
+    scene = mi.load_dict(with_occluders({
         "type": "scene",
         "integrator": {"type": "path", "max_depth": 4},
         "sensor": {"type": "perspective", "fov": views.fov, "fov_axis": "x",
@@ -397,7 +414,7 @@ def render_lit(mesh: MeshData, texture: np.ndarray, views: Views, spp: int = 64,
         "key": {"type": "directional", "direction": [0.0, 0.0, 0.0],
                 "irradiance": {"type": "rgb", "value": 2.2}},
         "mesh": mitsuba_mesh(mesh, bsdf),
-    })
+    }, mesh))
     params = mi.traverse(scene)
     out = []
     for i in range(len(views)):

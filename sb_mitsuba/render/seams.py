@@ -26,7 +26,7 @@ import torch
 from scipy.ndimage import distance_transform_edt
 
 from ..scene.charts import chart_texels
-from ..scene.scene import MeshData, surface_points
+from ..scene.mesh import MeshData, surface_points
 from .render import sample_texture
 
 #: Gutter texels within this many texels of a seam are written by :func:`continue_across`:

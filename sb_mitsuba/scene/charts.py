@@ -78,7 +78,7 @@ def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
 def chart_texels(mesh, shape: tuple[int, int]) -> np.ndarray:
     """(H, W) bool: the texels of a texture of ``shape`` whose centres lie in one of the
     mesh's UV triangles (:func:`texel_surface_points`). ``mesh``: a
-    :class:`sb_mitsuba.scene.scene.MeshData` (or anything with ``to_trimesh()``). Square textures
+    :class:`sb_mitsuba.scene.mesh.MeshData` (or anything with ``to_trimesh()``). Square textures
     are rasterised directly; others at their long side and resampled (nearest)."""
     h, w = shape
     s = max(h, w)

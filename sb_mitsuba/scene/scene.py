@@ -1,4 +1,4 @@
-"""Scene input: a Mitsuba scene XML with one textured mesh, or a bare mesh file.
+"""Scene input: a Mitsuba scene XML, or a bare mesh file.
 
 The XML's mesh is an ``obj``/``ply`` shape with a ``diffuse`` BSDF whose ``reflectance`` is a
 ``bitmap``. The guidance texture and the style-mask texture may be declared in the same XML
@@ -8,6 +8,9 @@ given on the command line, which wins.
 Geometry is taken from the scene Mitsuba loaded (``to_world`` baked in, vertices split at UV
 seams); file names of textures come from the XML itself, so textures are read in sRGB
 without Mitsuba's linearisation.
+
+A scene XML with several shapes is read by shapes.py: its textured shapes are stylized
+together in one texture atlas, the others are occluders.
 
 Owns reading the user's scene and its textures; it must not render or precompute.
 """
@@ -30,46 +33,15 @@ from .imageio import (
     load_image,
     resize_image,
 )
+from .mesh import MeshData, check_mesh, mesh_from_mitsuba, weld
 from .meshfiles import check_obj_faces, check_ply_faces, no_faces, obj_texture, ply_texture
+from .shapes import MESH_TYPES, TexturePart, load_shapes, xml_shapes
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
 #: The bitmap plugin's ``filter_type`` and ``wrap_mode`` values (Mitsuba's spelling) that every
 #: render of the texture honours; the first of each is Mitsuba's default.
 FILTER_TYPES = ("bilinear", "nearest")
 WRAP_MODES = ("repeat", "mirror", "clamp")
-
-
-@dataclass
-class MeshData:
-    """A triangle mesh with per-vertex UVs in Mitsuba's convention.
-
-    Attributes:
-        vertices: ``(N, 3)`` float32 world-space positions.
-        faces: ``(F, 3)`` int32 vertex indices.
-        uvs: ``(N, 2)`` float32 texture coordinates; ``v`` runs *down* the texture image
-            (Mitsuba flips OBJ's ``v`` on load), so texel ``(row, col) = (v·H, u·W)``.
-        normals: ``(N, 3)`` float32 or None.
-    """
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    uvs: np.ndarray
-    normals: np.ndarray | None = None
-
-    def content_hash(self) -> bytes:
-        return b"".join(np.ascontiguousarray(a).tobytes()
-                        for a in (self.vertices, self.faces, self.uvs))
-
-    def to_trimesh(self):
-        """A trimesh with OBJ-convention UVs (``v`` up), for export and the guidance generator."""
-        import trimesh  # local: ~0.3 s to import; only for export and non-Mitsuba formats
-
-        uv = self.uvs.astype(np.float64).copy()
-        uv[:, 1] = 1.0 - uv[:, 1]
-        m = trimesh.Trimesh(self.vertices, self.faces, process=False,
-                            vertex_normals=self.normals)
-        m.visual = trimesh.visual.TextureVisuals(uv=uv)
-        return m
 
 
 @dataclass
@@ -90,6 +62,8 @@ class SceneInput:
             texture (fragments, Mitsuba, lit previews) looks it up this way.
         texture_format: the texture file's format (suffix, bit depth, linear or sRGB), the
             format the stylized texture is written in too.
+        parts: a multi-shape scene's textures in the atlas ``texture`` (shapes.py); empty
+            for one shape.
     """
 
     mesh: MeshData
@@ -103,59 +77,13 @@ class SceneInput:
     filter_type: str = FILTER_TYPES[0]
     wrap_mode: str = WRAP_MODES[0]
     texture_format: ImageFormat = field(default_factory=lambda: ImageFormat(".png"))
+    parts: list[TexturePart] = field(default_factory=list)
 
     @property
     def sampling(self) -> dict[str, str]:
         """``{"filter_type": ..., "wrap_mode": ...}``: keyword arguments of every texture
         lookup (:func:`~sb_mitsuba.render.render.sample_texture`, the renderers)."""
         return {"filter_type": self.filter_type, "wrap_mode": self.wrap_mode}
-
-
-def _check_mesh(mesh: MeshData, src: Path) -> MeshData:
-    if len(mesh.faces) == 0:
-        raise InputError(no_faces(src, len(mesh.vertices)))
-    if mesh.uvs is None or len(mesh.uvs) != len(mesh.vertices):
-        raise InputError(
-            f"mesh {src} has no texture coordinates (UVs); the texture cannot be stylized "
-            "without them. Unwrap it first (e.g. Blender's Smart UV Project), or pass "
-            "--unwrap to unwrap it automatically with xatlas"
-        )
-    v = mesh.vertices[mesh.faces]
-    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-    if not np.isfinite(mesh.vertices).all():
-        raise InputError(f"mesh {src} has non-finite vertex positions")
-    if area.sum() <= 1e-12 * max(np.ptp(mesh.vertices, 0).max() ** 2, 1e-30):
-        raise InputError(f"mesh {src} is degenerate: its triangles have zero total area")
-    if not np.isfinite(mesh.uvs).all():
-        raise InputError(f"mesh {src} has non-finite texture coordinates (NaN or infinite UVs); "
-                         "re-export it, or unwrap it again (--unwrap)")
-    t = mesh.uvs[mesh.faces].astype(np.float64)
-    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    if 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum() <= 1e-12:
-        raise InputError(f"mesh {src} has degenerate texture coordinates: its triangles have "
-                         "zero area in texture space, so no texel can be stylized; unwrap it "
-                         "again (e.g. --unwrap)")
-    return mesh
-
-
-def _mesh_from_mitsuba(shape) -> MeshData:
-    import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
-
-    p = mi.traverse(shape)
-    keys = set(p.keys())
-    v = np.array(p["vertex_positions"], dtype=np.float32).reshape(-1, 3)
-    f = np.array(p["faces"], dtype=np.int64).reshape(-1, 3).astype(np.int32)
-    uv = (np.array(p["vertex_texcoords"], dtype=np.float32).reshape(-1, 2)
-          if "vertex_texcoords" in keys and dr_width(p["vertex_texcoords"]) else None)
-    n = (np.array(p["vertex_normals"], dtype=np.float32).reshape(-1, 3)
-         if "vertex_normals" in keys and dr_width(p["vertex_normals"]) else None)
-    return MeshData(v, f, uv, n)
-
-
-def dr_width(x) -> int:
-    import drjit as dr  # local: as mitsuba
-
-    return int(dr.width(x))
 
 
 def _load_mesh_file(path: Path, unwrap: bool, notices: list[str]
@@ -178,52 +106,15 @@ def _load_mesh_file(path: Path, unwrap: bool, notices: list[str]
         except RuntimeError as e:
             raise InputError(f"mesh {path}: Mitsuba cannot load it: {_short(e)}; re-export it "
                              "(triangles or quads, with UVs)") from None
-        mesh = _mesh_from_mitsuba(shape)
+        mesh = mesh_from_mitsuba(shape)
         if not has_normals:  # Mitsuba's normals crease at the UV seams
-            mesh = _weld(mesh)
+            mesh = weld(mesh)
         tex_path = obj_texture(path) if suffix == ".obj" else ply_texture(path)
     else:
         mesh, tex_path = _load_with_trimesh(path, notices)
     if mesh.uvs is None and unwrap:
         mesh = unwrap_mesh(mesh)
-    return _check_mesh(mesh, path), tex_path
-
-
-def surface_points(vertices: np.ndarray, decimals: int = 6) -> np.ndarray:
-    """``(N,)`` int64 id of each vertex's surface point: vertices at the same position (rounded
-    to ``decimals``), the copies of a vertex split at a UV seam, share one id."""
-    _, point = np.unique(np.round(np.asarray(vertices, np.float64), decimals), axis=0,
-                         return_inverse=True)
-    return point.reshape(-1)
-
-
-def welded_normals(vertices: np.ndarray, faces: np.ndarray, decimals: int = 6) -> np.ndarray:
-    """``(N, 3)`` float32 unit vertex normals, one per *position*: the area-weighted normals of
-    every face around it, whichever copy of a split vertex (UV seam) each face uses.
-
-    Why: Mitsuba computes an OBJ's missing normals per vertex *as split at UV seams*, so the
-    two copies of a seam vertex get different normals (on spot up to 67°, median 13°) and a
-    lit render's shading steps along every seam (up to 3 % of the brightness in a Cycles
-    close-up of spot's GLB; issue 11, docs/DESIGN.md §7 optim).
-    """
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    point = surface_points(v, decimals)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 · area
-    acc = np.zeros((int(point.max()) + 1, 3))
-    for k in range(3):
-        np.add.at(acc, point[f[:, k]], fn)
-    n = acc[point]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.maximum(length, 1e-30), [0.0, 0.0, 1.0]).astype(np.float32)
-
-
-def _weld(mesh: MeshData) -> MeshData:
-    """``mesh`` with :func:`welded_normals` (unchanged when it has no vertex normals)."""
-    if mesh.normals is None:
-        return mesh
-    return MeshData(mesh.vertices, mesh.faces, mesh.uvs,
-                    welded_normals(mesh.vertices, mesh.faces))
+    return check_mesh(mesh, path), tex_path
 
 
 def base_colour_image(material):
@@ -372,10 +263,6 @@ def _xml_bitmaps(path: Path) -> tuple[Path | None, dict[str, Path], int, dict[st
     return reflectance, named, len(shapes), sampling
 
 
-#: Shape plugins that load as :class:`mitsuba.Mesh`.
-_MESH_TYPES = ("obj", "ply", "serialized", "rectangle", "cube")
-
-
 def _load_xml(path: Path, unwrap: bool, notices: list[str]
               ) -> tuple[MeshData, Path | None, dict[str, Path], dict[str, str]]:
     import mitsuba as mi  # local: imported after the variant is chosen (variant.py)
@@ -403,7 +290,7 @@ def _load_xml(path: Path, unwrap: bool, notices: list[str]
     try:
         reflectance, named, _, sampling = _xml_bitmaps(path)
         # Mitsuba merges meshes that share a BSDF into one, so count them in the XML too.
-        n_xml = sum(s.get("type") in _MESH_TYPES for s in ET.parse(path).getroot().iter("shape"))
+        n_xml = sum(s.get("type") in MESH_TYPES for s in ET.parse(path).getroot().iter("shape"))
     except ET.ParseError as e:
         raise InputError(f"scene {path} is not valid XML: {e}") from None
     meshes = [s for s in scene.shapes() if isinstance(s, mi.Mesh)]
@@ -416,12 +303,12 @@ def _load_xml(path: Path, unwrap: bool, notices: list[str]
             f"scene {path} has {n_meshes} mesh shapes; expected exactly one textured mesh "
             "to stylize. Remove the others (or merge them into one mesh with one UV atlas)"
         )
-    mesh = _mesh_from_mitsuba(meshes[0])
+    mesh = mesh_from_mitsuba(meshes[0])
     if not authored:  # Mitsuba's normals crease at the UV seams
-        mesh = _weld(mesh)
+        mesh = weld(mesh)
     if mesh.uvs is None and unwrap:
         mesh = unwrap_mesh(mesh)
-    return _check_mesh(mesh, path), reflectance, named, sampling
+    return check_mesh(mesh, path), reflectance, named, sampling
 
 
 def _fit(img: np.ndarray, shape: tuple[int, int], what: str, notices: list[str],
@@ -435,13 +322,14 @@ def _fit(img: np.ndarray, shape: tuple[int, int], what: str, notices: list[str],
 
 def load_scene(path: str | Path, *, texture: str | Path | None = None,
                guide: str | Path | None = None, style_mask: str | Path | None = None,
-               unwrap: bool = False) -> SceneInput:
+               unwrap: bool = False, shapes: list[str] | None = None) -> SceneInput:
     """Read a scene XML or a bare mesh (OBJ/PLY/GLB) and its textures.
 
     Args:
         path: ``.xml`` Mitsuba scene, or a mesh file.
         texture, guide, style_mask: files overriding what the scene declares.
         unwrap: unwrap meshes without UVs with xatlas instead of refusing them.
+        shapes: ids of the textured shapes of a scene XML to stylize (default: all).
 
     Raises:
         InputError: the file is missing, Mitsuba rejects it, the mesh has no UVs, ...
@@ -456,6 +344,13 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
     notices: list[str] = []
     suffix = path.suffix.lower()
     if suffix == ".xml":
+        try:
+            specs = xml_shapes(path)
+        except ET.ParseError:
+            specs = []  # Mitsuba says what is wrong with it (below)
+        if len(specs) > 1 or shapes:
+            return _load_packed(path, specs, notices, texture=texture, guide=guide,
+                                style_mask=style_mask, shapes=shapes)
         mesh, tex_path, named, sampling = _load_xml(path, unwrap, notices)
     elif suffix in MESH_SUFFIXES:
         mesh, tex_path = _load_mesh_file(path, unwrap, notices)
@@ -490,3 +385,38 @@ def load_scene(path: str | Path, *, texture: str | Path | None = None,
         hashes["style_mask"] = file_sha256(mask_path)
     return SceneInput(mesh, tex, g, m, path, tex_path, notices, hashes, **sampling,
                       texture_format=tex_format)
+
+
+def _load_packed(path: Path, specs: list, notices: list[str], *, texture, guide, style_mask,
+                 shapes: list[str] | None) -> SceneInput:
+    """A scene XML with several shapes (shapes.py), the command line's guidance and
+    style-mask textures in place of the XML's: of the texture's size for one stylized
+    texture, of the atlas's (a run's ``guide.png``) for several."""
+    if texture is not None:
+        raise InputError(f"scene {path} has {len(specs)} shapes: each names its texture in "
+                         "the XML, so --texture cannot replace them; edit the XML instead")
+    _, named, _, _ = _xml_bitmaps(path)  # (checks filter_type and wrap_mode)
+    packed = load_shapes(path, specs, named, notices, only=shapes)
+    for key, allowed in (("filter_type", FILTER_TYPES), ("wrap_mode", WRAP_MODES)):
+        value = packed.sampling.setdefault(key, allowed[0])
+        if value not in allowed:
+            raise InputError(f"scene {path}: the texture's bitmap {key} is {value!r}; "
+                             f"expected one of {', '.join(map(repr, allowed))}")
+    shape = packed.texture.shape[:2]
+    maps = {"guide": packed.guide, "style_mask": packed.style_mask}
+    for what, given, mode in (("guide", guide, "gray"), ("style_mask", style_mask, "rgb")):
+        if given is None:
+            continue
+        label = "guidance texture" if what == "guide" else "style-mask texture"
+        img = load_image(given, what=label, mode=mode, notices=notices)
+        if len(packed.parts) > 1 and img.shape[:2] != shape:
+            raise InputError(
+                f"{label} {given} is {img.shape[1]}x{img.shape[0]}; scene {path} packs "
+                f"{len(packed.parts)} textures into a {shape[1]}x{shape[0]} atlas, so it must "
+                f"be that size (a run's guide.png is), or be declared per shape in the XML "
+                f"(<texture type=\"bitmap\" id=\"{what}_SHAPE_ID\">)")
+        maps[what] = _fit(img, shape, f"{label} {given}", notices, nearest=what != "guide")
+        packed.hashes[what] = file_sha256(given)
+    return SceneInput(packed.mesh, packed.texture, maps["guide"], maps["style_mask"], path,
+                      packed.parts[0].path, notices, packed.hashes, **packed.sampling,
+                      texture_format=packed.fmt, parts=packed.parts)

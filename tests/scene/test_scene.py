@@ -98,12 +98,18 @@ def test_mesh_without_uvs_is_refused(assets, variant):
         load_scene(assets / "s.xml")
 
 
-def test_several_shapes_are_refused(assets, variant):
+def test_two_shapes_sharing_a_texture_are_stylized_together(assets, variant):
+    """Two shapes with the same texture file: one texture, both meshes, nothing packed."""
     write_quad(assets / "quad2.obj")
     (assets / "s.xml").write_text('<scene version="3.0.0">' + shape_xml("quad.obj", BITMAP)
                                   + shape_xml("quad2.obj", BITMAP) + "</scene>")
-    with pytest.raises(InputError, match="2 mesh shapes"):
-        load_scene(assets / "s.xml")
+    scene = load_scene(assets / "s.xml")
+    single = load_scene(assets / "quad.obj", texture=assets / "tex.png")
+    assert len(scene.parts) == 1 and scene.parts[0].shapes == ("shape0", "shape1")
+    assert np.array_equal(scene.texture, single.texture)
+    assert len(scene.mesh.faces) == 2 * len(single.mesh.faces)
+    assert np.allclose(scene.mesh.uvs, np.concatenate([single.mesh.uvs] * 2))
+    assert scene.mesh.occluders is None
 
 
 def test_bitmap_filter_and_wrap_are_read_and_checked(assets, variant):
