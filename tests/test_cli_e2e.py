@@ -92,9 +92,10 @@ def test_a_scene_with_two_textured_shapes_and_a_ground(tmp_path, cache, variant)
     bundled example of such a scene, tested in tests/scene/test_shapes.py)."""
     obj = SPOT / "spot_triangulated.obj"
     sizes = {"left": (64, 64), "right": (32, 48)}
-    for name, (h, w) in sizes.items():
-        Image.open(SPOT / "spot_texture.png").convert("RGB").resize((w, h)).save(
-            tmp_path / f"{name}.png")
+    for name, (h, w) in sizes.items():  # the right one in inverted colours
+        img = rgb(SPOT / "spot_texture.png")
+        img = 1 - img if name == "right" else img
+        Image.fromarray(np.uint8(img * 255)).resize((w, h)).save(tmp_path / f"{name}.png")
     shapes = "".join(
         f'<shape type="obj" id="{name}"><string name="filename" value="{obj}"/>'
         f'<transform name="to_world"><translate x="{x}"/></transform><bsdf type="diffuse">'
@@ -117,6 +118,12 @@ def test_a_scene_with_two_textured_shapes_and_a_ground(tmp_path, cache, variant)
         y0, x0, h, w = t["atlas_box"]
         assert np.array_equal(got, atlas[y0:y0 + h, x0:x0 + w]), t  # cut out of the atlas
         assert np.abs(got - before).mean() > 0.05, t  # and stylized
+    # each texture colour-matched to the painting on its own: both start near its mean
+    start, paint = rgb(out / "texture_color_matched.png"), rgb(STYLES / "starry_night.jpg")
+    for t in run["textures"]:
+        y0, x0, h, w = t["atlas_box"]
+        mean = start[y0:y0 + h, x0:x0 + w].reshape(-1, 3).mean(0)
+        assert np.abs(mean - paint.reshape(-1, 3).mean(0)).max() < 0.12, (t, mean)  # pooled: 0.3
 
 
 def red_stripes_left(n: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -41,6 +41,7 @@ from ..scene.charts import chart_texels
 from ..scene.color import match_colors, match_colors_regions
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
+from ..scene.shapes import part_map
 from ..scene.synthetic import random_texture
 from ..scene.views import Views, make_views
 from ..style.dictionary import build_or_load, estimate_dictionary_bytes
@@ -340,12 +341,19 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
         if cfg.color_match:
             pix = [(st.image[st.mask] if st.mask is not None else st.image.reshape(-1, 3))
                    for st in styles]
-            if regions_tex is None:
+            if regions_tex is None and len(scene.parts) < 2:
                 content = match_colors(content, used, pix[0])
-            else:
-                reg = resize_image(regions_tex.astype(np.float32), tex_shape, nearest=True)
-                reg = np.round(reg).astype(np.int64)
-                content = match_colors_regions(content, used, reg, pix)
+            else:  # per style region and per texture of a multi-shape scene (shapes.py)
+                reg = np.zeros(tex_shape, np.int64)
+                if regions_tex is not None:
+                    reg = resize_image(regions_tex.astype(np.float32), tex_shape, nearest=True)
+                    reg = np.round(reg).astype(np.int64)
+                n = max(1, len(scene.parts))
+                if n > 1:
+                    part = part_map(scene.parts, scene.texture.shape[:2], tex_shape)
+                    reg = np.where(reg >= 0, reg * n + part, -1)
+                content = match_colors_regions(content, used, reg,
+                                               [p for p in pix for _ in range(n)])
         done(f"color{tag}", t0)
         sigma = step_blur(cfg, style_images, style_masks)
         confidence, step_mask, sigma_map = rare_texel_blurs(cfg, scene.mesh, frags, counts,

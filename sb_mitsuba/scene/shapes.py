@@ -202,6 +202,19 @@ def split(atlas: np.ndarray, parts: list[TexturePart],
     return out
 
 
+def part_map(parts: list[TexturePart], atlas_shape: tuple[int, int],
+             shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W)`` int64 of ``shape`` (the atlas at any resolution): the index of the part each
+    texel belongs to, the gutters split halfway between neighbouring boxes (as :func:`paste`
+    fills them)."""
+    order = sorted(range(len(parts)), key=lambda k: parts[k].box[1])
+    edges = [0] + [(parts[a].box[1] + parts[a].box[3] + parts[b].box[1]) / 2
+                   for a, b in zip(order, order[1:], strict=False)] + [atlas_shape[1]]
+    x = (np.arange(shape[1]) + 0.5) * atlas_shape[1] / shape[1]
+    col = np.asarray(order)[np.searchsorted(edges[1:-1], x, side="right")]
+    return np.broadcast_to(col[None, :], shape).astype(np.int64)
+
+
 def part_name(spec_ids: list[str], path: Path, taken: set[str]) -> str:
     """A file-safe output name for a texture: its shapes' ids, else its file's stem."""
     raw = "+".join(spec_ids) if len(spec_ids) <= 3 else path.stem

@@ -11,7 +11,7 @@ import pytest
 
 from sb_mitsuba.errors import InputError
 from sb_mitsuba.scene.scene import load_scene
-from sb_mitsuba.scene.shapes import TexturePart, atlas_uvs, pack, paste, split
+from sb_mitsuba.scene.shapes import TexturePart, atlas_uvs, pack, part_map, paste, split
 
 PAIR = Path(__file__).resolve().parents[2] / "scenes" / "pair" / "pair.xml"
 
@@ -27,6 +27,10 @@ def test_pack_paste_split_round_trip(rng):
     assert np.array_equal(back[0], a) and np.array_equal(back[1], b)
     # the gutter repeats the nearest texture's edge: a bilinear tap over a border reads it
     assert np.array_equal(atlas[0, 4:34], a[0]) and np.array_equal(atlas[4:24, 0], a[:, 0])
+    # each texel's texture (for the colour match per texture), at the atlas's size and half
+    m = part_map(parts, shape, shape)
+    assert (m[:, :36] == 0).all() and (m[:, 36:] == 1).all()  # gutter 34..38 split at 36
+    assert (part_map(parts, shape, (24, 26))[:, :18] == 0).all()
     # UV (u, v) of a texture lands on the same texel of its box
     uv = np.array([[0.0, 0.0], [1.0, 1.0], [0.5, 0.25]], np.float32)
     got = atlas_uvs(uv, boxes[1], shape) * np.array([shape[1], shape[0]])
