@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .manifest import BOOL_KEYS, CONFIG_KEYS, PATH_LIST_KEYS, Job
+from .manifest import BOOL_KEYS, CONFIG_KEYS, NAME_LIST_KEYS, PATH_LIST_KEYS, Job
 
 STATE_DIR = ".batch"
 EXIT_INTERRUPTED = 130
@@ -83,7 +83,7 @@ def run_argv(job: Job, out: Path, *, variant: str, cache: str | None,
     for k in ("mesh", "texture", "guide", "style_mask_texture", "config", "preset"):
         if o.get(k):
             argv += ["--" + k.replace("_", "-"), o[k]]
-    for k in PATH_LIST_KEYS:
+    for k in PATH_LIST_KEYS + NAME_LIST_KEYS:
         for v in o.get(k, []):
             argv += ["--" + k.replace("_", "-"), v]
     for k in BOOL_KEYS:

@@ -2,7 +2,7 @@
 
 Every key of a job is a ``stylebrush run`` option with dashes as underscores (``scene``,
 ``mesh``, ``texture``, ``guide``, ``style``/``styles``, ``style_mask_texture``,
-``style_image_mask``, ``unwrap``, ``preset``, ``config``, ``no_previews`` and every
+``style_image_mask``, ``shape``, ``unwrap``, ``preset``, ``config``, ``no_previews`` and every
 :class:`~sb_mitsuba.config.Config` field), plus ``name`` (the output subfolder) and the Ray
 request ``cpus``/``gpus``. Top-level keys are defaults for every job; relative paths are
 relative to the manifest's folder. An optional ``[cross]`` table makes the cross product of
@@ -42,12 +42,14 @@ PATH_KEYS = ("scene", "mesh", "texture", "guide", "style_mask_texture", "config"
 #: Keys that are lists of input paths (a single string is accepted too).
 PATH_LIST_KEYS = ("style", "style_image_mask")
 BOOL_KEYS = ("unwrap", "no_previews")
+#: Keys that are lists of names (a single string is accepted too): a scene's shape ids.
+NAME_LIST_KEYS = ("shape",)
 #: Keys of the batch itself, not of ``run``.
 BATCH_KEYS = ("name", "cpus", "gpus")
 CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
 ALIASES = {"styles": "style", "style_image_masks": "style_image_mask"}
-KNOWN_KEYS = (BATCH_KEYS + PATH_KEYS + PATH_LIST_KEYS + BOOL_KEYS + ("preset",) + CONFIG_KEYS
-              + tuple(ALIASES))
+KNOWN_KEYS = (BATCH_KEYS + PATH_KEYS + PATH_LIST_KEYS + NAME_LIST_KEYS + BOOL_KEYS + ("preset",)
+              + CONFIG_KEYS + tuple(ALIASES))
 
 
 
@@ -144,6 +146,11 @@ def _check_options(opts: dict[str, Any], base: Path, where: str,
                 fail(key, f"must be a path or an array of paths, got {_type_name(val)}")
             out[k] = [str((base / v).resolve()) if not Path(v).is_absolute() else v
                       for v in vals]
+        elif k in NAME_LIST_KEYS:
+            vals = [val] if isinstance(val, str) else val
+            if not isinstance(vals, list) or not all(isinstance(v, str) and v for v in vals):
+                fail(key, f"must be a name or an array of names, got {_type_name(val)}")
+            out[k] = list(vals)
         elif k in BOOL_KEYS:
             if not isinstance(val, bool):
                 fail(key, f"must be true or false, got {val!r}")

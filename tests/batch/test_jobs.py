@@ -24,7 +24,7 @@ def test_run_argv_is_what_run_parses(tmp_path):
     opts = {"scene": "/d/s p ä.xml", "guide": "/d/g.png", "style": ["/d/x.jpg", "/d/y.jpg"],
             "style_image_mask": ["/d/mx.png", "/d/my.png"], "style_mask_texture": "/d/m.png",
             "preset": "tiny", "no_previews": True, "unwrap": True, "iterations": 7,
-            "tv_weight": 1e-5, "color_match": False, "method": "nnfm"}
+            "tv_weight": 1e-5, "color_match": False, "method": "nnfm", "shape": ["a", "b"]}
     argv = run_argv(Job("j", opts), tmp_path, variant="llvm_ad_rgb", cache="/c", resume=False)
     a = build_parser().parse_args(argv)
     assert (a.command, a.variant, a.scene, a.guide, a.style, a.style_image_mask) == \
@@ -32,6 +32,7 @@ def test_run_argv_is_what_run_parses(tmp_path):
     assert (a.style_mask_texture, a.preset, a.no_previews, a.unwrap) == \
         ("/d/m.png", "tiny", True, True)
     assert (a.iterations, a.tv_weight, a.color_match, a.method) == (7, 1e-5, False, "nnfm")
+    assert a.shape == ["a", "b"]
     assert (a.cache, a.out, a.force) == ("/c", str(tmp_path / "j"), True)
     r = build_parser().parse_args(run_argv(Job("j", opts), tmp_path, variant="auto",
                                            cache="/c", resume=True))

@@ -34,6 +34,7 @@ name = "one"
 scene = "a/one.xml"
 styles = ["s/x.jpg", "s/y.jpg"]
 style_mask_texture = "a/mask.png"
+shape = "bob"
 iterations = 7
 color_match = false
 
@@ -48,6 +49,7 @@ exclude = ["two-yy"]
     assert [j.name for j in jobs] == ["one", "m1-x", "m1-yy", "two-x"]
     one = jobs[0].options
     assert one["scene"] == str(lib / "a" / "one.xml")
+    assert one["shape"] == ["bob"]  # a name, not a path: not resolved
     assert one["style"] == [str(lib / "s" / "x.jpg"), str(lib / "s" / "y.jpg")]
     assert one["style_mask_texture"] == str(lib / "a" / "mask.png")
     assert (one["iterations"], one["preset"], one["no_previews"], one["color_match"]) == \
@@ -73,6 +75,8 @@ BAD = [
      '[[jobs]]\nname = "a"\nscene = "t.xml"\nstyles = ["x.jpg"]\n', 5, ["'a' is used twice"]),
     ('[[jobs]]\nname = "a"\nscene = "s.xml"\nstyles = [1, 2]\n', 4,
      ["'styles'", "array of paths"]),
+    ('[[jobs]]\nname = "a"\nscene = "s.xml"\nstyles = ["x.jpg"]\nshape = 3\n', 5,
+     ["'shape'", "array of names"]),
     ('[[jobs]]\nname = "a"\nscene = s.xml\nstyles = ["x.jpg"]\n', 3, ["not valid TOML"]),
     ('[[jobs]]\nname = "a"\nscene = "s.xml"\nstyles = ["x.jpg"\n', 4, ["not valid TOML"]),
     ('[[jobs]]\nscene = "s.xml"\nstyles = ["x.jpg"]\n', 1, ["'name' is missing"]),
