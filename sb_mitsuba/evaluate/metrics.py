@@ -497,7 +497,8 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     # density would magnify the reference 2-4x too little).
     written = load_image(run_dir / "texture.png", what="stylized texture")
     out["texture"] = texture_quality(scene.mesh, written, [st["image"] for st in styles],
-                                     frags_d, cfg.style_size, [st["mask"] for st in styles])
+                                     frags_d, cfg.style_size, [st["mask"] for st in styles],
+                                     stride=cfg.feature_downsample)
     # The two sides of the UV seams, one texel in (seams.py), beside the colour-matched start's.
     out["texture"]["seam_rms"] = seam_difference(written, scene.mesh, **scene.sampling)
     if (run_dir / "texture_color_matched.png").is_file():

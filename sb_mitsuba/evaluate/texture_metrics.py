@@ -14,6 +14,10 @@ All pure numpy/torch, no rendering. Definitions (issue 11, item 6):
   ``footprint.texels_per_pixel`` (the median over the covered pixels of all views of
   √|det ∂(texel)/∂(pixel)|). The reference is the style image, as the loss sees it (at
   ``style_size``), resized by ``m`` (:func:`magnified_style`).
+* **periodicity** (:func:`periodicity`): the strongest angular peak of a tile's power spectrum
+  relative to its ring, at periods of 3 to 3·d rendered pixels (d = feature_downsample, the
+  loss's feature grid), median over tiles; a lattice of dots the grid prints scores far above
+  the painting (docs/notes/2026-12-21-lattice.md).
 * **chart texels**: the texels inside the mesh's UV triangles, eroded by 2 texels
   (:func:`chart_mask`), so gutters and chart borders do not count.
 * **UV orientation**: the structure-tensor orientation of the texture's luma
@@ -30,7 +34,7 @@ import math
 
 import numpy as np
 import torch
-from scipy.ndimage import binary_erosion, median_filter
+from scipy.ndimage import binary_erosion, median_filter, uniform_filter
 
 from ..flow.orientation import orientation_field
 from ..render.footprint import pixel_texel_density, texels_per_pixel  # noqa: F401  (re-exported)
@@ -85,12 +89,66 @@ def structure(img: np.ndarray, mask: np.ndarray | None = None) -> float:
     return texel_noise(avg, m2) / max(full, 1e-12)
 
 
+# --- periodicity: a lattice of dots --------------------------------------------------------------
+
+
+def _ring_peaks(tile: int, min_period: float, max_period: float) -> list[np.ndarray]:
+    """The rings of a ``tile``² FFT whose periods lie in the band: one flat index array per
+    integer radius (cycles per tile), the half-plane ``fx > 0 or (fx = 0, fy > 0)`` only (a real
+    image's spectrum is symmetric)."""
+    f = np.fft.fftfreq(tile) * tile
+    fy, fx = np.meshgrid(f, f, indexing="ij")
+    k = np.rint(np.hypot(fy, fx)).astype(int)
+    half = (fx > 0) | ((fx == 0) & (fy > 0))
+    lo, hi = math.ceil(tile / max_period), math.floor(tile / min_period)
+    return [np.flatnonzero(half & (k == r)) for r in range(lo, hi + 1)]
+
+
+def periodicity(texture: np.ndarray, mask: np.ndarray | None = None, min_period: float = 3.0,
+                max_period: float = 12.0, tile: int = 64, min_cover: float = 0.9) -> float:
+    """How strongly a regular lattice shows in ``texture``: the strongest angular peak of the
+    local power spectrum, relative to its ring, at periods between ``min_period`` and
+    ``max_period`` texels.
+
+    texture: (H, W, 3) RGB or (H, W) grey, float in [0, 1]; mask: (H, W) bool texels that count
+    (the chart texels some view sees; None = all). The texture is cut into ``tile``² tiles
+    (half a tile apart) with at least ``min_cover`` of their texels in the mask; in each, the
+    grey image minus its mean over the masked texels (0 outside them) is Hann-windowed and
+    its power spectrum taken, smoothed by a 3×3 box in frequency (about the Hann window's main
+    lobe, over which a lattice's peak spreads; it cuts the scatter of single bins, which alone
+    would put white noise near 10); per ring of integer radius (cycles per tile) in the band,
+    ``max / median`` over its angles; the tile scores its largest ring ratio. Returns the
+    median over the tiles, a float ≥ 1: about 4 for white noise, about 15 for *The Starry
+    Night* at 384 px (its strokes run one way in a tile: an angular peak too), 60–150 for a
+    clear lattice of dots (tests/evaluate/test_texture_metrics.py); NaN when no tile
+    qualifies. Compare a result with its painting at the same magnification
+    (:func:`texture_quality`).
+    """
+    x = np.asarray(texture, np.float32)
+    g = (to_gray(x) if x.ndim == 3 else x).astype(np.float64)
+    m = np.ones(g.shape, bool) if mask is None else np.asarray(mask, bool)
+    win = np.outer(np.hanning(tile), np.hanning(tile))
+    rings = _ring_peaks(tile, min_period, max_period)
+    step, scores = max(1, tile // 2), []
+    for y in range(0, g.shape[0] - tile + 1, step):
+        for x0 in range(0, g.shape[1] - tile + 1, step):
+            mm = m[y:y + tile, x0:x0 + tile]
+            if mm.mean() < min_cover:
+                continue
+            t = g[y:y + tile, x0:x0 + tile]
+            p = np.abs(np.fft.fft2(np.where(mm, t - t[mm].mean(), 0.0) * win)) ** 2
+            p = uniform_filter(p, 3, mode="wrap").ravel()
+            ratios = [p[r].max() / med for r in rings if r.size and (med := np.median(p[r])) > 0]
+            scores.append(max([1.0, *ratios]))
+    return float(np.median(scores)) if scores else float("nan")
+
+
 # --- charts, texel density, the painting at the texture's magnification ------------------------
 
 
 def chart_mask(mesh, shape: tuple[int, int], erode: int = CHART_EROSION) -> np.ndarray:
     """(H, W) bool texels inside the mesh's UV triangles (``scene.charts.chart_texels``), eroded by
-    ``erode`` texels. mesh: :class:`sb_mitsuba.scene.scene.MeshData`."""
+    ``erode`` texels. mesh: :class:`sb_mitsuba.scene.mesh.MeshData`."""
     m = chart_texels(mesh, shape)
     if erode > 0:
         m = binary_erosion(m, np.ones((3, 3), bool), iterations=erode, border_value=0)
@@ -205,21 +263,39 @@ def style_as_seen(style: np.ndarray, style_size: int) -> np.ndarray:
 
 
 def texture_quality(mesh, texture: np.ndarray, styles: list[np.ndarray], frags,
-                    style_size: int, style_masks: list[np.ndarray | None] | None = None) -> dict:
+                    style_size: int, style_masks: list[np.ndarray | None] | None = None,
+                    stride: int = 4) -> dict:
     """Texel-noise figures of a result ``texture`` (H, W, 3) as written, over its chart texels,
     against each style magnified as much as its strokes are on the texture (the magnification
     from ``frags``, the run's training views), over its style-image mask where it has one
     (``style_masks``, None entries = whole painting). Keys: ``texels_per_pixel`` and, averaged
     over the styles, those of :func:`noise_report` (``noise``, ``structure``, ``ref_noise``,
-    ``ref_structure``, ``noise_ratio``, ``structure_ratio``)."""
+    ``ref_structure``, ``noise_ratio``, ``structure_ratio``), and ``periodicity``,
+    ``ref_periodicity``, ``periodicity_ratio``: :func:`periodicity` at periods of 3 to
+    3·``stride`` rendered pixels (``stride``: the loss's feature grid, feature_downsample), of
+    the texture and the painting both brought to one texel per rendered pixel (a denser texture
+    downsampled: its upsampling would print a lattice of its own), in 64² tiles, or 32² where
+    the smaller of them is under 128 texels (the ``tiny`` preset's 96 px painting)."""
     shape = texture.shape[:2]
     mask = chart_mask(mesh, shape)
     m = texels_per_pixel(frags, shape)
+    f = min(1.0, 1.0 / m)  # the texture's texels per rendered pixel after the downsampling
+    small = (max(1, round(shape[0] * f)), max(1, round(shape[1] * f)))
     style_masks = style_masks or [None] * len(styles)
+    seen = [style_as_seen(s, style_size) for s in styles]
+    smallest = min(*small, *(round(min(x.shape[:2]) * m * f) for x in seen))
+    band = {"min_period": 3.0, "max_period": 3.0 * stride,
+            "tile": 64 if smallest >= 2 * 64 else 32}  # one tile size for result and paintings
+    per = periodicity(resize_image(texture, small),
+                      resize_image(mask.astype(np.float32), small) > 0.999, **band)
     reps = []
-    for s, sm in zip(styles, style_masks, strict=True):
-        ref = magnified_style(style_as_seen(s, style_size), m)
+    for x, sm in zip(seen, style_masks, strict=True):
+        ref = magnified_style(x, m)
         reps.append(noise_report(texture, mask, ref, reference_mask(ref.shape[:2], sm)))
+        ref = magnified_style(x, m * f)
+        ref_per = periodicity(ref, reference_mask(ref.shape[:2], sm), **band)
+        reps[-1].update(periodicity=per, ref_periodicity=ref_per,
+                        periodicity_ratio=per / max(ref_per, 1e-12))
     out = {"texels_per_pixel": m}
     for k in reps[0]:
         out[k] = float(np.mean([r[k] for r in reps]))

@@ -32,7 +32,7 @@ from ..render.footprint import scale_gradient, view_weights
 from ..render.render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from ..render.seams import seam_loss
 from ..render.variant import choose_variant, torch_device
-from ..render.window import Window, foreground_window, full_window, subpixel_window
+from ..render.window import Window, foreground_window, full_window, jitter_draw, subpixel_window
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
 from ..scene.views import Views
@@ -89,19 +89,17 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
 
 def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
               objective, windows: dict[int, Window], weights: dict[int, torch.Tensor]):
-    """The loss of one view (one term of a step): render the view's window, weight the
-    gradient per pixel, evaluate the objective → (loss, terms).
-
-    ``windows``: each view's crop (window.py); ``weights``: a per-view cache of the pixel
-    weights (footprint.py), filled on a view's first draw.
-    """
-    win = windows[view]
+    """The loss of one view, → (loss, terms): render its crop (``windows``, moved per draw with
+    ``cfg.grid_jitter``: window.jitter_draw), weight the gradient per pixel (``weights``: a
+    per-view cache over every crop the view may take, footprint.py), evaluate the objective."""
+    win, reach, inner = jitter_draw(windows[view], data.sets[view].shape, cfg.feature_downsample,
+                                    (cfg.seed, step, view) if cfg.grid_jitter else None)
     img = _render(cfg, data, tex, view, step, renderer, win)
     if cfg.view_weight_cos > 0:
         if view not in weights:
             weights[view] = view_weights(data.fragments, view, data.tex_shape,
-                                         cfg.view_weight_cos)[win].to(tex.device)
-        img = scale_gradient(img, weights[view])
+                                         cfg.view_weight_cos)[reach].to(tex.device)
+        img = scale_gradient(img, weights[view][inner])
     return objective(img, view, win)
 
 
@@ -116,7 +114,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         resume: a checkpoint dict (:func:`load_checkpoint`) to continue from.
         should_stop: polled every step; True saves a checkpoint and returns early.
         checkpoint_path: where checkpoints go every ``cfg.checkpoint_every`` steps.
-        mesh: the :class:`~sb_mitsuba.scene.scene.MeshData` (needed for ``renderer="mitsuba"``).
+        mesh: the :class:`~sb_mitsuba.scene.mesh.MeshData` (needed for ``renderer="mitsuba"``).
         release: free each finished scale but the last (set it to None in ``scales``).
         limits: a touch-up's :class:`~.touchup.ScaleLimit` per scale: its warm start, views,
             windows and the texels that may move.
@@ -157,6 +155,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         windows = {v: foreground_window(data.fragments.mask(v), cfg.feature_downsample)
                    for v in range(len(data.views)) if lim is None or v not in lim.windows}
         windows.update(lim.windows if lim is not None else {})
+        seen = np.flatnonzero(data.fragments.mask_bits.any(1))  # views occluders hide: none
+        seen = None if len(seen) == len(data.views) else seen
         keep = torch.from_numpy(lim.start(None, cfg.beta)).to(device) if lim else None
         weights: dict[int, torch.Tensor] = {}
         if resume is not None and s == start_scale:
@@ -184,7 +184,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                     save_checkpoint(checkpoint_path, s, it, tex, opt, rng, history, cfg)
                 break
             views = (lim.draw(rng, cfg.views_per_iter) if lim is not None else
-                     rng.choice(len(data.views), size=cfg.views_per_iter, replace=False))
+                     rng.choice(len(data.views), size=cfg.views_per_iter, replace=False)
+                     if seen is None else
+                     rng.choice(seen, size=min(cfg.views_per_iter, len(seen)), replace=False))
             opt.zero_grad(set_to_none=True)
             set_lr(opt, cosine_lr(cfg.lr, cfg.lr_end, it, cfg.iterations))
             terms_sum: dict[str, float] = {}

@@ -111,6 +111,10 @@ def test_evaluate_run_writes_metrics(tiny_run):
     assert all(k in m["optimized_by"] for k in ("swd_relu4_1", "nnfm", "align_dt_mean_deg"))
     # The UV seams of the texture as written and of the colour-matched start (0 = continuous).
     assert 0 <= m["texture"]["seam_rms_start"] < m["texture"]["seam_rms"] <= 3 ** 0.5
+    # The lattice figure beside the painting's at the same magnification (texture_metrics).
+    t = m["texture"]
+    assert t["periodicity"] >= 1 and t["ref_periodicity"] >= 1
+    assert t["periodicity_ratio"] == pytest.approx(t["periodicity"] / t["ref_periodicity"])
 
 
 def test_cli_eval_prints_and_stores(tiny_run, capsys):
@@ -119,6 +123,7 @@ def test_cli_eval_prints_and_stores(tiny_run, capsys):
     assert main(["eval", str(tiny_run), "--views", "2", "--train-views", "0"]) == 0
     out = capsys.readouterr().out
     assert "align_mean_deg" in out and "nnfm" in out and "held-out groups:" in out
+    assert "periodicity_ratio" in out
     saved = json.loads((tiny_run / "run.json").read_text())["metrics"]
     assert saved["n_views"] == 2 and "train" not in saved
 

@@ -101,3 +101,48 @@ def test_partial_style_reference_is_its_masked_part():
     assert part["noise_ratio"] < 0.8 * whole["noise_ratio"]
     # a mask of another shape is resampled to the reference's
     assert (tm.reference_mask((64, 64), right[::2, ::2]) == m).all()
+
+
+def dot_lattice(n: int, period: float, angle_deg: float, amp: float, noise: float,
+                seed: int = 0) -> np.ndarray:
+    """(n, n, 3) grey 0.4 + Gaussian dots (σ = 0.15 period) on a square lattice of ``period``
+    texels turned by ``angle_deg``, plus white noise of std ``noise``, clipped to [0, 1]."""
+    g = np.random.default_rng(seed)
+    y, x = np.mgrid[:n, :n].astype(np.float64)
+    a = math.radians(angle_deg)
+    u = (x * math.cos(a) + y * math.sin(a)) / period
+    v = (-x * math.sin(a) + y * math.cos(a)) / period
+    dots = np.exp(-((u - np.round(u)) ** 2 + (v - np.round(v)) ** 2) / (2 * 0.15 ** 2))
+    img = 0.4 + amp * dots + noise * g.standard_normal((n, n))
+    return np.clip(np.repeat(img[..., None], 3, -1), 0, 1).astype(np.float32)
+
+
+def test_periodicity_finds_a_lattice_of_dots_not_noise_nor_a_painting():
+    from sb_mitsuba.scene.imageio import load_image
+
+    noise = tm.periodicity(np.random.default_rng(1).random((256, 256, 3)).astype(np.float32))
+    painting = tm.periodicity(tm.style_as_seen(load_image("scenes/styles/starry_night.jpg"), 384))
+    square = tm.periodicity(dot_lattice(256, 4.0, 0.0, 0.3, 0.05))  # the feature stride
+    turned = tm.periodicity(dot_lattice(256, 4.5, 20.0, 0.2, 0.05))  # off the FFT's bins
+    assert 1.0 <= noise < 6.0, noise  # white noise: ~3.9
+    assert 6.0 < painting < 30.0, painting  # The Starry Night's strokes: ~14.6
+    assert square > 20 * noise and square > 5 * painting, (square, noise, painting)  # ~143
+    assert turned > 10 * noise and turned > 3 * painting, (turned, noise, painting)  # ~59
+    # a lattice coarser than the band (20 texels > max_period 12) is no lattice of the grid
+    assert tm.periodicity(dot_lattice(256, 20.0, 0.0, 0.3, 0.05)) < 6.0
+
+
+def test_periodicity_counts_only_the_tiles_inside_the_mask():
+    img = np.random.default_rng(2).random((256, 256, 3)).astype(np.float32)
+    img[:, 128:] = dot_lattice(256, 4.0, 0.0, 0.3, 0.05)[:, 128:]
+    left = np.zeros((256, 256), bool)
+    left[:, :128] = True
+    assert tm.periodicity(img, left) < 6.0
+    assert tm.periodicity(img, ~left) > 100.0
+    assert math.isnan(tm.periodicity(img, np.zeros((256, 256), bool)))
+    assert math.isnan(tm.periodicity(img[:60, :60]))  # smaller than one tile
+    # holes in the mask (a chart's gutter) are the tile's mean, not an edge
+    flat = (0.6 + 0.01 * np.random.default_rng(3).standard_normal((256, 256))).astype(np.float32)
+    holes = np.ones((256, 256), bool)
+    holes[:, np.arange(256) % 32 < 3] = False  # 61 of every 64 texels: every tile is used
+    assert tm.periodicity(flat, holes) < 6.0
