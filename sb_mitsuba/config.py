@@ -97,14 +97,6 @@ class Config:
                                    "whole painting (the paper); see "
                                    "docs/DESIGN.md")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
-    # Off by default: the views are fixed, so each draw of a view puts the d-pixel feature grid
-    # on the same surface points; moving it did not remove the dots seen in close-ups nor
-    # lower their periodicity on spot (docs/notes/2026-12-21-lattice.md).
-    grid_jitter: bool = _f(False, "move each drawn view's crop, and so its feature grid, by a "
-                           "random offset of 0 to d-1 pixels per axis (seeded from the step), "
-                           "so no surface point sits on the grid at every draw (measured: no "
-                           "effect on the close-ups' dots, docs/notes/2026-12-21-lattice.md); "
-                           "off = the paper's")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
                                ("auto", "fp32", "bf16", "fp16"))

@@ -32,7 +32,7 @@ from ..render.footprint import scale_gradient, view_weights
 from ..render.render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from ..render.seams import seam_loss
 from ..render.variant import choose_variant, torch_device
-from ..render.window import Window, foreground_window, full_window, jitter_draw, subpixel_window
+from ..render.window import Window, foreground_window, full_window, subpixel_window
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
 from ..scene.views import Views
@@ -89,17 +89,19 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
 
 def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
               objective, windows: dict[int, Window], weights: dict[int, torch.Tensor]):
-    """The loss of one view, → (loss, terms): render its crop (``windows``, moved per draw with
-    ``cfg.grid_jitter``: window.jitter_draw), weight the gradient per pixel (``weights``: a
-    per-view cache over every crop the view may take, footprint.py), evaluate the objective."""
-    win, reach, inner = jitter_draw(windows[view], data.sets[view].shape, cfg.feature_downsample,
-                                    (cfg.seed, step, view) if cfg.grid_jitter else None)
+    """The loss of one view (one term of a step): render the view's window, weight the
+    gradient per pixel, evaluate the objective → (loss, terms).
+
+    ``windows``: each view's crop (window.py); ``weights``: a per-view cache of the pixel
+    weights (footprint.py), filled on a view's first draw.
+    """
+    win = windows[view]
     img = _render(cfg, data, tex, view, step, renderer, win)
     if cfg.view_weight_cos > 0:
         if view not in weights:
             weights[view] = view_weights(data.fragments, view, data.tex_shape,
-                                         cfg.view_weight_cos)[reach].to(tex.device)
-        img = scale_gradient(img, weights[view][inner])
+                                         cfg.view_weight_cos)[win].to(tex.device)
+        img = scale_gradient(img, weights[view])
     return objective(img, view, win)
 
 

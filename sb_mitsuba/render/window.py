@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 #: Pixels around a feature cell that its hypercolumn reads: relu3_3's receptive field is
@@ -85,66 +84,3 @@ def window_fraction(win: Window, shape: tuple[int, int]) -> float:
     """Share of the image's pixels inside ``win`` (0–1)."""
     ys, xs = win
     return (ys.stop - ys.start) * (xs.stop - xs.start) / float(shape[0] * shape[1])
-
-
-# --- per-draw jitter of the feature grid (Config.grid_jitter) ----------------------------------
-
-
-def _jittered_span(sl: slice, offset: int, n: int, stride: int) -> slice:
-    """One axis of :func:`jittered`: ``sl`` grown by ``stride`` and placed so that it starts
-    at ``sl.start + offset`` modulo ``stride``, as near ``sl.start − stride + offset`` as the
-    axis ``[0, n)`` allows."""
-    size = min(sl.stop - sl.start + stride, n - stride)
-    if size < 1:  # an axis no longer than the stride: nothing to move
-        return sl
-    lo = sl.start - stride + offset
-    if lo < 0:
-        lo %= stride  # the same phase, moved up to the image's edge
-    if lo > n - size:
-        lo -= -(-(lo - (n - size)) // stride) * stride
-    return slice(lo, lo + size)
-
-
-def jittered(win: Window, dy: int, dx: int, shape: tuple[int, int], stride: int) -> Window:
-    """``win`` with its feature grid moved by ``(dy, dx)`` pixels, each in ``[0, stride)``.
-
-    The loss's feature cells lie every ``stride`` pixels from the crop's corner; a view drawn
-    with the same crop every time puts them on the same surface points every time (a lattice of
-    dots that far apart, docs/notes/2026-12-21-lattice.md). The crop returned starts at
-    ``win``'s start + ``(dy, dx)`` modulo ``stride``, is grown by ``stride`` so that it covers
-    ``win`` (it starts up to ``stride`` pixels before it and ends after it; at an image edge
-    it may miss the last ``stride − 1`` pixels) and lies inside the ``(H, W)`` image ``shape``;
-    where the image is narrower than ``win`` + 2 strides the crop is ``H − stride`` (or
-    ``W − stride``) long, so every offset fits. ``dy = dx = 0`` on a window aligned to the
-    stride keeps its grid.
-    """
-    ys, xs = win
-    return (_jittered_span(ys, int(dy), int(shape[0]), int(stride)),
-            _jittered_span(xs, int(dx), int(shape[1]), int(stride)))
-
-
-def jitter_reach(win: Window, shape: tuple[int, int], stride: int) -> Window:
-    """The smallest window holding every :func:`jittered` crop of ``win``."""
-    spans = [jittered(win, o, o, shape, stride) for o in range(int(stride))]
-    return (slice(min(s[0].start for s in spans), max(s[0].stop for s in spans)),
-            slice(min(s[1].start for s in spans), max(s[1].stop for s in spans)))
-
-
-def within(win: Window, outer: Window) -> Window:
-    """``win``'s rows and columns counted from ``outer``'s corner (``win`` inside ``outer``)."""
-    return (slice(win[0].start - outer[0].start, win[0].stop - outer[0].start),
-            slice(win[1].start - outer[1].start, win[1].stop - outer[1].start))
-
-
-def jitter_draw(win: Window, shape: tuple[int, int], stride: int,
-                seed: tuple[int, ...] | None) -> tuple[Window, Window, Window]:
-    """One draw's crop of a view whose window is ``win``: ``(crop, reach, inner)``, ``crop``
-    :func:`jittered` by an offset in ``[0, stride)²`` from ``np.random.default_rng(seed)``
-    (the same seed, the same crop: runs stay reproducible), ``reach`` its
-    :func:`jitter_reach` (what a per-view cache must hold) and ``inner`` the crop within
-    ``reach``. ``seed=None``: no jitter, ``(win, win, the whole of win)``."""
-    if seed is None:
-        return win, win, (slice(None), slice(None))
-    dy, dx = np.random.default_rng(seed).integers(0, int(stride), 2)
-    crop, reach = jittered(win, dy, dx, shape, stride), jitter_reach(win, shape, stride)
-    return crop, reach, within(crop, reach)

@@ -17,10 +17,6 @@ from sb_mitsuba.render.window import (
     alignment,
     foreground_window,
     full_window,
-    jitter_draw,
-    jitter_reach,
-    jittered,
-    within,
 )
 from sb_mitsuba.scene.imageio import load_image
 from sb_mitsuba.style.style import Style
@@ -43,37 +39,6 @@ def test_window_covers_the_object_plus_the_margin_on_the_grid():
     assert alignment(3) == 12
     assert foreground_window(torch.zeros(64, 96, dtype=torch.bool), 4) == full_window((64, 96))
     assert foreground_window(m[:62], 4) == full_window((62, 320))  # off the pooling grid
-
-
-@pytest.mark.parametrize("win, shape", [
-    ((slice(64, 192), slice(32, 96)), (256, 320)),  # room on both sides
-    ((slice(0, 64), slice(256, 320)), (256, 320)),  # at the near and at the far edge
-    ((slice(0, 96), slice(0, 96)), (96, 96)),  # the whole view
-])
-def test_jittered_moves_the_grid_by_each_offset_inside_the_image(win, shape):
-    d = 4
-    reach = jitter_reach(win, shape, d)
-    for dy in range(d):
-        for dx in range(d):
-            ys, xs = jittered(win, dy, dx, shape, d)
-            assert ys.start % d == dy and xs.start % d == dx  # the grid's phase is the offset
-            assert 0 <= ys.start and ys.stop <= shape[0] and 0 <= xs.start and xs.stop <= shape[1]
-            for got, sl, n in ((ys, win[0], shape[0]), (xs, win[1], shape[1])):
-                if n - (sl.stop - sl.start) >= 2 * d:  # covers it, but < d px at the image edge
-                    assert got.start <= max(sl.start, d - 1)
-                    assert got.stop >= min(sl.stop, n - d + 1)
-                    assert got.stop - got.start == sl.stop - sl.start + d  # one shape per window
-                else:
-                    assert got.stop - got.start == n - d
-            inner = within((ys, xs), reach)
-            assert inner[0].start >= 0 and inner[0].stop <= reach[0].stop - reach[0].start
-            assert inner[1].start >= 0 and inner[1].stop <= reach[1].stop - reach[1].start
-    # one draw: the same seed, the same crop; its place in the reach; no seed, no jitter
-    img = torch.arange(shape[0] * shape[1]).reshape(shape)
-    crop, got_reach, inner = jitter_draw(win, shape, d, (0, 7, 3))
-    assert (crop, got_reach, inner) == jitter_draw(win, shape, d, (0, 7, 3))
-    assert got_reach == reach and torch.equal(img[got_reach][inner], img[crop])
-    assert jitter_draw(win, shape, d, None) == (win, win, (slice(None), slice(None)))
 
 
 @pytest.fixture(scope="module")
