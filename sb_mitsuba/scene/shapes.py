@@ -122,10 +122,10 @@ def xml_shapes(path: Path) -> list[ShapeSpec]:
     return specs
 
 
-def geometry_xml(path: Path, spec: ShapeSpec) -> str:
+def geometry_xml(root: ET.Element, base: Path, spec: ShapeSpec) -> str:
     """A scene XML holding only ``spec``'s geometry: its element without BSDFs or references
-    (so no texture is decoded), file names made absolute, the scene's defaults kept."""
-    root = ET.parse(path).getroot()
+    (so no texture is decoded), file names made absolute (against ``base``, the XML's folder),
+    the defaults of the scene ``root`` kept."""
     defaults = {d.get("name"): d.get("value", "") for d in root.iter("default")}
     el = ET.fromstring(ET.tostring(spec.element))
     for child in list(el):
@@ -133,18 +133,20 @@ def geometry_xml(path: Path, spec: ShapeSpec) -> str:
             el.remove(child)
     for s in el.findall("string"):
         if s.get("name") == "filename":
-            s.set("value", str((path.parent / _value(s, defaults)).resolve()))
+            s.set("value", str((base / _value(s, defaults)).resolve()))
     head = "".join(ET.tostring(d, encoding="unicode") for d in root.findall("default"))
     return (f'<scene version="{root.get("version", "3.0.0")}">{head}'
             f"{ET.tostring(el, encoding='unicode')}</scene>")
 
 
-def pack(sizes: list[tuple[int, int]], gutter: int | None = None
+def pack(sizes: list[tuple[int, int]], gutter: int | None = None, reach: int = 0
          ) -> tuple[tuple[int, int], list[tuple[int, int, int, int]]]:
     """Boxes ``(y0, x0, h, w)`` of textures of ``sizes`` ``(H, W)`` placed left to right on
-    one row, ``gutter`` texels apart and around (default: :data:`MIN_GUTTER` or 2 % of the
-    largest side); returns ``((H, W) of the atlas, boxes)``."""
-    g = gutter if gutter is not None else max(MIN_GUTTER, round(0.02 * max(map(max, sizes))))
+    one row, ``gutter`` texels apart and around (default: :data:`MIN_GUTTER`, 2 % of the
+    largest side or ``reach``, the texels a chart runs past its box, whichever is largest);
+    returns ``((H, W) of the atlas, boxes)``."""
+    g = gutter if gutter is not None else max(MIN_GUTTER, round(0.02 * max(map(max, sizes))),
+                                              reach)
     boxes, x = [], g
     for h, w in sizes:
         boxes.append((g, x, h, w))
@@ -288,7 +290,7 @@ def load_shapes(path: Path, specs: list[ShapeSpec], named: dict[str, Path],
             elif spec.type == "ply":
                 check_ply_faces(geo)
         try:
-            loaded = mi.load_string(geometry_xml(path, spec))
+            loaded = mi.load_string(geometry_xml(root, path.parent, spec))
         except Exception as e:
             msg = str(e).strip().splitlines()
             raise InputError(f"scene {path}: shape {spec.id!r}: Mitsuba rejected it: "
@@ -336,8 +338,7 @@ def load_shapes(path: Path, specs: list[ShapeSpec], named: dict[str, Path],
                         "are packed into one atlas, which needs UVs inside [0, 1]. Stylize "
                         f"it alone with --shape {spec.id}")
                 over = max(over, reach * max(part.size))
-        default = max(MIN_GUTTER, round(0.02 * max(max(p.size) for p in parts)))
-        atlas_shape, boxes = pack([p.size for p in parts], max(default, int(np.ceil(over)) + 4))
+        atlas_shape, boxes = pack([p.size for p in parts], reach=int(np.ceil(over)) + 4)
         parts = [TexturePart(p.name, p.shapes, p.path, p.fmt, p.size, b, p.sampling)
                  for p, b in zip(parts, boxes, strict=True)]
         atlas = paste(textures, boxes, atlas_shape, 0.5)
