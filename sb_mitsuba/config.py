@@ -96,6 +96,10 @@ class Config:
                                    "style-image mask is given, else the whole painting; 0 = "
                                    "whole painting (the paper); see "
                                    "docs/DESIGN.md")
+    style_rotation_step: int = _f(1, "the style is rotated in steps of this many τ for the "
+                                  "dictionary (1 = every angle set, the paper's); 2 builds it "
+                                  "in half the time, each set holding the features of half the "
+                                  "style's pixels (docs/DESIGN.md)")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
@@ -207,6 +211,8 @@ class Config:
             n_angle_sets(self.tau)
         except InputError:
             bad("tau", "a positive angle in degrees that divides 180 (e.g. 5, 10, 45, 180)")
+        if self.style_rotation_step < 1 or self.n_sets % self.style_rotation_step:
+            bad("style_rotation_step", f"an integer >= 1 that divides 180/tau = {self.n_sets}")
         for name in ("n_views", "style_etf_radius", "contour_etf_radius", "feature_downsample",
                      "style_size", "scales", "views_per_iter", "preview_spp",
                      "preview_size", "checkpoint_every"):
@@ -291,12 +297,16 @@ class Config:
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's settings (2048² texture, 250 views at 512², 2 × 1000 iterations).
     "paper": {},
-    # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop.
+    # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 130 steps a scale
+    # at 1.5× the rate and every other rotation of the style reach the held-out quality of
+    # 2 × 200 steps in about 60 % of the time (docs/PERFORMANCE.md "Time to quality").
     "preview": {
         "n_views": 64,
         "render_size": 256,
         "texture_size": 1024,
-        "iterations": 200,
+        "iterations": 130,
+        "lr": 0.015,
+        "style_rotation_step": 2,
         "style_size": 384,
         "feature_downsample": 4,
         "preview_spp": 32,

@@ -14,7 +14,7 @@ export DRJIT_LIBLLVM_PATH="${DRJIT_LIBLLVM_PATH:-$(bash .ci/find_llvm.sh)}"
 cache=$(mktemp -d)
 {
   echo "# $title, cold cache ($cache, empty), $(date -u +%FT%TZ)"
-  echo "# commit $(git rev-parse --short HEAD); $(nproc) CPUs; load before: $(cut -d' ' -f1-3 /proc/loadavg)"
+  echo "# commit $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- sb_mitsuba scenes pyproject.toml || echo +dirty); $(nproc) CPUs; load before: $(cut -d' ' -f1-3 /proc/loadavg)"
   echo "# progress bars reduced to their final state"
 } > "$log"
 SB_MITSUBA_CACHE="$cache" /usr/bin/time -v "$@" 2>&1 | tr '\r' '\n' \

@@ -14,12 +14,14 @@ import torch
 from ..cache import CorruptCacheError, load_state, save_state
 from ..config import Config
 from ..errors import InputError
+from .adam import Adam
+from .pyramid import PyramidAdam
 
 #: Version of the checkpoint dict (2: a checked file, cache.py).
 FORMAT = 2
 
 
-def checkpoint_state(scale: int, it: int, tex: torch.Tensor, opt: torch.optim.Optimizer,
+def checkpoint_state(scale: int, it: int, tex: torch.Tensor, opt: Adam | PyramidAdam,
                      rng: np.random.Generator, history: list, cfg: Config) -> dict:
     """Everything :func:`sb_mitsuba.optim.optimize.optimize` needs to continue at (scale, it)."""
     return {"scale": scale, "iteration": it, "texture": tex.detach().clone(),
@@ -28,7 +30,7 @@ def checkpoint_state(scale: int, it: int, tex: torch.Tensor, opt: torch.optim.Op
 
 
 def save_checkpoint(path: str | Path, scale: int, it: int, tex: torch.Tensor,
-                    opt: torch.optim.Optimizer, rng: np.random.Generator, history: list,
+                    opt: Adam | PyramidAdam, rng: np.random.Generator, history: list,
                     cfg: Config) -> None:
     """Write the state at (scale, it) (:func:`checkpoint_state`) atomically as a checked file
     (:func:`sb_mitsuba.cache.save_state`)."""

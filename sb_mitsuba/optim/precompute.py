@@ -280,7 +280,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                               etf_iterations=cfg.style_etf_iterations, extractor=extractor,
                               progress=report(f"dictionary {k + 1}/{len(styles)}{tag}"),
                               max_bytes=MAX_DICTIONARY_BYTES,
-                              stroke_check=cfg.style_stroke_check if tau < 180 else 0.0)
+                              stroke_check=cfg.style_stroke_check if tau < 180 else 0.0,
+                              rotation_step=cfg.style_rotation_step if tau < 180 else 1)
             dicts.append(d)
             if s == cfg.scales - 1:
                 notices.append(f"style dictionary {st.name}: {d.features.shape[0]} features in "

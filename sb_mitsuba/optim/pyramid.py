@@ -8,12 +8,12 @@ directions: salt-and-pepper speckle. Optimizing ``T = Σ_l up_l(L_l)`` instead (
 texture work such as nvdiffrec's and Large Steps' spirit) gives the coarse levels dense, averaged
 gradients, so most of the change lands on them.
 
-:class:`PyramidAdam` is a drop-in ``torch.optim.Optimizer`` over the texture tensor itself: on
-``step()`` it pulls ``tex.grad`` back to the levels (the adjoint of the reconstruction, by
-autograd), takes an Adam step per level (level l's learning rate ``lr · level_lr[l]``), and
-writes the reconstruction back into ``tex``. Changes made to ``tex`` outside the optimizer
-(clamping, a restored state) are absorbed into the finest level before each step, so ``tex`` is
-always the truth.
+:class:`PyramidAdam` is a drop-in optimizer (:class:`~.adam.Adam`'s interface) over the texture
+tensor itself: on ``step()`` it pulls ``tex.grad`` back to the levels (the adjoint of the
+reconstruction, by autograd), takes an Adam step per level (level l's learning rate
+``lr · level_lr[l]``), and writes the reconstruction back into ``tex``. Changes made to ``tex``
+outside the optimizer (clamping, a restored state) are absorbed into the finest level before
+each step, so ``tex`` is always the truth.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from scipy.ndimage import gaussian_filter
 
-_ADAM = torch.optim.Adam  # bound at import: PyramidAdam's inner optimizer is always plain Adam
+from .adam import Adam
 
 
 def _down(x: torch.Tensor) -> torch.Tensor:
@@ -69,7 +69,7 @@ def default_levels(shape: tuple[int, int], coarsest: int = 16) -> int:
     return n
 
 
-class PyramidAdam(torch.optim.Optimizer):
+class PyramidAdam:
     """Adam on the Laplacian pyramid of one texture tensor ``(H, W, C)``; see the module
     docstring. ``level_lr``: per-level multipliers of ``lr``, finest first (default 1 for all:
     a change of the coarsest level moves its whole block)."""
@@ -81,14 +81,14 @@ class PyramidAdam(torch.optim.Optimizer):
             raise ValueError("PyramidAdam optimizes exactly one texture tensor")
         tex = params[0]
         n = levels or default_levels(tuple(tex.shape[:2]))
-        super().__init__(params, {"lr": lr})
+        self.param_groups = [{"params": [tex], "lr": lr}]
         self.levels = [x.detach().clone().requires_grad_(True)
                        for x in decompose(tex.detach(), n)]
         mult = level_lr or [1.0] * n
         if len(mult) != n:
             raise ValueError(f"level_lr has {len(mult)} entries, expected {n}")
         self.level_lr = list(mult)
-        self.inner = _ADAM(
+        self.inner = Adam(
             [{"params": [lev], "lr": lr * m} for lev, m in zip(self.levels, mult, strict=True)],
             lr=lr, betas=betas, eps=eps)
 
@@ -113,7 +113,11 @@ class PyramidAdam(torch.optim.Optimizer):
         return reconstruct(self.levels)
 
     def zero_grad(self, set_to_none: bool = True):
-        super().zero_grad(set_to_none)
+        tex = self.param_groups[0]["params"][0]
+        if set_to_none:
+            tex.grad = None
+        elif tex.grad is not None:
+            tex.grad.detach_().zero_()
         self.inner.zero_grad(set_to_none)
 
     def state_dict(self):
@@ -312,7 +316,7 @@ def cosine_lr(lr: float, lr_end: float, it: int, iterations: int) -> float:
     return lr * (lr_end + (1.0 - lr_end) * 0.5 * (1.0 + math.cos(math.pi * t)))
 
 
-def set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
+def set_lr(opt: Adam | PyramidAdam, lr: float) -> None:
     """Set the learning rate of an optimizer from :func:`make_optimizer` (a
     :class:`PyramidAdam` keeps its per-level multipliers)."""
     if isinstance(opt, PyramidAdam):
@@ -322,10 +326,10 @@ def set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
         g["lr"] = lr
 
 
-def make_optimizer(name: str, tex: torch.Tensor, lr: float) -> torch.optim.Optimizer:
+def make_optimizer(name: str, tex: torch.Tensor, lr: float) -> Adam | PyramidAdam:
     """``adam`` (on the texels) or ``pyramid`` (:class:`PyramidAdam`) over ``tex``."""
     if name == "pyramid":
         return PyramidAdam([tex], lr=lr)
     if name == "adam":
-        return _ADAM([tex], lr=lr)
+        return Adam([tex], lr=lr)
     raise ValueError(f"unknown optimizer {name!r}")

@@ -372,17 +372,22 @@ def build_dictionary(
     progress: Callable[[int, int], None] | None = None,
     max_bytes: int | None = None,
     stroke_check: float = 0.0,
+    rotation_step: int = 1,
 ) -> StyleDictionary:
     """Build F^S_α from a style image.
 
     style: (H, W, 3) float32 RGB in [0, 1], numpy or torch. mask: (H, W) bool partial-style
     mask or None (whole image). ``extractor`` gives the device and the downsampling d.
-    progress(done, total) is called after each of the 180/τ rotations. ``max_bytes``: refuse
+    progress(done, total) is called after each rotation. ``max_bytes``: refuse
     (InputError) before building when :func:`estimate_dictionary_bytes` exceeds it.
     stroke_check: > 0 keeps only the features whose strokes run within that many degrees of
     their set (:func:`stroke_agreement` at the cell centre); 0 keeps all (the paper).
     Departure from the paper (config ``style_stroke_check``, docs/DESIGN.md): the restricted
     search otherwise prefers the features whose strokes are *not* along their set's angle.
+    rotation_step: the style is rotated by θ = kτ for every ``rotation_step``-th k (1: all
+    180/τ rotations, the paper's); 2 builds in half the time a dictionary half the size, each
+    set holding the features of the style's pixels whose own set has its parity (config
+    ``style_rotation_step``, docs/DESIGN.md).
     """
     style = _as_tensor(style, torch.float32)
     if style.ndim != 3 or style.shape[-1] != 3:
@@ -422,7 +427,7 @@ def build_dictionary(
     # pass 2 writes each feature straight into its place: the same order as a stable sort by
     # set of the rotations' features concatenated in k order, without the concatenation or
     # the sort (each a copy of the whole dictionary).
-    rots = [_rotation(sets, valid, k, tau, d, agree) for k in range(n)]
+    rots = [_rotation(sets, valid, k, tau, d, agree) for k in range(0, n, rotation_step)]
     counts = torch.zeros(n, dtype=torch.int64, device=device)
     for r in rots:
         counts += torch.bincount(r.sets, minlength=n)
@@ -452,7 +457,7 @@ def build_dictionary(
             filled += c_k
             del fs
         if progress is not None:
-            progress(rot.k + 1, n)
+            progress(rot.k // rotation_step + 1, len(rots))
     all_sets = torch.repeat_interleave(torch.arange(n, device=device), counts)
     mean = (total / count).float()
     return StyleDictionary(feats, all_sets, offsets, mean, extractor.layer_slices, float(tau),
@@ -462,7 +467,7 @@ def build_dictionary(
 def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
               etf_iterations: int = 10, downsample: int = 4,
               dtype: torch.dtype = torch.float16, extra: str = "",
-              stroke_check: float = 0.0) -> str:
+              stroke_check: float = 0.0, rotation_step: int = 1) -> str:
     """sha256 hex of the style bytes, mask, every build parameter and the package version.
 
     ``extra`` names anything else that changes the features (e.g. the backbone's dtype).
@@ -478,6 +483,8 @@ def cache_key(style, mask=None, *, tau: float = 5.0, etf_radius: int = 10,
               f"dtype={dtype};fmt={FORMAT_VERSION};v={__version__};{extra}")
     if stroke_check > 0:  # (0 keeps the keys of the dictionaries built before the check)
         params += f";stroke_check={float(stroke_check)}/{STROKE_SIGMA}"
+    if rotation_step > 1:  # (1 keeps the keys of the dictionaries built before the option)
+        params += f";rotation_step={int(rotation_step)}"
     h.update(params.encode())
     return h.hexdigest()
 
@@ -486,7 +493,8 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
                   etf_radius: int = 10, etf_iterations: int = 10,
                   extractor: FeatureExtractor, dtype: torch.dtype = torch.float16,
                   progress: Callable[[int, int], None] | None = None,
-                  max_bytes: int | None = None, stroke_check: float = 0.0) -> StyleDictionary:
+                  max_bytes: int | None = None, stroke_check: float = 0.0,
+                  rotation_step: int = 1) -> StyleDictionary:
     """Load the cached dictionary for these inputs, or build and save it.
 
     A corrupt or truncated cache file is rebuilt (and overwritten); several processes asking
@@ -496,7 +504,7 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
     key = cache_key(style, mask, tau=tau, etf_radius=etf_radius, etf_iterations=etf_iterations,
                     downsample=extractor.downsample, dtype=dtype,
                     extra=f"{type(extractor.backbone).__name__}:{bb_dtype}",
-                    stroke_check=stroke_check)
+                    stroke_check=stroke_check, rotation_step=rotation_step)
     path = Path(cache_dir) / f"style_dict_{key[:32]}.pt"
     try:
         device = next(extractor.parameters()).device
@@ -507,5 +515,5 @@ def build_or_load(style, mask=None, *, cache_dir: str | Path, tau: float = 5.0,
         lambda: build_dictionary(style, mask, tau=tau, etf_radius=etf_radius,
                                  etf_iterations=etf_iterations, extractor=extractor,
                                  dtype=dtype, progress=progress, max_bytes=max_bytes,
-                                 stroke_check=stroke_check),
+                                 stroke_check=stroke_check, rotation_step=rotation_step),
         lambda p, d: d.save(p))

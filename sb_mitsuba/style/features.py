@@ -115,12 +115,13 @@ class VGGBackbone(nn.Module):
 
     def forward_layers(self, img: torch.Tensor) -> list[torch.Tensor]:
         x = vgg_preprocess(img.to(self.compute_dtype))
-        if self.compute_dtype == torch.bfloat16:
-            # channels_last is what makes oneDNN bf16 convolutions fast (measured ~5× on AMX).
-            # The plain copy first: a render permuted from (H, W, 3) has strides that already
-            # pass as channels-last for a batch of one, yet the convolutions then pick NCHW
-            # outputs, and every layer after runs 2–6× slower (benchmarks/speed.py).
-            x = x.contiguous().contiguous(memory_format=torch.channels_last)
+        # channels_last is what makes oneDNN convolutions fast: ~5× in bf16 on AMX, and in
+        # fp32 on AVX2 a 256² forward and backward 0.89 s against 1.17 s in NCHW (with the
+        # hypercolumns, whose resizes then read the maps without a copy; docs/PERFORMANCE.md).
+        # The plain copy first: a render permuted from (H, W, 3) has strides that already
+        # pass as channels-last for a batch of one, yet the convolutions then pick NCHW
+        # outputs, and every layer after runs 2–6× slower (benchmarks/speed.py).
+        x = x.contiguous().contiguous(memory_format=torch.channels_last)
         out = []
         for i, conv in enumerate(self.convs):
             if i in (2, 4):  # pool before conv2_1 and conv3_1

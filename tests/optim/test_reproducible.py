@@ -43,16 +43,16 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: CPUs skip the test until someone records it there (``python tests/test_reproducible.py``).
 GOLDEN_AVX512: dict[str, tuple[str, str]] = {}
 #: The AVX2 CPU without AVX-512 (AMD EPYC, 2 cores, 2 threads; torch's and numpy's kernels take
-#: other SIMD paths than on AVX-512, so the float sums round differently), recorded at commit
-#: ddc6e9c + the step blurs of issue 11 (off in the tiny preset).
+#: other SIMD paths than on AVX-512, so the float sums round differently), recorded again
+#: when the fp32 VGG went channels-last (its convolutions sum in another order).
 GOLDEN_AVX2 = {
-    "gram": ("9b9b0fbb00e4703ddb78e7ea7f7f2c792f35193b38c2ffc7b4d70ee4d032fc2f",
+    "gram": ("e6d0f6b182938ae3d2ed3dde5163bef5cffb328919fe311b545da7c2b73817ec",
              "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
-    "nnfm": ("ca683934aad1ad67e749451492c5d25a42688883f2fb8d23bcba826c83934b15",
+    "nnfm": ("7bb7d25eff13160f100f8cee6f9df1165f0aed9ee4e95d6bbfbec063d15bc7a5",
              "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
-    "stylebrush": ("1990e7db3f847ca18ad66e975efbe064c3e43afe60f861e6b132e29f1f17d02f",
+    "stylebrush": ("e150ea0f4497a57ae9fda90630dceab43dfa7a9cf215cf131c1a1f66986ffcda",
                    "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
-    "wu2019": ("9e2e1d93729cd0227f491bb8a440b8471f13eb8cdc23e0f7ded1ee7d6d599eac",
+    "wu2019": ("653d2dba02153f3b0e7b28c6876a9378db4e594e217f2cbee4f26602e02fe497",
                "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
 }
 #: CPU family (torch's SIMD capability) → method → hashes.

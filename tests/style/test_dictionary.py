@@ -305,3 +305,25 @@ def test_loaded_dictionary_reuses_the_saved_search_basis(tmp_path, ex, monkeypat
         assert torch.equal(p, fresh.search_basis(dims, "cpu"))
     assert loaded.search_keys("cpu", torch.float32, 16).shape == (n, 16)
     assert torch.equal(loaded.to("cpu").search_basis(16, "cpu"), built.search_basis(16, "cpu"))
+
+
+def test_rotation_step_keeps_every_other_rotation(ex):
+    """rotation_step = 2: the rotations k = 0, 2, 4 … only, each the same features as in the
+    full build; every set still filled (each from the pixels of its parity), half the rows;
+    its own cache key."""
+    g = stripes(40, 48, 20.0) * stripes(40, 48, 100.0, period=11.0)
+    style = torch.stack([g, g.flip(0), g.flip(1)], -1).contiguous()
+    kw = dict(tau=TAU, etf_radius=3, etf_iterations=2, extractor=ex, dtype=torch.float32)
+    full = build_dictionary(style, **kw)
+    calls = []
+    half = build_dictionary(style, rotation_step=2, progress=lambda i, n: calls.append((i, n)),
+                            **kw)
+    assert calls == [(i, 6) for i in range(1, 7)]
+    assert 0.4 < int(half.counts.sum()) / int(full.counts.sum()) < 0.6
+    assert bool((half.counts > 0).all()), half.counts
+    for a in range(12):
+        rows_full = {tuple(r) for r in full.set_features(a).tolist()}
+        assert all(tuple(r) in rows_full for r in half.set_features(a).tolist()), a
+    k = dict(tau=TAU, etf_radius=3, etf_iterations=2)
+    assert cache_key(style, **k) != cache_key(style, rotation_step=2, **k)
+    assert cache_key(style, **k) == cache_key(style, rotation_step=1, **k)
