@@ -2,8 +2,8 @@
 
 Why not ``torch.optim.Adam`` itself: its constructor and first step import ``torch._dynamo``
 (``torch.optim.Optimizer.add_param_group`` and ``step`` are wrapped for the compiler), which
-took 1.8–5.5 s of each process on the 2-core AVX2 machine, more than 2 % of a ``preview`` run
-and a large share of a touch-up (docs/PERFORMANCE.md). The update is the same, operation for
+took about 2 s of each process on the 2-core AVX2 machine, 1 % of a ``preview`` run and more of
+a touch-up (docs/PERFORMANCE.md). The update is the same, operation for
 operation, as torch's single-tensor path on CPU tensors (``torch.optim.adam._single_tensor_adam``
 with its defaults: no weight decay, no AMSGrad), so the results are bit-identical
 (``tests/optim/test_adam.py``), and :meth:`Adam.state_dict` has torch's layout, so a
