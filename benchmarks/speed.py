@@ -74,6 +74,7 @@ def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
     """CPU seconds of each part of a default step, timed separately (median over ``views``)."""
     import torch
 
+    from sb_mitsuba.optim.adam import Adam
     from sb_mitsuba.precision import search_dtype, vgg_dtype
     from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
     from sb_mitsuba.render.window import foreground_window
@@ -126,7 +127,7 @@ def breakdown(cfg, data, views: list[int]) -> dict[str, float]:
         eff = nonempty_set_map(d.counts)[sets[keep]]
         clock("directional NN search", lambda q=q, eff=eff: _search_in_sets(
             q, eff, d, sd or torch.float32, 1 << 24, 8, "loop", cfg.search_dims))
-        opt = torch.optim.Adam([tex], lr=cfg.lr)
+        opt = Adam([tex], lr=cfg.lr)
         clock("Adam step", opt.step)
     return {k: float(np.median(v)) for k, v in out.items()}
 
@@ -162,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb_mitsuba import Style
     from sb_mitsuba.cache import default_cache_dir
     from sb_mitsuba.config import make_config
+    from sb_mitsuba.optim.adam import Adam
     from sb_mitsuba.optim.objectives import objective_for
     from sb_mitsuba.optim.optimize import view_loss
     from sb_mitsuba.optim.precompute import prepare, rare_texel_blurs
@@ -169,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb_mitsuba.render.footprint import loop_spp, texels_per_pixel
     from sb_mitsuba.render.fragments import texel_counts
     from sb_mitsuba.render.render import TextureRenderer
-    from sb_mitsuba.render.window import full_window
+    from sb_mitsuba.render.window import foreground_window, full_window
     from sb_mitsuba.scene.imageio import load_image
     from sb_mitsuba.scene.scene import load_scene
 
@@ -207,8 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         state = {}
         for name, (cfg, crop) in variants.items():
             tex = tex0.clone().requires_grad_(True)
-            # the reference's windows are the whole view, put in its cache beforehand
-            wins = {} if crop else {int(v): full_window((r, r)) for v in order}
+            # each view's crop, as optimize makes them (the reference's: the whole view)
+            wins = {int(v): foreground_window(data.fragments.mask(int(v)), cfg.feature_downsample)
+                    if crop else full_window((r, r)) for v in order}
             # the dictionaries of this variant's precision (prepare builds or loads them)
             d = scales[s] if cfg.vgg_precision == base.vgg_precision else \
                 prepare(scene, [style], cfg, cache_dir=default_cache_dir())[0][s]
@@ -225,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
                 d = dataclasses.replace(d, confidence=conf, step_mask=mask, sigma_map=smap)
             blur = StepBlur.plan(d.step_sigma, d.used, "cpu", step_mask=d.step_mask,
                                  sigma_map=d.sigma_map, confidence=d.confidence)
-            state[name] = (cfg, d, tex, torch.optim.Adam([tex], lr=cfg.lr),
+            state[name] = (cfg, d, tex, Adam([tex], lr=cfg.lr),
                            objective_for(cfg, d), wins, {}, rend, blur)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
 
