@@ -23,6 +23,17 @@ TORCH_GROUP_OPTIONS = {"weight_decay": 0, "amsgrad": False, "maximize": False, "
                        "decoupled_weight_decay": False}
 
 
+def zero_grads(params, set_to_none: bool = True) -> None:
+    """Drop (``set_to_none``) or zero the gradients of ``params``, as ``torch.optim`` does."""
+    for p in params:
+        if p.grad is None:
+            continue
+        if set_to_none:
+            p.grad = None
+        else:
+            p.grad.detach_().zero_()
+
+
 class Adam:
     """Adam (Kingma & Ba) over float tensors, in parameter groups like ``torch.optim``'s.
 
@@ -67,14 +78,7 @@ class Adam:
                 p.addcdiv_(m, denom, value=-step_size)
 
     def zero_grad(self, set_to_none: bool = True) -> None:
-        for g in self.param_groups:
-            for p in g["params"]:
-                if p.grad is None:
-                    continue
-                if set_to_none:
-                    p.grad = None
-                else:
-                    p.grad.detach_().zero_()
+        zero_grads([p for g in self.param_groups for p in g["params"]], set_to_none)
 
     def state_dict(self) -> dict[str, Any]:
         """``{"state": {index: {"step", "exp_avg", "exp_avg_sq"}}, "param_groups": [...]}``, the

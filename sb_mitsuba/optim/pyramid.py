@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from scipy.ndimage import gaussian_filter
 
-from .adam import Adam
+from .adam import Adam, zero_grads
 
 
 def _down(x: torch.Tensor) -> torch.Tensor:
@@ -113,11 +113,7 @@ class PyramidAdam:
         return reconstruct(self.levels)
 
     def zero_grad(self, set_to_none: bool = True):
-        tex = self.param_groups[0]["params"][0]
-        if set_to_none:
-            tex.grad = None
-        elif tex.grad is not None:
-            tex.grad.detach_().zero_()
+        zero_grads(self.param_groups[0]["params"], set_to_none)
         self.inner.zero_grad(set_to_none)
 
     def state_dict(self):

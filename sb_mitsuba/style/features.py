@@ -116,8 +116,9 @@ class VGGBackbone(nn.Module):
     def forward_layers(self, img: torch.Tensor) -> list[torch.Tensor]:
         x = vgg_preprocess(img.to(self.compute_dtype))
         # channels_last is what makes oneDNN convolutions fast: ~5× in bf16 on AMX, and in
-        # fp32 on AVX2 a 256² forward and backward 0.89 s against 1.17 s in NCHW (with the
-        # hypercolumns, whose resizes then read the maps without a copy; docs/PERFORMANCE.md).
+        # fp32 on AVX2 most of the 16–18 % a `preview` step gained with it and a half-size
+        # dictionary (the hypercolumns' resizes then read the maps without a copy;
+        # docs/PERFORMANCE.md "make demo").
         # The plain copy first: a render permuted from (H, W, 3) has strides that already
         # pass as channels-last for a batch of one, yet the convolutions then pick NCHW
         # outputs, and every layer after runs 2–6× slower (benchmarks/speed.py).
