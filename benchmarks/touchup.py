@@ -9,7 +9,9 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
 2. For each share f: the scene's guide repainted with straight 45° lines inside a square of the
    chart covering f of it (``OUT/guide_f.png``, :func:`edited_guide`); ``stylebrush touchup
    OUT/full --guide guide_f.png`` as a new process with a warm cache, wall time measured around
-   the process; and (unless ``--no-full``) a full run from scratch with that guide.
+   the process; and (unless ``--no-full``) a full run from scratch with that guide. "Warm": the
+   fragments and style dictionaries are cached; the edited guide's contour sets are not (they
+   are deleted before each timed process, as a real edit's would be new).
 3. Per touch-up: wall seconds beside the full rerun's (both warm-cache processes), the
    region's share of the chart (run.json), alignment to the new guide on the suite's 16
    held-out views counted only where they see the changed texels (``stylebrush eval``'s
@@ -127,6 +129,11 @@ def main() -> None:
         info = d / "run.json"
         if args.reuse and info.is_file() and json.loads(info.read_text()).get("status") == "done":
             return json.loads((out / f"{name}.seconds").read_text())
+        if name != "full":  # an edited guide's contour sets are new to a real cache
+            made = (out / "full" / "run.json").stat().st_mtime
+            for p in Path(cache).glob("contours-*.npz"):
+                if p.stat().st_mtime > made:
+                    p.unlink()
         rc, secs, _ = run_child(cmd, out / f"{name}.log")
         if rc != 0:
             raise SystemExit(f"{name} failed (exit {rc}); see {out / f'{name}.log'}")

@@ -197,7 +197,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     write_run_json(out / "run.json", cfg, scene=scene, styles=args.style, timings={},
                    history=[], extra={"invocation": invocation, "status": "running"})
     shape = scene.texture.shape[:2]
-    gutter = gutter_map(scene.mesh, shape)  # texture-independent: one for both textures below
+    # texture-independent: one for both textures below, and cached for the next run
+    gutter = gutter_map(scene.mesh, shape, cache_dir=args.cache)
     try:
         result = stylize(scene, styles, cfg, callback=bars, cache_dir=args.cache,
                          should_stop=lambda: stop["flag"], checkpoint_path=out / "checkpoint.pt",
@@ -317,7 +318,7 @@ def cmd_touchup(args: argparse.Namespace) -> int:
     touch_inv = {k: getattr(args, k) for k in ("run_dir", "guide", "region", "style",
                                                 "style_mask_texture", "no_previews")}
     shape = scene.texture.shape[:2]
-    gutter = gutter_map(scene.mesh, shape)
+    gutter = gutter_map(scene.mesh, shape, cache_dir=cache)
     stop = {"flag": False}
     old = _on_signals(stop, f"stylebrush touchup --resume {out}")
     bars = JsonProgress() if args.progress == "json" else Bars()

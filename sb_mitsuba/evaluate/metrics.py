@@ -26,7 +26,10 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   on layers no loss uses, the sliced Wasserstein distance (:func:`sliced_wasserstein`) between
   the relu4_1 / relu5_1 features (:class:`sb_mitsuba.style.features.DeepVGG`) of all scored views
   pooled and those of the style image (``swd_relu4_1``, ``swd_relu5_1``; ``_before``: the
-  colour-matched original). With several styles each is measured over the whole foreground
+  colour-matched original). The close-up groups also compare with the painting magnified as
+  much as they magnify the texture, bilinear as the render resamples it (``swd_*_mag``;
+  its centre, at most :data:`MAGNIFIED_SIDE` px a side): the painting as it looks at the
+  distance the close-up looks at the surface. With several styles each is measured over the whole foreground
   (``nnfm_<name>``), not per style region.
 * **Content distance.** Mean cosine distance 1 − cos between the features of renders of the
   stylized texture and of the original (``content``, relu3_3) or the colour-matched original
@@ -47,7 +50,6 @@ one way: the optimizer's outputs → metrics).
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -55,19 +57,15 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.ndimage import distance_transform_edt
 
 from ..cache import atomic_write_text, default_cache_dir
 from ..config import Config
 from ..errors import InputError
-from ..flow.etf import edge_tangent_flow
-from ..flow.orientation import axial_difference, orientation_field
-from ..guidance.guidance import LINE_THRESHOLD, contour_fields, rendered_guides
+from ..guidance.guidance import contour_fields, rendered_guides
 from ..render.fragments import render_fragments
 from ..render.render import BACKGROUND, render_from_fragments
 from ..render.seams import seam_difference
 from ..render.variant import choose_variant, torch_device
-from ..scene.color import to_gray
 from ..scene.imageio import load_image, resize_image
 from ..scene.scene import load_scene
 from ..scene.views import heldout_view_groups, make_views
@@ -82,10 +80,10 @@ from ..style.loss import (
     style_layer_grams,
 )
 from ..style.style import load_style, prepare_style
-from .texture_metrics import texture_quality
+from .alignment import direction_alignment, etf_alignment, guide_field_structure
+from .texture_metrics import magnified_style, texture_quality
 
-__all__ = ["OPTIMIZED_BY", "direction_alignment", "etf_alignment", "evaluate_run",
-           "guide_field_structure", "sliced_wasserstein"]
+__all__ = ["OPTIMIZED_BY", "evaluate_run", "sliced_wasserstein"]
 
 #: Layer whose features the content distance compares (index into features.VGG_LAYERS).
 CONTENT_METRIC_LAYER = 6  # relu3_3
@@ -106,81 +104,13 @@ OPTIMIZED_BY = {
     "gram": "gram, wu2019",
     "swd_relu4_1": "none",
     "swd_relu5_1": "none",
+    "swd_relu4_1_mag": "none",
+    "swd_relu5_1_mag": "none",
     "content": "none exactly (gram, wu2019: relu3_2 against the colour-matched original)",
     "content_cm": "near gram's and wu2019's content term (relu3_2, colour-matched original)",
     "content_cm_relu4_1": "none",
     "seam_rms": "every method with seam_weight > 0 (the default), at the optimized scale",
 }
-
-
-def _alignment_inputs(image, guide_angle, mask) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """numpy or torch inputs of the alignment metrics → float32 image, float32 angles, bool mask."""
-    img = torch.as_tensor(np.asarray(image, np.float32) if not torch.is_tensor(image)
-                          else image).float()
-    ang = torch.as_tensor(np.asarray(guide_angle, np.float32) if not torch.is_tensor(
-        guide_angle) else guide_angle).float()
-    m = torch.as_tensor(np.asarray(mask, bool) if not torch.is_tensor(mask) else mask).bool()
-    return img, ang, m
-
-
-def direction_alignment(image, guide_angle, mask, sigma: float = 8.0,
-                        min_support: float = 0.5) -> dict[str, float]:
-    """Axial angle error between the pattern orientation of ``image`` and a guidance field.
-
-    image: (H, W, 3) float RGB in [0, 1] (numpy or torch). guide_angle: (H, W) float radians
-    in [0, π) (ETF convention, like :func:`sb_mitsuba.guidance.guidance.contour_fields`).
-    mask: (H, W) bool pixels to evaluate (and to take gradients from).
-    sigma: tensor integration scale in pixels. Pixels whose normalized-convolution support
-    is below ``min_support`` (near the mask border) are not scored.
-
-    Returns a dict of floats: ``mean_deg`` (coherence-weighted mean error, degrees in
-    [0, 90]; random ≈ 45), ``median_deg`` (unweighted median), ``unweighted_mean_deg``,
-    ``coherence`` (mean coherence), ``pixels`` (number scored). NaNs when nothing is scored.
-    """
-    with torch.no_grad():
-        img, ang, m = _alignment_inputs(image, guide_angle, mask)
-        vec, coh, support = orientation_field(to_gray(img[..., :3]), m, sigma)
-        theta = torch.remainder(0.5 * torch.atan2(vec[..., 1], vec[..., 0]), math.pi)
-        err = torch.rad2deg(axial_difference(theta, ang))
-        keep = m & (support >= min_support)
-        n = int(keep.sum())
-        if n == 0:
-            nan = float("nan")
-            return {"mean_deg": nan, "median_deg": nan, "unweighted_mean_deg": nan,
-                    "coherence": nan, "pixels": 0}
-        e, c = err[keep].double(), coh[keep].double()
-        wmean = float((e * c).sum() / c.sum()) if float(c.sum()) > 0 else float(e.mean())
-        return {"mean_deg": wmean, "median_deg": float(e.median()),
-                "unweighted_mean_deg": float(e.mean()), "coherence": float(c.mean()),
-                "pixels": n}
-
-
-def etf_alignment(image, guide_angle, mask, radius: int = 10,
-                  iterations: int = 10) -> dict[str, float]:
-    """Axial error between the *edge tangent flow* of ``image`` and a guidance field.
-
-    A second estimator of pattern orientation, independent of the structure tensor (which the
-    ``wu2019`` baseline optimizes directly): Kang et al.'s ETF with the parameters the paper
-    uses to find the flow of patterns in *style* images (radius 10, 10 iterations), errors
-    weighted by the normalized gradient magnitude (strong strokes count, faint texture little).
-
-    image: (H, W, 3) float in [0, 1]; guide_angle: (H, W) radians in [0, π); mask: (H, W)
-    bool. Returns ``mean_deg`` (magnitude-weighted mean, degrees in [0, 90]; random ≈ 45),
-    ``median_deg`` and ``pixels``.
-    """
-    with torch.no_grad():
-        img, ang, m = _alignment_inputs(image, guide_angle, mask)
-        # Score only pixels whose 3×3 neighbourhood is foreground: no silhouette gradients.
-        inner = F.max_pool2d((~m)[None, None].float(), 3, 1, 1)[0, 0] == 0
-        theta, mag = edge_tangent_flow(to_gray(img[..., :3]), radius, iterations, mask=m)
-        err = torch.rad2deg(axial_difference(theta, ang))
-        keep = inner & (mag > 0)
-        n = int(keep.sum())
-        if n == 0:
-            return {"mean_deg": float("nan"), "median_deg": float("nan"), "pixels": 0}
-        e, w = err[keep].double(), mag[keep].double()
-        return {"mean_deg": float((e * w).sum() / w.sum()), "median_deg": float(e.median()),
-                "pixels": n}
 
 
 # ------------------------------------------------------------------------------------------
@@ -206,33 +136,6 @@ def sliced_wasserstein(a: torch.Tensor, b: torch.Tensor, n_proj: int = 128,
     pa = torch.quantile(a @ theta, q, dim=0)
     pb = torch.quantile(b @ theta, q, dim=0)
     return float(((pa - pb) ** 2).mean().sqrt())
-
-
-def guide_field_structure(guide, mask, sigma: float = 4.0,
-                          threshold: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Guidance direction from the *structure tensor of the distance transform* of the lines.
-
-    A second guide field, computed without the project's ETF: the painted-line pixels
-    (``guide < threshold`` inside ``mask``; default
-    :data:`~sb_mitsuba.guidance.guidance.LINE_THRESHOLD`)
-    → Euclidean distance to the nearest line pixel → the direction of least variation of
-    that distance (:func:`orientation_field`, Gaussian ``sigma`` px), i.e. along its iso-lines,
-    parallel to the nearest painted line; the doubled-angle tensor is indifferent to the
-    gradient flipping sign on the ridges midway between lines.
-
-    guide: (H, W) float in [0, 1]; mask: (H, W) bool. Returns ``(angle (H, W) float32
-    radians in [0, π), ETF convention; valid (H, W) bool)`` — valid where the mask is and the
-    view has a line.
-    """
-    g = np.asarray(guide.cpu() if torch.is_tensor(guide) else guide, np.float32)
-    m = np.asarray(mask.cpu() if torch.is_tensor(mask) else mask, bool)
-    lines = m & (g < (LINE_THRESHOLD if threshold is None else threshold))
-    if not lines.any():
-        return torch.zeros(g.shape), torch.zeros(g.shape, dtype=torch.bool)
-    dist = torch.from_numpy(distance_transform_edt(~lines).astype(np.float32))
-    vec, _, _ = orientation_field(dist, torch.from_numpy(m), sigma)
-    angle = torch.remainder(0.5 * torch.atan2(vec[..., 1], vec[..., 0]), math.pi)
-    return angle.float(), torch.from_numpy(m)
 
 
 # ------------------------------------------------------------------------------------------
@@ -338,20 +241,30 @@ def _view_metrics(scene, frags, textures: dict[str, np.ndarray], styles: list[di
     return acc
 
 
-def _summarize(acc: dict[str, list], styles: list[dict]) -> dict[str, float]:
+def _summarize(acc: dict[str, list], styles: list[dict],
+               magnified: list[dict] | None = None) -> dict[str, float]:
     """Per-view values → metrics: means over views; sliced Wasserstein distances of the pooled
-    deep features against each style's; ``nnfm``, ``gram``, ``swd_*`` averaged over styles."""
+    deep features against each style's; ``nnfm``, ``gram``, ``swd_*`` averaged over styles.
+    ``magnified``: per style, the deep features of the painting magnified as much as the
+    views magnify the texture (a close-up group, :func:`_magnified_deep`): ``swd_*_mag`` too."""
     out = {k: _mean(vals) for k, vals in acc.items() if not k.startswith("deep_")}
-    for name in DEEP_LAYERS:
-        for tex, tag in (("stylized", ""), ("color_matched", "_before")):
-            pooled = acc.get(f"deep_{name}_{tex}", [])
-            feats = torch.cat(pooled) if pooled else torch.zeros(0, 1)
-            for st in styles:
-                ref = st["deep"][name]
-                ok = len(feats) >= MIN_SWD_SAMPLES and len(ref) >= MIN_SWD_SAMPLES
-                out[f"swd_{name}{tag}_{st['name']}"] = (
-                    sliced_wasserstein(feats, ref) if ok else float("nan"))
-    for kind in ["nnfm", "gram"] + [f"swd_{n}{t}" for n in DEEP_LAYERS for t in ("", "_before")]:
+    refs = [("", [st["deep"] for st in styles])]
+    if magnified is not None:
+        refs.append(("_mag", magnified))
+    kinds = ["nnfm", "gram"]
+    for suffix, deeps in refs:
+        for name in DEEP_LAYERS:
+            for tex, tag in (("stylized", ""), ("color_matched", "_before")):
+                pooled = acc.get(f"deep_{name}_{tex}", [])
+                feats = torch.cat(pooled) if pooled else torch.zeros(0, 1)
+                kind = f"swd_{name}{suffix}{tag}"
+                kinds.append(kind)
+                for st, deep in zip(styles, deeps, strict=True):
+                    ref = deep[name]
+                    ok = len(feats) >= MIN_SWD_SAMPLES and len(ref) >= MIN_SWD_SAMPLES
+                    out[f"{kind}_{st['name']}"] = (
+                        sliced_wasserstein(feats, ref) if ok else float("nan"))
+    for kind in kinds:
         names = [f"{kind}_{st['name']}" for st in styles]
         vals = [out[k] for k in names if k in out]
         if vals:
@@ -379,6 +292,29 @@ def _style_deep_features(image: np.ndarray, mask: np.ndarray | None,
         maps = deep(x.to(device))
     return {name: f[0][:, mk].T.float().cpu()
             for name, f, mk in zip(DEEP_LAYERS, maps, deep.cell_masks(m), strict=True)}
+
+
+#: The painting magnified for a close-up group's ``swd_*_mag`` is cut to at most this many
+#: pixels a side (its centre; inside a partial style's mask as much as the crop allows): the
+#: deep VGG's cost grows with the area, and 4× of a 384 px painting is 1536 px.
+MAGNIFIED_SIDE = 768
+#: Groups that magnify the texture at least this much (the close-ups) get ``swd_*_mag``.
+MAGNIFIED_FROM = 1.5
+
+
+def _magnified_deep(image: np.ndarray, mask: np.ndarray | None, magnification: float,
+                    device: str) -> dict[str, torch.Tensor]:
+    """:func:`_style_deep_features` of the style image (H, W, 3) as the loss sees it, magnified
+    by ``magnification`` as the render magnifies the texture (bilinear,
+    :func:`~.texture_metrics.magnified_style`), its centre cut to :data:`MAGNIFIED_SIDE`."""
+    big = magnified_style(image, magnification)
+    h, w = big.shape[:2]
+    m = None if mask is None else resize_image(np.asarray(mask, np.float32), (h, w)) > 0.5
+    cy, cx = (h / 2, w / 2) if m is None or not m.any() else np.argwhere(m).mean(0)
+    y = int(np.clip(cy - MAGNIFIED_SIDE / 2, 0, max(0, h - MAGNIFIED_SIDE)))
+    x = int(np.clip(cx - MAGNIFIED_SIDE / 2, 0, max(0, w - MAGNIFIED_SIDE)))
+    cut = (slice(y, y + MAGNIFIED_SIDE), slice(x, x + MAGNIFIED_SIDE))
+    return _style_deep_features(big[cut], None if m is None else m[cut], device)
 
 
 def _resolve(p: str | None, run_dir: Path) -> str | None:
@@ -459,6 +395,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
         styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams,
                        "deep": _style_deep_features(img_s, mask_s, dev), "image": st.image,
+                       "scaled": (img_s, mask_s),
                        "mask": st.mask})
     if not styles:
         raise InputError(f"{rj} names no style image")
@@ -481,7 +418,8 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
             "name": g.name, "n": len(g), "distance": g.distance, "fov_deg": g.views.fov,
             "magnification": g.magnification, "roll_deg": [float(r) for r in g.roll_deg],
             "nearest_train_deg": [round(float(a), 2) for a in g.nearest_train_deg],
-            "metrics": _summarize(acc, styles)})
+            "metrics": _summarize(acc, styles, None if g.magnification < MAGNIFIED_FROM else [
+                _magnified_deep(*st["scaled"], g.magnification, dev) for st in styles])})
     out["heldout"] = _summarize(_merge(accs), styles)
     def train_fragments(n: int):
         pick = np.unique(np.linspace(0, len(train) - 1, min(n, len(train))).round().astype(int))

@@ -127,6 +127,11 @@ class PyramidAdam:
         self.inner.load_state_dict(state["inner"])
 
 
+def _radius(sigma: float) -> int:
+    """The radius in texels of :func:`smooth_gradient`'s kernel at ``sigma`` (0 for none)."""
+    return max(1, math.ceil(2 * sigma)) if sigma > 0 else 0
+
+
 def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     """(H, W, C) texture gradient blurred by a separable Gaussian of ``sigma`` texels (radius
     ⌈2σ⌉, edges replicated); ``sigma = 0`` returns it unchanged.
@@ -140,7 +145,7 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     """
     if sigma <= 0:
         return grad
-    r = max(1, math.ceil(2 * sigma))
+    r = _radius(sigma)
     x = torch.arange(-r, r + 1, dtype=grad.dtype, device=grad.device)
     k = torch.exp(-0.5 * (x / sigma) ** 2)
     k = k / k.sum()
@@ -214,6 +219,15 @@ class VaryingBlur:
                 w = torch.where(ls <= ll[0], torch.ones_like(w), w)
             self.weights.append(w.to(sigma.dtype))
 
+    def crop(self, box: tuple[slice, slice]) -> VaryingBlur:
+        """The same blur of the texels in ``box`` (rows, cols) of the planned map, for tensors
+        cut to it (the levels stay those of the whole map: the same weights, the same result
+        wherever the box holds every texel within the widest level's reach)."""
+        out = object.__new__(VaryingBlur)
+        out.levels = list(self.levels)
+        out.weights = [w[box] for w in self.weights]
+        return out
+
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         b = smooth_gradient(x, self.levels[0])
         out = self.weights[0].to(x.dtype) * b
@@ -246,8 +260,31 @@ class StepBlur:
     ``StepBlur.plan(...)`` returns None when nothing blurs (σ = 0, no σ map, no confidence).
     """
 
-    def __init__(self, sigma, mask: torch.Tensor, confidence: torch.Tensor | None):
+    def __init__(self, sigma, mask: torch.Tensor, confidence: torch.Tensor | None,
+                 box: tuple[slice, slice] | None = None):
         self.sigma, self.mask, self.confidence = sigma, mask, confidence
+        self.box = box  # (rows, cols): only these texels are blurred (see crop)
+
+    def reach(self) -> int:
+        """Texels the blur reads on either side of a texel: the radii (:func:`_radius`) of
+        its Gaussians, a :class:`VaryingBlur`'s levels composed, or :data:`WIDE_SIGMA`'s."""
+        if isinstance(self.sigma, VaryingBlur):
+            lv = self.sigma.levels
+            r = _radius(lv[0]) + sum(_radius(math.sqrt(b * b - a * a))
+                                     for a, b in zip(lv, lv[1:], strict=False))
+        else:
+            r = _radius(self.sigma)
+        return max(r, _radius(WIDE_SIGMA) if self.confidence is not None else 0)
+
+    def crop(self, box: tuple[slice, slice]) -> StepBlur:
+        """This blur of the steps in ``box`` (rows, cols) of the texture only; the others are
+        left as Adam took them. The blurred texels that lie at least the blur's reach
+        (:func:`blur_reach`) inside the box take the same values as with the whole texture
+        blurred: a touch-up, whose texels outside its region are put back after each step
+        anyway, blurs its region's box only."""
+        sigma = self.sigma.crop(box) if isinstance(self.sigma, VaryingBlur) else self.sigma
+        conf = None if self.confidence is None else self.confidence[box]
+        return StepBlur(sigma, self.mask[box], conf, box)
 
     @classmethod
     def plan(cls, sigma: float, used: np.ndarray, device, *, step_mask: np.ndarray | None = None,
@@ -267,7 +304,13 @@ class StepBlur:
                    None if confidence is None else t(confidence))
 
     def __call__(self, tex: torch.Tensor, before: torch.Tensor) -> None:
-        blur_step(tex, before, self.sigma, self.mask, self.confidence)
+        if self.box is None:
+            blur_step(tex, before, self.sigma, self.mask, self.confidence)
+            return
+        with torch.no_grad():
+            part = tex[self.box]  # a view: blur_step writes into tex
+            blur_step(part, before[self.box], self.sigma, self.mask, self.confidence)
+
 
 
 #: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with

@@ -178,6 +178,17 @@ class ScaleLimit:
         blend = (1 - beta) * up + beta * base
         return np.where(self.movable.numpy(), blend, self.previous).astype(np.float32)
 
+    def box(self, margin: int) -> tuple[slice, slice]:
+        """(rows, cols): the bounding box of the texels that may move, grown by ``margin``
+        texels, inside the texture."""
+        m = self.movable[..., 0].numpy()
+        rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+        if len(rows) == 0:
+            return slice(0, 0), slice(0, 0)
+        h, w = m.shape
+        return (slice(max(0, rows[0] - margin), min(h, rows[-1] + 1 + margin)),
+                slice(max(0, cols[0] - margin), min(w, cols[-1] + 1 + margin)))
+
     def draw(self, rng: np.random.Generator, k: int) -> np.ndarray:
         return rng.choice(self.views, size=min(k, len(self.views)), replace=False)
 

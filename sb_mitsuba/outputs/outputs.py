@@ -167,8 +167,9 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
     same scale (issue 11, item 6). Left: the ``n`` best-covered cameras of the held-out
     ``close-up 3x`` group (3× the training magnification, rolled up vectors, none a training
     camera), unlit, at CLOSEUP_FILM × the training resolution; right: the centre of each style
-    image (H, W, 3) as the loss sees it (``style_size``), magnified by the same 3 × 2 = 6, since
-    the loss matches one style pixel to one training pixel; for a partial style (``masks``,
+    image (H, W, 3) as the loss sees it (``style_size``), magnified by the same 3 × 2 = 6 and
+    resampled as the render resamples the texture (bilinear), since the loss matches one style
+    pixel to one training pixel; for a partial style (``masks``,
     (H, W) bool or None per style) a crop inside its mask, the part the loss imitates."""
     from ..evaluate.texture_metrics import style_as_seen  # the metrics' own reference, not a copy
 
@@ -184,8 +185,10 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
         seen = None if smask is None else resize_image(smask.astype(np.float32), (h, w)) > 0.5
         y, x = crop_origin((h, w), side, seen)
         crop = img[y:y + side, x:x + side]
-        tiles.append(resize_image(crop, (round(crop.shape[0] * mag), round(crop.shape[1] * mag)),
-                                  nearest=True)[:res, :res])
+        # bilinear, as the render magnifies the texture (its texels through the bitmap's
+        # bilinear lookup): nearest would show the painting as sharp-edged blocks
+        tiles.append(resize_image(crop, (round(crop.shape[0] * mag),
+                                         round(crop.shape[1] * mag)))[:res, :res])
     sheet = np.ones((res, sum(t.shape[1] for t in tiles) + 8 * (len(tiles) - 1), 3), np.float32)
     x = 0
     for t in tiles:
@@ -284,6 +287,13 @@ def metrics_lines(d: dict, indent: str = "") -> list[str]:
                              f"radii, fov {g['fov_deg']:.1f}°, magnification "
                              f"{g['magnification']:.2f}, {min(near):.1f}–{max(near):.1f}° from "
                              "the nearest training camera")
+                gm = g.get("metrics", {})
+                if "swd_relu4_1_mag" in gm:
+                    lines.append(f"{indent}    swd_relu4_1 / relu5_1 against the painting "
+                                 f"magnified as much: {gm['swd_relu4_1_mag']:.1f} / "
+                                 f"{gm.get('swd_relu5_1_mag', float('nan')):.1f} (at its own "
+                                 f"scale: {gm['swd_relu4_1']:.1f} / "
+                                 f"{gm.get('swd_relu5_1', float('nan')):.1f})")
         else:
             lines.append(f"{indent}{k:>24}: " + (f"{v:.4f}" if isinstance(v, float) else f"{v}"))
     return lines

@@ -18,13 +18,17 @@ Owns the seam geometry and the seam term; it must not render or step the optimiz
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.ndimage import distance_transform_edt
 
+from .. import __version__
+from ..cache import CorruptCacheError, load_arrays, load_or_build, save_arrays
 from ..scene.charts import chart_texels
 from ..scene.mesh import MeshData, surface_points
 from .render import sample_texture
@@ -32,6 +36,8 @@ from .render import sample_texture
 #: Gutter texels within this many texels of a seam are written by :func:`continue_across`:
 #: the texels a bilinear lookup on the border and the first mip level there read.
 GUTTER_BAND = 2
+#: Bumped when :func:`gutter_map`'s result changes for the same mesh and shape (cache key).
+GUTTER_FORMAT = 1
 
 
 def seam_edges(mesh: MeshData, decimals: int = 6) -> tuple[np.ndarray, ...]:
@@ -140,7 +146,33 @@ class GutterMap:
     uv: np.ndarray
 
 
-def gutter_map(mesh: MeshData, shape: tuple[int, int], band: float = GUTTER_BAND) -> GutterMap:
+def gutter_map(mesh: MeshData, shape: tuple[int, int], band: float = GUTTER_BAND, *,
+               cache_dir: str | Path | None = None) -> GutterMap:
+    """The gutter texels beyond every seam copy and the UVs across the seam they continue
+    (:func:`build_gutter_map`), loaded from ``cache_dir`` when it holds the map of this mesh
+    and shape: it depends on nothing else, and a 1024² texture's takes seconds to build."""
+    path = None
+    if cache_dir is not None:
+        h = hashlib.sha256(mesh.content_hash())
+        h.update(f"{int(shape[0])}x{int(shape[1])}/{float(band)!r}/{GUTTER_FORMAT}/"
+                 f"{__version__}".encode())
+        path = Path(cache_dir) / f"gutter-{h.hexdigest()[:24]}.npz"
+
+    def load(p: Path) -> GutterMap:
+        z = load_arrays(p)
+        try:
+            return GutterMap((int(shape[0]), int(shape[1])), z["rows"], z["cols"], z["uv"])
+        except KeyError as e:
+            raise CorruptCacheError(f"corrupt gutter cache {p}: no {e}") from None
+
+    def save(p: Path, g: GutterMap) -> None:
+        save_arrays(p, compressed=True, rows=g.rows, cols=g.cols, uv=g.uv)
+
+    return load_or_build(path, load, lambda: build_gutter_map(mesh, shape, band), save)
+
+
+def build_gutter_map(mesh: MeshData, shape: tuple[int, int],
+                     band: float = GUTTER_BAND) -> GutterMap:
     """The gutter texels beyond every seam copy and the UVs across the seam they continue.
 
     A gutter texel (centre outside every UV triangle) within ``band`` texels of a seam edge's

@@ -7,6 +7,8 @@ step blurs and the texture metrics. Owns UV rasterisation; it must not render.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from .imageio import resize_image
@@ -75,12 +77,30 @@ def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
     return points, mask
 
 
+#: :func:`chart_texels` of the meshes seen in this process, by (content hash, shape): a run
+#: asks for the same mask several times (region, step mask, gutter, metrics), 0.5 s each at
+#: 1024². Small: a few recent entries.
+_CHARTS: dict[tuple[bytes, tuple[int, int]], np.ndarray] = {}
+_CHARTS_KEPT = 8
+
+
 def chart_texels(mesh, shape: tuple[int, int]) -> np.ndarray:
     """(H, W) bool: the texels of a texture of ``shape`` whose centres lie in one of the
     mesh's UV triangles (:func:`texel_surface_points`). ``mesh``: a
     :class:`sb_mitsuba.scene.mesh.MeshData` (or anything with ``to_trimesh()``). Square textures
-    are rasterised directly; others at their long side and resampled (nearest)."""
-    h, w = shape
+    are rasterised directly; others at their long side and resampled (nearest). A new array
+    each call (the masks of a :class:`~sb_mitsuba.scene.mesh.MeshData` are remembered)."""
+    h, w = int(shape[0]), int(shape[1])
+    key = None
+    if hasattr(mesh, "content_hash"):
+        key = (hashlib.sha256(mesh.content_hash()).digest(), (h, w))
+        if key in _CHARTS:
+            return _CHARTS[key].copy()
     s = max(h, w)
     _, m = texel_surface_points(mesh.to_trimesh(), s)
-    return resize_image(m, (h, w), nearest=True) if (h, w) != (s, s) else m
+    m = resize_image(m, (h, w), nearest=True) if (h, w) != (s, s) else m
+    if key is not None:
+        while len(_CHARTS) >= _CHARTS_KEPT:
+            _CHARTS.pop(next(iter(_CHARTS)))
+        _CHARTS[key] = m.copy()
+    return m

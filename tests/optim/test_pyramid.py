@@ -176,3 +176,33 @@ def test_varying_blur_takes_each_texels_own_sigma():
     sigma[:] = 10.0  # capped
     sigma[0, 0] = 0.5
     assert VaryingBlur(sigma).levels == [0.5, 1.0, 2.0, MAX_VARYING_SIGMA]
+
+
+def test_step_blur_cropped_to_a_box_blurs_its_inside_as_the_whole():
+    """A touch-up's blur of its region's box (StepBlur.crop, the box grown by the blur's
+    reach) gives the texels of the region the values the whole texture's blur gives them, and
+    leaves the steps outside the box as Adam took them."""
+    from sb_mitsuba.optim.pyramid import StepBlur
+
+    g = np.random.default_rng(0)
+    h, w = 70, 90
+    sigma_map = g.uniform(0.3, 4.0, (h, w)).astype(np.float32)
+    conf = g.uniform(0.0, 1.0, (h, w)).astype(np.float32)
+    used = g.random((h, w)) > 0.1
+    full = StepBlur.plan(0.3, used, "cpu", sigma_map=sigma_map, confidence=conf)
+    region = np.zeros((h, w), bool)
+    region[30:41, 40:52] = True
+    r = full.reach()
+    assert r >= 8  # the σ = 4 texels level's Gaussians, composed
+    box = (slice(30 - r, 41 + r), slice(40 - r, 52 + r))
+    part = full.crop(box)
+    before = torch.from_numpy(g.random((h, w, 3)).astype(np.float32))
+    after = before + torch.from_numpy(g.normal(0, 0.1, (h, w, 3)).astype(np.float32))
+    a, b = after.clone(), after.clone()
+    full(a, before)
+    part(b, before)
+    torch.testing.assert_close(b[torch.from_numpy(region)], a[torch.from_numpy(region)],
+                               atol=1e-6, rtol=0)
+    outside = torch.ones(h, w, dtype=torch.bool)
+    outside[box] = False
+    assert torch.equal(b[outside], after[outside])

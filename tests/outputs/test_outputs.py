@@ -139,7 +139,7 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     """closeup.png: the close-up cameras see the texture magnified by the factor the painting's
     tile is magnified by (texels per pixel = the training views' / that factor, measured from
     the fragments), none of them is a training camera, and the painting's tile is its centre
-    magnified by that factor."""
+    magnified by that factor, bilinear as the render resamples the texture."""
     from sb_mitsuba.evaluate.texture_metrics import style_as_seen
     from sb_mitsuba.render.footprint import texels_per_pixel
     from sb_mitsuba.render.fragments import render_fragments
@@ -161,7 +161,7 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     seen = style_as_seen(style, 96)
     side = math.ceil(128 / mag)
     y, x = (seen.shape[0] - side) // 2, (seen.shape[1] - side) // 2
-    want = resize_image(seen[y:y + side, x:x + side], (round(side * mag),) * 2, nearest=True)
+    want = resize_image(seen[y:y + side, x:x + side], (round(side * mag),) * 2)  # bilinear
     got = sheet[:, 2 * 136:2 * 136 + want.shape[1]][: want.shape[0]]
     np.testing.assert_allclose(got, want[:128, :128], atol=1.5 / 255)
     # a partial style: the painting's tile comes from inside its mask (here its right third)
@@ -172,6 +172,6 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     yp, xp = outputs.crop_origin(seen.shape[:2], side,
                                   resize_image(part.astype(np.float32), seen.shape[:2]) > 0.5)
     assert xp >= 2 * seen.shape[1] // 3 and yp == y  # inside the mask, nearest the centre
-    want = resize_image(seen[yp:yp + side, xp:xp + side], (round(side * mag),) * 2, nearest=True)
+    want = resize_image(seen[yp:yp + side, xp:xp + side], (round(side * mag),) * 2)
     got = sheet[:, 2 * 136:2 * 136 + want.shape[1]][: want.shape[0]]
     np.testing.assert_allclose(got, want[:128, :128], atol=1.5 / 255)

@@ -114,6 +114,26 @@ def test_the_gutter_beyond_a_seam_continues_the_other_island():
         continue_across(np.zeros((n, 2 * n, 3), np.float32), gutter=gm)
 
 
+def test_gutter_map_cached_is_the_map_built(spot, tmp_path):
+    """The cached gutter map is the one built, for this mesh and shape only; a damaged entry
+    is built again."""
+    built = gutter_map(spot.mesh, (256, 256))
+    first = gutter_map(spot.mesh, (256, 256), cache_dir=tmp_path)
+    (entry,) = tmp_path.glob("gutter-*.npz")
+    again = gutter_map(spot.mesh, (256, 256), cache_dir=tmp_path)  # loaded
+    for g in (first, again):
+        assert g.shape == built.shape
+        np.testing.assert_array_equal(g.rows, built.rows)
+        np.testing.assert_array_equal(g.cols, built.cols)
+        np.testing.assert_array_equal(g.uv, built.uv)
+    other = gutter_map(spot.mesh, (128, 128), cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("gutter-*.npz"))) == 2
+    np.testing.assert_array_equal(other.rows, gutter_map(spot.mesh, (128, 128)).rows)
+    entry.write_bytes(entry.read_bytes()[:100])
+    np.testing.assert_array_equal(gutter_map(spot.mesh, (256, 256), cache_dir=tmp_path).uv,
+                                  built.uv)
+
+
 def test_spots_texture_is_continuous_across_its_seams(spot):
     """The input's two sides of each seam agree (the pairing is right): an RMS difference far
     below that of a result without the seam term (0.20 for `make demo`, docs/DESIGN.md)."""
