@@ -29,8 +29,8 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   colour-matched original). The close-up groups also compare with the painting magnified as
   much as they magnify the texture, bilinear as the render resamples it (``swd_*_mag``;
   its centre, at most :data:`MAGNIFIED_SIDE` px a side): the painting as it looks at the
-  distance the close-up looks at the surface. With several styles each is measured over the whole foreground
-  (``nnfm_<name>``), not per style region.
+  distance the close-up looks at the surface. With several styles each is measured over the
+  whole foreground (``nnfm_<name>``), not per style region.
 * **Content distance.** Mean cosine distance 1 − cos between the features of renders of the
   stylized texture and of the original (``content``, relu3_3) or the colour-matched original
   (``content_cm``, relu3_3; ``content_cm_relu4_1``), over the foreground cells; VGG features are
