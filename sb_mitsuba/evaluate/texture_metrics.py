@@ -292,7 +292,8 @@ def texture_quality(mesh, texture: np.ndarray, styles: list[np.ndarray], frags,
     for x, sm in zip(seen, style_masks, strict=True):
         ref = magnified_style(x, m)
         reps.append(noise_report(texture, mask, ref, reference_mask(ref.shape[:2], sm)))
-        ref = magnified_style(x, m * f)
+        if f != 1.0:  # else the painting at one texel per pixel is the one above
+            ref = magnified_style(x, m * f)
         ref_per = periodicity(ref, reference_mask(ref.shape[:2], sm), **band)
         reps[-1].update(periodicity=per, ref_periodicity=ref_per,
                         periodicity_ratio=per / max(ref_per, 1e-12))

@@ -7,6 +7,7 @@ write files itself (cache.py does).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -15,7 +16,9 @@ from ..cache import CorruptCacheError, load_state, save_state
 from ..config import Config
 from ..errors import InputError
 from .adam import Adam
-from .pyramid import PyramidAdam
+
+if TYPE_CHECKING:  # for the annotations only: the checkpoint reads any optimizer's state dict
+    from .pyramid import PyramidAdam
 
 #: Version of the checkpoint dict (2: a checked file, cache.py).
 FORMAT = 2

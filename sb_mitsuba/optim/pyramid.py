@@ -279,7 +279,7 @@ class StepBlur:
     def crop(self, box: tuple[slice, slice]) -> StepBlur:
         """This blur of the steps in ``box`` (rows, cols) of the texture only; the others are
         left as Adam took them. The blurred texels that lie at least the blur's reach
-        (:func:`blur_reach`) inside the box take the same values as with the whole texture
+        (:meth:`reach`) inside the box take the same values as with the whole texture
         blurred: a touch-up, whose texels outside its region are put back after each step
         anyway, blurs its region's box only."""
         sigma = self.sigma.crop(box) if isinstance(self.sigma, VaryingBlur) else self.sigma
@@ -310,7 +310,6 @@ class StepBlur:
         with torch.no_grad():
             part = tex[self.box]  # a view: blur_step writes into tex
             blur_step(part, before[self.box], self.sigma, self.mask, self.confidence)
-
 
 
 #: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with
