@@ -17,8 +17,9 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   ``align_*`` against the project's contour field (the guide rendered through the fragments,
   then :func:`sb_mitsuba.guidance.guidance.contour_fields`: distance transform → Kang ETF, as the
   optimization's angle sets are made but without quantizing), and ``align_dt_*`` against
-  :func:`guide_field_structure` (structure tensor of the distance to the rendered guide lines:
-  no ETF). ``align_etf_*`` measures the render with the ETF instead (:func:`etf_alignment`).
+  :func:`~.alignment.guide_field_structure` (structure tensor of the distance to the rendered
+  guide lines: no ETF). ``align_etf_*`` measures the render with the ETF instead
+  (:func:`~.alignment.etf_alignment`).
 * **Style distance.** Undirected NNFM (``loss.nnfm_loss`` against a τ = 180° dictionary of the
   style image at the run's ``style_size``: mean cosine distance to the nearest style feature,
   in [0, 2]); the relative Gram distance of the Gatys layers
@@ -40,8 +41,8 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   mesh's UV seams, one texel into each island (:func:`sb_mitsuba.render.seams.seam_difference`;
   ``seam_rms_start``: of the colour-matched start). The seam term optimizes it (seam_weight).
 
-:func:`direction_alignment` is pure; the orientation estimate it reads
-(:func:`sb_mitsuba.flow.orientation.orientation_field`) also drives the ``wu2019`` directional loss.
+:mod:`.alignment` holds the pure alignment functions (:func:`~.alignment.direction_alignment`,
+:func:`~.alignment.etf_alignment`, :func:`~.alignment.guide_field_structure`).
 
 Owns the metrics of a finished run; it must not be imported by the optimizer (data flows
 one way: the optimizer's outputs → metrics).
