@@ -61,8 +61,9 @@ def load_style(spec: str) -> tuple[np.ndarray, str]:
 
 def _crop(img: np.ndarray, size: int, inside: np.ndarray | None = None) -> np.ndarray:
     """The centre ``size``² crop of ``img``, or the one inside the ``inside`` (h, w) bool mask
-    nearest the centre (``outputs.crop_origin``, as the close-up sheet crops a partial style)."""
-    from sb_mitsuba.outputs.outputs import crop_origin
+    nearest the centre (``texture_metrics.crop_origin``, as the close-up sheet crops a partial
+    style)."""
+    from sb_mitsuba.evaluate.texture_metrics import crop_origin
 
     s = min(size, *img.shape[:2])
     y, x = crop_origin(img.shape[:2], s, inside)

@@ -82,7 +82,7 @@ from ..style.loss import (
 )
 from ..style.style import load_style, prepare_style
 from .alignment import direction_alignment, etf_alignment, guide_field_structure
-from .texture_metrics import magnified_style, texture_quality
+from .texture_metrics import crop_origin, magnified_style, texture_quality
 
 __all__ = ["OPTIMIZED_BY", "evaluate_run", "sliced_wasserstein"]
 
@@ -296,7 +296,8 @@ def _style_deep_features(image: np.ndarray, mask: np.ndarray | None,
 
 
 #: The painting magnified for a close-up group's ``swd_*_mag`` is cut to at most this many
-#: pixels a side (its centre; inside a partial style's mask as much as the crop allows): the
+#: pixels a side (its centre; for a partial style the crop inside its mask nearest the
+#: centre, :func:`~.texture_metrics.crop_origin`): the
 #: deep VGG's cost grows with the area, and 4× of a 384 px painting is 1536 px.
 MAGNIFIED_SIDE = 768
 #: Groups that magnify the texture at least this much (the close-ups) get ``swd_*_mag``.
@@ -311,9 +312,7 @@ def _magnified_deep(image: np.ndarray, mask: np.ndarray | None, magnification: f
     big = magnified_style(image, magnification)
     h, w = big.shape[:2]
     m = None if mask is None else resize_image(np.asarray(mask, np.float32), (h, w)) > 0.5
-    cy, cx = (h / 2, w / 2) if m is None or not m.any() else np.argwhere(m).mean(0)
-    y = int(np.clip(cy - MAGNIFIED_SIDE / 2, 0, max(0, h - MAGNIFIED_SIDE)))
-    x = int(np.clip(cx - MAGNIFIED_SIDE / 2, 0, max(0, w - MAGNIFIED_SIDE)))
+    y, x = crop_origin((h, w), MAGNIFIED_SIDE, m)  # as closeup.png crops the painting
     cut = (slice(y, y + MAGNIFIED_SIDE), slice(x, x + MAGNIFIED_SIDE))
     return _style_deep_features(big[cut], None if m is None else m[cut], device)
 

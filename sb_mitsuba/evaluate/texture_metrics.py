@@ -163,6 +163,27 @@ def magnified_style(style: np.ndarray, magnification: float) -> np.ndarray:
     return resize_image(np.asarray(style, np.float32), size)
 
 
+def crop_origin(shape: tuple[int, int], side: int,
+                mask: np.ndarray | None = None) -> tuple[int, int]:
+    """(y, x) of a ``side``² crop of an image of ``shape`` (h, w): the centre one; with a
+    ``mask`` (h, w) bool (a partial style's) and h, w > side, the crop wholly inside the mask
+    nearest the centre, or the most-covered crop if none lies wholly inside."""
+    h, w = shape
+    if mask is None or min(h, w) <= side:
+        return max(0, (h - side) // 2), max(0, (w - side) // 2)
+    cover = uniform_filter(mask.astype(np.float32), side, mode="constant")
+    r = side // 2
+    inner = np.zeros_like(cover, bool)
+    inner[r:h - side + r + 1, r:w - side + r + 1] = True  # crop centres that fit the image
+    score = np.where(inner, cover, -1.0)
+    yy, xx = np.indices(cover.shape)
+    dist = (yy - h / 2) ** 2 + (xx - w / 2) ** 2
+    full = score >= 0.999
+    cy, cx = np.unravel_index(np.argmin(np.where(full, dist, np.inf)) if full.any()
+                              else np.argmax(score), cover.shape)
+    return int(cy) - r, int(cx) - r
+
+
 def reference_mask(shape: tuple[int, int], style_mask: np.ndarray | None = None) -> np.ndarray:
     """(h, w) bool: the reference painting's texels that count, the image minus a
     ``CHART_EROSION`` border and, for a partial style, only its style-image mask (any shape,

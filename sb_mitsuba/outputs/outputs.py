@@ -137,29 +137,6 @@ def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
             group.magnification * CLOSEUP_FILM)
 
 
-def crop_origin(shape: tuple[int, int], side: int,
-                mask: np.ndarray | None = None) -> tuple[int, int]:
-    """(y, x) of a ``side``² crop of an image of ``shape`` (h, w): the centre one; with a
-    ``mask`` (h, w) bool (a partial style's) and h, w > side, the crop wholly inside the mask
-    nearest the centre, or the most-covered crop if none lies wholly inside."""
-    from scipy.ndimage import uniform_filter
-
-    h, w = shape
-    if mask is None or min(h, w) <= side:
-        return max(0, (h - side) // 2), max(0, (w - side) // 2)
-    cover = uniform_filter(mask.astype(np.float32), side, mode="constant")
-    r = side // 2
-    inner = np.zeros_like(cover, bool)
-    inner[r:h - side + r + 1, r:w - side + r + 1] = True  # crop centres that fit the image
-    score = np.where(inner, cover, -1.0)
-    yy, xx = np.indices(cover.shape)
-    dist = (yy - h / 2) ** 2 + (xx - w / 2) ** 2
-    full = score >= 0.999
-    cy, cx = np.unravel_index(np.argmin(np.where(full, dist, np.inf)) if full.any()
-                              else np.argmax(score), cover.shape)
-    return int(cy) - r, int(cx) - r
-
-
 def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarray],
                   train: Views, style_size: int, out: Path, n: int = 2,
                   masks: list[np.ndarray | None] | None = None) -> Path:
@@ -171,7 +148,8 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
     resampled as the render resamples the texture (bilinear), since the loss matches one style
     pixel to one training pixel; for a partial style (``masks``,
     (H, W) bool or None per style) a crop inside its mask, the part the loss imitates."""
-    from ..evaluate.texture_metrics import style_as_seen  # the metrics' own reference, not a copy
+    # the metrics' own reference and crop, not copies
+    from ..evaluate.texture_metrics import crop_origin, style_as_seen
 
     views, mag = closeup_views(scene.mesh.vertices, train)
     res = views.resolution

@@ -395,7 +395,8 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
 
 
 #: zlib level of the PNGs written (Pillow's default is 6): the outputs of a touch-up are
-#: written while the artist waits.
+#: written while the artist waits; a 1024² texture takes 0.11 s instead of 0.37 s and is 19 %
+#: larger.
 PNG_LEVEL = 1
 
 
@@ -440,7 +441,7 @@ def save_image(path: PathLike, img: np.ndarray, *, quality: int = 95,
     with atomic_path(p) as tmp:
         if fmt == "JPEG":
             pil.save(tmp, format=fmt, quality=quality)
-        else:  # zlib level 1: a 1024² texture in 0.11 s instead of 0.37 s, 19 % larger
+        else:
             pil.save(tmp, format=fmt, compress_level=PNG_LEVEL)
     return p
 

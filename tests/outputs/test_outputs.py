@@ -140,7 +140,7 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     tile is magnified by (texels per pixel = the training views' / that factor, measured from
     the fragments), none of them is a training camera, and the painting's tile is its centre
     magnified by that factor, bilinear as the render resamples the texture."""
-    from sb_mitsuba.evaluate.texture_metrics import style_as_seen
+    from sb_mitsuba.evaluate.texture_metrics import crop_origin, style_as_seen
     from sb_mitsuba.render.footprint import texels_per_pixel
     from sb_mitsuba.render.fragments import render_fragments
     from sb_mitsuba.scene.imageio import load_image, resize_image
@@ -169,7 +169,7 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     part[:, 2 * style.shape[1] // 3:] = True
     sheet = load_image(outputs.closeup_sheet(spot, spot.texture, [style], train, 96, tmp_path,
                                              masks=[part]))
-    yp, xp = outputs.crop_origin(seen.shape[:2], side,
+    yp, xp = crop_origin(seen.shape[:2], side,
                                   resize_image(part.astype(np.float32), seen.shape[:2]) > 0.5)
     assert xp >= 2 * seen.shape[1] // 3 and yp == y  # inside the mask, nearest the centre
     want = resize_image(seen[yp:yp + side, xp:xp + side], (round(side * mag),) * 2)
