@@ -19,6 +19,7 @@ Variants (on the fragment renderer but the last; the same views, the same textur
               the texel density, the film cropped to the same window)
   no orient   mitsuba without the orientation term (orient_weight = 0): the term's cost
   σ blur      mitsuba with the one-σ step blur only (no footprint blur, no confidence)
+  no jitter   mitsuba without the scale jitter (scale_jitter = 0): the jitter's cost
 
 Other modes (one at a time; each takes its own options, listed by ``speed.py MODE --help``;
 their bodies are in ``benchmarks/lib/``), all printing to stdout for docs/PERFORMANCE.md:
@@ -199,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         # the default with the one-σ step blur only (no footprint blur, no confidence)
         "σ blur": (base.replace(renderer="mitsuba", footprint_blur=0.0, confident_views=0.0),
                    True),
+        # the default without the scale jitter (each draw's VGG at the render's own scale)
+        "no jitter": (base.replace(renderer="mitsuba", scale_jitter=0.0), True),
     }
     for s, data in enumerate(scales):
         r = data.fragments.resolution
@@ -232,11 +235,11 @@ def main(argv: list[str] | None = None) -> int:
                            objective_for(cfg, d), wins, {}, rend, blur)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
 
-        def step(name: str, v: int, state=state, used=used) -> tuple[float, float]:
+        def step(name: str, i: int, v: int, state=state, used=used) -> tuple[float, float]:
             cfg, d, tex, opt, obj, wins, weights, rend, blur = state[name]
             t, c = time.perf_counter(), time.process_time()
             opt.zero_grad(set_to_none=True)
-            loss, _ = view_loss(cfg, d, tex, v, 0, rend, obj, wins, weights)
+            loss, _ = view_loss(cfg, d, tex, v, i, rend, obj, wins, weights)
             loss.backward()
             before = tex.detach().clone() if blur is not None else None
             opt.step()
@@ -246,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
 
         for i, v in enumerate(map(int, order)):
             for name in variants:
-                dt = step(name, v)
+                dt = step(name, i, v)
                 if i:  # the first step of each variant warms caches (weights, windows)
                     times[name].append(dt)
         ref = np.median(np.array(times["reference"]), 0)

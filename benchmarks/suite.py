@@ -429,7 +429,8 @@ def _held_out_description(rows: list[dict]) -> str:
     if m is None:
         return "held-out views"
     parts = [f"{g['name']} ({g['n']} views, {g['distance']:.1f} radii, field of view "
-             f"{g['fov_deg']:.0f}°, magnification {g['magnification']:.2g})"
+             f"{g['fov_deg']:.0f}°, magnification {g['magnification']:.2g}"
+             + (f", the {g['repeats']} cameras again" if g.get("repeats") else "") + ")"
              for g in m["groups"]]
     return (f"{m['n_views']} held-out views in groups " + ", ".join(parts)
             + f"; every up vector rolled 13–31°; each camera {m['heldout_min_angle_deg']:.1f}–"

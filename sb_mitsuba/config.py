@@ -101,6 +101,15 @@ class Config:
                                   "in half the time, each set holding the features of half the "
                                   "style's pixels (docs/DESIGN.md)")
     feature_downsample: int = _f(4, "feature maps are resized to W/d x H/d")
+    # Departure from the paper (which draws each view at one scale): with one fixed scale per
+    # view the nearest-neighbour matches pack the painting's dabs about one receptive field
+    # apart, a lattice of dots in flat regions; zooming each draw's render by a random factor
+    # before VGG loosens it (docs/notes/2026-12-22-scale-jitter.md).
+    scale_jitter: float = _f(0.2, "stylebrush and nnfm: VGG sees each draw's render zoomed by "
+                             "e^u about its centre, u uniform in [-a, a] drawn per (seed, step, "
+                             "view), each loss cell read where the zoom moved it, against a "
+                             "lattice of dots in flat regions (docs/DESIGN.md); 0 = off, the "
+                             "paper's")
     search_precision: str = _f("auto", "nearest-neighbour search precision: auto = bf16 on CPU, "
                                "fp16 on GPU, both re-ranked in fp32 (same neighbours as fp32)",
                                ("auto", "fp32", "bf16", "fp16"))
@@ -255,6 +264,8 @@ class Config:
                 bad(name, "a weight >= 0")
         if not self.footprint_blur >= 0:
             bad("footprint_blur", "a multiple of the footprint >= 0 (0 = off)")
+        if not 0 <= self.scale_jitter <= 0.7:
+            bad("scale_jitter", "a log-scale amplitude in [0, 0.7] (0 = off; 0.2 = ±22 %)")
         if not self.confident_views >= 0:
             bad("confident_views", "a number of views >= 0 (0 = off)")
         if not (self.step_sigma >= 0 or self.step_sigma == -1):
@@ -322,6 +333,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "orient_weight": 0.0,  # (as step_sigma)
         "confident_views": 0.0,  # (as step_sigma)
         "footprint_blur": 0.0,  # (as step_sigma)
+        "scale_jitter": 0.0,  # (as step_sigma)
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,

@@ -4,8 +4,10 @@ All metrics are measured on renders of the stylized texture (the fragment path, 
 run's render resolution), on *held-out* views that share no camera with the optimization
 (``scene.views.heldout_view_groups``: directions in the gaps of the training set, other
 distances, fields of view, rolled up vectors, close-ups at 2–4× magnification; each camera's
-angle to the nearest training camera is reported), and, for reference, on a subset of the
-training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses optimize it.
+angle to the nearest training camera is reported; and the group *texel 1:1*, the 4× close-ups'
+cameras at the magnification ``m`` of the run's texels per rendered pixel, so one texel of the
+texture covers about one rendered pixel), and, for reference, on a subset of the training views.
+:data:`OPTIMIZED_BY` says, per metric, which methods' losses optimize it.
 
 * **Direction alignment.** The orientation of the synthesized pattern at a pixel is the
   eigenvector of least variation of the structure tensor of the grey render (Sobel gradients,
@@ -27,8 +29,9 @@ training views. :data:`OPTIMIZED_BY` says, per metric, which methods' losses opt
   on layers no loss uses, the sliced Wasserstein distance (:func:`sliced_wasserstein`) between
   the relu4_1 / relu5_1 features (:class:`sb_mitsuba.style.features.DeepVGG`) of all scored views
   pooled and those of the style image (``swd_relu4_1``, ``swd_relu5_1``; ``_before``: the
-  colour-matched original). The close-up groups also compare with the painting magnified as
-  much as they magnify the texture, bilinear as the render resamples it (``swd_*_mag``;
+  colour-matched original). The close-up groups (and *texel 1:1* where ``m`` ≥
+  :data:`MAGNIFIED_FROM`) also compare with the painting magnified as much as they magnify
+  the texture, bilinear as the render resamples it (``swd_*_mag``;
   its centre, at most :data:`MAGNIFIED_SIDE` px a side): the painting as it looks at the
   distance the close-up looks at the surface. With several styles each is measured over the
   whole foreground (``nnfm_<name>``), not per style region.
@@ -82,7 +85,7 @@ from ..style.loss import (
 )
 from ..style.style import load_style, prepare_style
 from .alignment import direction_alignment, etf_alignment, guide_field_structure
-from .texture_metrics import crop_origin, magnified_style, texture_quality
+from .texture_metrics import crop_origin, magnified_style, texels_per_pixel, texture_quality
 
 __all__ = ["OPTIMIZED_BY", "evaluate_run", "sliced_wasserstein"]
 
@@ -300,7 +303,8 @@ def _style_deep_features(image: np.ndarray, mask: np.ndarray | None,
 #: centre, :func:`~.texture_metrics.crop_origin`): the
 #: deep VGG's cost grows with the area, and 4× of a 384 px painting is 1536 px.
 MAGNIFIED_SIDE = 768
-#: Groups that magnify the texture at least this much (the close-ups) get ``swd_*_mag``.
+#: Groups that magnify the texture at least this much (the close-ups; *texel 1:1* where the
+#: texture is that much denser than the training renders) get ``swd_*_mag``.
 MAGNIFIED_FROM = 1.5
 
 
@@ -338,8 +342,16 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
 
     Returns ``{"heldout": {...}, "groups": [...], "train": {...}, "n_views", "render_size",
     "heldout_min_angle_deg", "heldout_max_angle_deg", "optimized_by", "seconds"}``:
-    ``heldout`` over all held-out views, ``groups`` per held-out group (name, n, distance,
-    fov_deg, magnification, roll_deg, each camera's ``nearest_train_deg``, its ``metrics``),
+    ``heldout`` over all ``n_views`` held-out views, ``groups`` per held-out group (name, n,
+    distance, fov_deg, magnification, roll_deg, each camera's ``nearest_train_deg``, its
+    ``metrics``), the last the group *texel 1:1* (``scene.views.TEXEL_GROUP``; empty, so left
+    out, when ``n_views`` < 5): the 4× close-ups' cameras magnifying the texture by the
+    training views' texels of ``texture.png`` per rendered pixel ``m``
+    (``texture.texels_per_pixel``), so one of its texels covers about one pixel, against the
+    painting magnified by ``m`` (``swd_*_mag``, where ``m`` ≥ :data:`MAGNIFIED_FROM`; below it
+    the texture is no denser than the renders and the group gets none, and ``"note"`` says
+    so); its entry names the group it ``repeats``, and its views are not pooled again into
+    ``heldout``;
     with the metrics of the module docstring (``align_*`` in degrees, ``nnfm``/``gram``/``swd_*``
     averaged over the styles and per style as ``nnfm_<name>``, ``content`` against the original
     texture, ``content_cm*`` against the colour-matched one); ``optimized_by`` is
@@ -371,7 +383,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
                        guide=_resolve(inv.get("guide"), run_dir),
                        unwrap=bool(inv.get("unwrap", False)))
     stylized = load_image(run_dir / "texture.png", what="stylized texture")
-    shape = scene.texture.shape[:2]
+    shape, written_shape = scene.texture.shape[:2], stylized.shape[:2]
     if stylized.shape[:2] != shape:
         stylized = resize_image(stylized, shape)
     textures = {"stylized": stylized, "original": scene.texture}
@@ -401,8 +413,19 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         raise InputError(f"{rj} names no style image")
 
     train = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
-    groups = heldout_view_groups(scene.mesh.vertices, train, n_views)
-    near = np.concatenate([g.nearest_train_deg for g in groups])
+
+    def train_fragments(n: int):
+        pick = np.unique(np.linspace(0, len(train) - 1, min(n, len(train))).round().astype(int))
+        return render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
+
+    # The training views' texels of texture.png per rendered pixel (texture_quality's
+    # ``texels_per_pixel``, its reference's scale) set the magnification of the held-out group
+    # that shows texture.png at one texel per pixel. (Its texels, not the input texture's: the
+    # renders resample texture.png resized to the input's shape where the run wrote another.)
+    frags_d = train_fragments(TEXEL_DENSITY_VIEWS)
+    groups = heldout_view_groups(scene.mesh.vertices, train, n_views,
+                                 texel_magnification=texels_per_pixel(frags_d, written_shape))
+    near = np.concatenate([g.nearest_train_deg for g in groups if g.repeats is None])
     out: dict[str, Any] = {"n_views": n_views, "render_size": train.resolution,
                            "heldout_min_angle_deg": float(near.min()),
                            "heldout_max_angle_deg": float(near.max()),
@@ -413,19 +436,21 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     for g in groups:
         frags = render_fragments(scene.mesh, g.views, cache_dir=cache)
         acc = _view_metrics(scene, frags, textures, styles, cfg, extractor, dev, region_t)
-        accs.append(acc)
-        out["groups"].append({
+        if g.repeats is None:  # the texel group's directions are already the 4x close-ups'
+            accs.append(acc)
+        entry = {
             "name": g.name, "n": len(g), "distance": g.distance, "fov_deg": g.views.fov,
             "magnification": g.magnification, "roll_deg": [float(r) for r in g.roll_deg],
             "nearest_train_deg": [round(float(a), 2) for a in g.nearest_train_deg],
             "metrics": _summarize(acc, styles, None if g.magnification < MAGNIFIED_FROM else [
-                _magnified_deep(*st["scaled"], g.magnification, dev) for st in styles])})
+                _magnified_deep(*st["scaled"], g.magnification, dev) for st in styles])}
+        if g.repeats is not None:
+            entry["repeats"] = g.repeats
+            if g.magnification < MAGNIFIED_FROM:
+                entry["note"] = (f"texture no denser than the renders ({g.magnification:.2f} "
+                                 f"texels per pixel < {MAGNIFIED_FROM}): no swd_*_mag")
+        out["groups"].append(entry)
     out["heldout"] = _summarize(_merge(accs), styles)
-    def train_fragments(n: int):
-        pick = np.unique(np.linspace(0, len(train) - 1, min(n, len(train))).round().astype(int))
-        return render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
-
-    frags_d = train_fragments(TEXEL_DENSITY_VIEWS)
     if train_views > 0:
         frags_t = frags_d if train_views == TEXEL_DENSITY_VIEWS else train_fragments(train_views)
         out["train"] = _summarize(_view_metrics(scene, frags_t, textures, styles, cfg, extractor,

@@ -1,5 +1,5 @@
 """The losses of one rendered view, one interface for every method: ``objective(img, view,
-window) → (loss, terms)`` from :func:`make_objective` (stylebrush / nnfm: directional or
+window, scale) → (loss, terms)`` from :func:`make_objective` (stylebrush / nnfm: directional or
 undirected NNFM + λ·TV, paper eq. 4; gram: Gatys et al.; wu2019: Wu et al. 2019 as the paper
 adapted it). ``img`` is the view's render cropped to ``window`` (window.py; default the whole
 view): every per-view input (coverage, angle sets, style regions, content target) is cropped
@@ -19,9 +19,15 @@ from ..flow.etf import set_angles
 from ..flow.orientation import orientation_field
 from ..precision import search_dtype, vgg_dtype
 from ..render.render import BACKGROUND, render_from_fragments
-from ..render.window import Window, full_window
+from ..render.window import RECEPTIVE_RADIUS, Window, full_window
 from ..scene.color import to_gray
-from ..style.features import feature_grid_labels, feature_grid_mask, get_extractor
+from ..style.features import (
+    cell_matrix,
+    feature_grid_labels,
+    feature_grid_mask,
+    get_extractor,
+    zoom_matrix,
+)
 from ..style.loss import (
     CONTENT_LAYER,
     GRAM_LAYERS,
@@ -53,6 +59,30 @@ def direction_term(img: torch.Tensor, mask: torch.Tensor, sets: torch.Tensor,
     return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
 
 
+def jitter_scale(amplitude: float, seed: int, step: int, view: int) -> float:
+    """The factor e^u, u uniform in [-amplitude, amplitude], by which draw (``step``, ``view``)
+    of a run seeded ``seed`` zooms its render before VGG (:func:`zoomed`), drawn from (seed,
+    step, view) alone, so a resumed run draws the same; 1.0 when ``amplitude`` is 0. Why
+    (docs/notes/2026-12-22-scale-jitter.md): seen at one scale per view, flat regions settle
+    into a lattice of dabs about a receptive field apart; 5 fixed factors leave more of it
+    than a continuous one."""
+    if amplitude <= 0:
+        return 1.0
+    u = np.random.default_rng((int(seed), int(step), int(view))).uniform(-amplitude, amplitude)
+    return float(np.exp(u))
+
+
+def zoomed(x: torch.Tensor, scale: float, background: float = BACKGROUND) -> torch.Tensor:
+    """x (1, 3, h, w) zoomed by ``scale`` about its centre into the same (h, w) canvas
+    (:func:`~sb_mitsuba.style.features.zoom_matrix`; what falls outside is ``background``):
+    the same input shape for every factor, so oneDNN compiles no new primitives;
+    differentiable."""
+    h, w = x.shape[-2:]
+    zh = zoom_matrix(h, scale, x.device, x.dtype)
+    zw = zoom_matrix(w, scale, x.device, x.dtype)
+    return torch.matmul(torch.matmul(zh, x - background), zw.T) + background
+
+
 class Objective:
     """Loss of one rendered view: directional NNFM (or a baseline) + λ·TV (paper eq. 4)."""
 
@@ -62,10 +92,14 @@ class Objective:
         self.extractor = extractor  # features.FeatureExtractor
         self.centres = set_angles(cfg.tau)
 
-    def __call__(self, img: torch.Tensor, view: int,
-                 window: Window | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    def __call__(self, img: torch.Tensor, view: int, window: Window | None = None,
+                 scale: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
         """img ``(h, w, 3)`` render in [0, 1] of view ``view`` cropped to ``window`` (default:
-        the whole ``(R, R)`` view) → (loss, terms)."""
+        the whole ``(R, R)`` view) → (loss, terms). ``scale``: VGG sees the render zoomed by
+        this factor about the window's centre (:func:`jitter_scale`, :func:`zoomed`), and each
+        cell's hypercolumn is read where the zoom moved it, so its angle set, mask and the TV
+        and orientation terms stay the render's own; zoomed in, the cells pushed out of the
+        window or within VGG's reach of its border have no style term in this draw."""
         cfg, data = self.cfg, self.data
         win = window or full_window(data.sets[view].shape)
         mask = data.fragments.mask(view)[win].to(img.device)
@@ -77,11 +111,21 @@ class Objective:
         if data.regions is not None:
             reg = feature_grid_labels(data.regions[view][win].long().to(img.device), d)
             keep = keep & (reg >= 0)
+        warp = None
+        if scale != 1.0:  # VGG sees the render zoomed; the cells read it where they moved to
+            # Zoomed out, the canvas's border is the background the window's margin holds
+            # anyway; zoomed in, a cell within VGG's reach of the canvas's border would read
+            # its zero padding, and the cells pushed out are gone: neither is in this draw.
+            margin = RECEPTIVE_RADIUS if scale > 1 else 0
+            (ch, in_h), (cw, in_w) = (cell_matrix(g, d, n, scale, margin, img.device)
+                                      for g, n in zip(keep.shape, x.shape[-2:], strict=True))
+            warp = (ch, cw)
+            keep = keep & in_h[:, None] & in_w[None, :]
         terms: dict[str, float] = {}
         if int(keep.sum()) == 0:
             style = img.sum() * 0
         else:
-            fr = self.extractor(x, keep)  # (N, C): only the cells the loss reads
+            fr = self.extractor(x if warp is None else zoomed(x, scale), keep, warp)
             sr = sets[keep] if cfg.method == "stylebrush" else torch.zeros_like(sets[keep])
             kw = {"search_dtype": search_dtype(cfg.search_precision, img.device),
                   "dims": cfg.search_dims}
@@ -198,10 +242,11 @@ class GramObjective:
         cfg = self.cfg
         return t["style"] + cfg.content_weight * t["content"] + cfg.tv_weight * t["tv"]
 
-    def __call__(self, img: torch.Tensor, view: int,
-                 window: Window | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    def __call__(self, img: torch.Tensor, view: int, window: Window | None = None,
+                 scale: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
         """img ``(h, w, 3)`` render in [0, 1] of view ``view`` in ``window`` (default: the
-        whole view) → (loss, terms)."""
+        whole view) → (loss, terms). ``scale`` is not used: Gram matrices are statistics of
+        the whole view, with no nearest-neighbour packing to break."""
         t = self.terms(img, view, window or full_window(self.data.sets[view].shape))
         loss = self.combine(t)
         out = {k: float(v.detach()) for k, v in t.items()}

@@ -39,7 +39,7 @@ from ..scene.views import Views
 from ..style.features import get_extractor
 from ..style.style import Style
 from .checkpoint import check_resumable, save_checkpoint
-from .objectives import make_objective
+from .objectives import jitter_scale, make_objective
 from .precompute import ScaleData, prepare
 from .pyramid import StepBlur, cosine_lr, make_optimizer, set_lr, smooth_gradient
 
@@ -102,7 +102,7 @@ def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: 
             weights[view] = view_weights(data.fragments, view, data.tex_shape,
                                          cfg.view_weight_cos)[win].to(tex.device)
         img = scale_gradient(img, weights[view])
-    return objective(img, view, win)
+    return objective(img, view, win, jitter_scale(cfg.scale_jitter, cfg.seed, step, view))
 
 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,

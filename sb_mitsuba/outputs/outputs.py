@@ -250,7 +250,8 @@ def metrics_lines(d: dict, indent: str = "") -> list[str]:
     """:func:`~sb_mitsuba.evaluate.metrics.evaluate_run`'s
     metrics as the text lines ``stylebrush eval``
     prints: one ``name: value`` per figure, nested groups indented, the held-out camera groups
-    in words (``optimized_by``, the labels of docs/RESULTS.md, left out)."""
+    in words (``texel 1:1`` with the group whose cameras it repeats and its ``note``, if any;
+    ``optimized_by``, the labels of docs/RESULTS.md, left out)."""
     lines = []
     for k, v in d.items():
         if k == "optimized_by":
@@ -264,7 +265,10 @@ def metrics_lines(d: dict, indent: str = "") -> list[str]:
                 lines.append(f"{indent}  {g['name']}: {g['n']} views at {g['distance']:.1f} "
                              f"radii, fov {g['fov_deg']:.1f}°, magnification "
                              f"{g['magnification']:.2f}, {min(near):.1f}–{max(near):.1f}° from "
-                             "the nearest training camera")
+                             "the nearest training camera"
+                             + (f" (the {g['repeats']} cameras)" if g.get("repeats") else ""))
+                if g.get("note"):
+                    lines.append(f"{indent}    {g['note']}")
                 gm = g.get("metrics", {})
                 if "swd_relu4_1_mag" in gm:
                     lines.append(f"{indent}    swd_relu4_1 / relu5_1 against the painting "

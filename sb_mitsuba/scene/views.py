@@ -124,6 +124,9 @@ TRAIN_DISTANCE = 2.5
 #: field of view fitted to the bounding sphere as in training). See :func:`heldout_view_groups`.
 HELDOUT_GROUPS = (("far", 4.0, None), ("wide", 1.6, None), ("close-up 2x", 1.8, 2.0),
                   ("close-up 3x", 1.8, 3.0), ("close-up 4x", 1.8, 4.0))
+#: The extra group that shows the texture at its own resolution (one texel per rendered pixel),
+#: and the group whose cameras' directions, rolls and distance it repeats.
+TEXEL_GROUP, TEXEL_GROUP_REPEATS = "texel 1:1", "close-up 4x"
 #: Roll of the held-out up vectors about the view axis, cycled (degrees; training: 0).
 HELDOUT_ROLLS = (17.0, -23.0, 31.0, -13.0)
 
@@ -142,6 +145,9 @@ class ViewGroup:
         roll_deg: ``(V,)`` roll of each up vector away from the training convention (y up).
         nearest_train_deg: ``(V,)`` angle between each camera's direction from the centre and
             the nearest training camera's.
+        repeats: the name of the group whose directions this one repeats (:data:`TEXEL_GROUP`:
+            :data:`TEXEL_GROUP_REPEATS`), so its cameras are no new held-out directions; None
+            for the groups of :data:`HELDOUT_GROUPS`.
     """
 
     name: str
@@ -150,6 +156,7 @@ class ViewGroup:
     magnification: float
     roll_deg: np.ndarray
     nearest_train_deg: np.ndarray
+    repeats: str | None = None
 
     def __len__(self) -> int:
         return len(self.views)
@@ -201,7 +208,8 @@ def _rolled_ups(dirs: np.ndarray, roll_deg: np.ndarray) -> np.ndarray:
 
 
 def heldout_view_groups(vertices: np.ndarray, train: Views, n: int = 16,
-                        resolution: int | None = None) -> list[ViewGroup]:
+                        resolution: int | None = None,
+                        texel_magnification: float | None = None) -> list[ViewGroup]:
     """Evaluation cameras that share no camera with ``train`` (see :data:`HELDOUT_GROUPS`).
 
     ``n`` directions in the gaps of the training directions (:func:`gap_directions`), dealt
@@ -210,15 +218,28 @@ def heldout_view_groups(vertices: np.ndarray, train: Views, n: int = 16,
     wide angle of ~79°), and close-ups at 1.8 radii with 2×, 3× and 4× the training
     magnification of the centre plane (narrow fields of view). Every up vector is rolled
     (:data:`HELDOUT_ROLLS`). Resolution: ``train``'s unless given. Empty groups are dropped.
+
+    ``texel_magnification`` (the training views' texels per rendered pixel, ``m``): also the
+    group :data:`TEXEL_GROUP`, last, which magnifies the centre plane ``m`` times, so one texel
+    of the texture covers about one rendered pixel: the texture seen at its own resolution. It
+    repeats the cameras of :data:`TEXEL_GROUP_REPEATS` (directions, rolls, 1.8 radii) with the
+    field of view that gives ``m``, and leaves the other groups as they are. Added for any
+    finite ``m > 0``, also ``m < 1`` (a texture no denser than the renders: the group then
+    magnifies less than the close-ups, or shrinks); empty where that group is.
     """
     center, radius = bounding_sphere(vertices)
     res = int(resolution or train.resolution)
     dirs = gap_directions(view_directions(train), n)
     d_t = float(np.linalg.norm(train.origins[0] - train.center)) / radius
     half_t = np.radians(train.fov / 2)
+    specs = [(name, dist, mag, np.arange(g, n, len(HELDOUT_GROUPS)), None)
+             for g, (name, dist, mag) in enumerate(HELDOUT_GROUPS)]
+    m = texel_magnification
+    if m is not None and np.isfinite(m) and m > 0:
+        _, dist, _, idx, _ = next(s for s in specs if s[0] == TEXEL_GROUP_REPEATS)
+        specs.append((TEXEL_GROUP, dist, float(m), idx, TEXEL_GROUP_REPEATS))
     groups = []
-    for g, (name, dist, mag) in enumerate(HELDOUT_GROUPS):
-        idx = np.arange(g, n, len(HELDOUT_GROUPS))
+    for name, dist, mag, idx, repeats in specs:
         if not len(idx):
             continue
         if mag is None:
@@ -231,5 +252,5 @@ def heldout_view_groups(vertices: np.ndarray, train: Views, n: int = 16,
         v = Views(center + dirs[idx] * dist * radius, ups, center, float(np.degrees(2 * half)),
                   res)
         groups.append(ViewGroup(name, v, dist, float(mag), roll,
-                                nearest_angle_deg(dirs[idx], view_directions(train))))
+                                nearest_angle_deg(dirs[idx], view_directions(train)), repeats))
     return groups

@@ -19,6 +19,7 @@ Owns the VGG feature extractor; it must not know about styles, views or losses.
 from __future__ import annotations
 
 import functools
+import math
 import os
 import threading
 from typing import Protocol, runtime_checkable
@@ -173,25 +174,70 @@ def resize_matrix(n_in: int, n_out: int, device: torch.device | str = "cpu",
     return _resize_matrix(int(n_in), int(n_out), str(torch.device(device)), dtype)
 
 
-def _resize_nhwc(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """(B, H, W, C) → (B, h, w, C) by the two resize matrices, in x's dtype (two matmuls)."""
+def zoom_matrix(n: int, scale: float, device: torch.device | str = "cpu",
+                dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(n, n) matrix of a 1-D zoom by ``scale`` about the centre of n pixels: output pixel p
+    (centre p + ½) samples the input at n/2 + (p + ½ − n/2) / scale, bilinear, antialiased
+    (a triangle 1/scale pixels wide) when ``scale`` < 1. A row's weights over the n input
+    pixels sum to < 1 where its filter reaches past them: the rest is outside the image."""
+    p = torch.arange(n, dtype=torch.float64) + 0.5
+    u = n / 2 + (p - n / 2) / scale
+    f = max(1.0, 1.0 / scale)
+    pad = int(math.ceil(f)) + 1
+    j = torch.arange(-pad, n + pad, dtype=torch.float64) + 0.5
+    w = (1 - (j[None, :] - u[:, None]).abs() / f).clamp_min(0)
+    w = w / w.sum(1, keepdim=True).clamp_min(1e-12)
+    return w[:, pad:pad + n].to(device, dtype)
+
+
+def cell_matrix(g: int, downsample: int, n: int, scale: float, margin: float = 0.0,
+                device: torch.device | str = "cpu",
+                dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where the g cells of an n-pixel side (cell k's centre at (k + ½)·d px) lie after
+    :func:`zoom_matrix`'s zoom by ``scale``: ((g, g) bilinear weights of each cell over the
+    zoomed image's cells, (g,) bool: the cell is inside the zoomed image, at least ``margin``
+    px from its ends)."""
+    d = downsample
+    c = (torch.arange(g, dtype=torch.float64) + 0.5) * d
+    p = n / 2 + (c - n / 2) * scale  # px in the zoomed image
+    q = p / d - 0.5  # its cell index there
+    inside = (q >= 0) & (q <= g - 1) & (p >= margin) & (p <= n - margin)
+    lo = q.floor().clamp(0, max(0, g - 2)).long()
+    t = (q - lo).clamp(0, 1)
+    w = torch.zeros(g, g, dtype=torch.float64)
+    rows = torch.arange(g)
+    w[rows, lo] = 1 - t
+    if g > 1:
+        w[rows, (lo + 1).clamp(max=g - 1)] += t
+    return w.to(device, dtype), inside.to(device)
+
+
+def _resize_nhwc(x: torch.Tensor, size: tuple[int, int],
+                 warp: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """(B, H, W, C) → (B, h, w, C) by the two resize matrices, in x's dtype (two matmuls);
+    ``warp`` (h × h, w × w) left-multiplies them."""
     b, hh, ww, c = x.shape
     h, w = size
-    if (hh, ww) == (h, w):
+    if (hh, ww) == (h, w) and warp is None:
         return x
-    x = torch.matmul(resize_matrix(ww, w, x.device, x.dtype), x)  # (B, H, w, C)
-    x = torch.matmul(resize_matrix(hh, h, x.device, x.dtype), x.reshape(b, hh, w * c))
+    rh, rw = resize_matrix(hh, h, x.device, x.dtype), resize_matrix(ww, w, x.device, x.dtype)
+    if warp is not None:
+        rh, rw = warp[0].to(x.dtype) @ rh, warp[1].to(x.dtype) @ rw
+    x = torch.matmul(rw, x)  # (B, H, w, C)
+    x = torch.matmul(rh, x.reshape(b, hh, w * c))
     return x.reshape(b, h, w, c)
 
 
 def hypercolumns(layers: list[torch.Tensor], size: tuple[int, int],
-                 cells: torch.Tensor | None = None) -> torch.Tensor:
+                 cells: torch.Tensor | None = None,
+                 warp: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Resize each (B, C_l, H_l, W_l) map to ``size`` = (h, w) and concatenate the channels.
 
     Bilinear (align_corners=False), antialiased where a map is shrunk, as ``F.interpolate``;
     computed as two matmuls per layer in the maps' own dtype and memory layout (channels-last
     for the bf16 backbone: no conversions to float32 of the full-resolution maps, which cost
-    more than the bf16 convolutions themselves).
+    more than the bf16 convolutions themselves). ``warp`` ((h, h), (w, w)): the resized grid
+    resampled by these matrices too, folded into the resize ones (:func:`cell_matrix`).
 
     Returns (B, ΣC_l, h, w) float32; or, with ``cells`` (h, w) bool and B = 1, only those
     cells as (N, ΣC_l) float32 rows in row-major cell order — what the losses read, without
@@ -199,7 +245,7 @@ def hypercolumns(layers: list[torch.Tensor], size: tuple[int, int],
     """
     out = []
     for x in layers:
-        y = _resize_nhwc(x.permute(0, 2, 3, 1), size)  # a view for channels-last maps
+        y = _resize_nhwc(x.permute(0, 2, 3, 1), size, warp)  # a view for channels-last maps
         if cells is not None:
             if y.shape[0] != 1:
                 raise ValueError(f"cells needs a batch of 1, got {y.shape[0]}")
@@ -259,16 +305,18 @@ class FeatureExtractor(nn.Module):
         """The backbone's raw per-layer maps (for Gram/content baselines)."""
         return self._backbone_for(img.device).forward_layers(img)
 
-    def forward(self, img: torch.Tensor, cells: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, img: torch.Tensor, cells: torch.Tensor | None = None,
+                warp: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """img (B, 3, H, W) → (B, ΣC_l, H//d, W//d) float32; with ``cells`` ((H//d, W//d)
-        bool, B = 1) only those cells' hypercolumns, (N, ΣC_l) float32 (see hypercolumns)."""
+        bool, B = 1) only those cells' hypercolumns, (N, ΣC_l) float32 (see hypercolumns).
+        ``warp``: (h × h, w × w) matrices that resample the cell grid (:func:`cell_matrix`)."""
         if img.ndim != 4 or img.shape[1] != 3:
             raise ValueError(f"expected img (B, 3, H, W), got {tuple(img.shape)}")
         h, w = img.shape[-2] // self.downsample, img.shape[-1] // self.downsample
         if h < 1 or w < 1:
             raise ValueError(f"image {tuple(img.shape[-2:])} is smaller than downsample "
                              f"{self.downsample}")
-        return hypercolumns(self.forward_layers(img), (h, w), cells)
+        return hypercolumns(self.forward_layers(img), (h, w), cells, warp)
 
 
 _EXTRACTORS: dict[tuple[str, int, torch.dtype], FeatureExtractor] = {}

@@ -29,8 +29,9 @@ def tiny_run(tmp_path_factory, variant):
 
 def test_evaluate_run_writes_metrics(tiny_run):
     from sb_mitsuba.evaluate.metrics import evaluate_run
+    from sb_mitsuba.outputs.outputs import metrics_lines
 
-    m = evaluate_run(tiny_run, n_views=4, train_views=2)
+    m = evaluate_run(tiny_run, n_views=5, train_views=2)
     saved = json.loads((tiny_run / "run.json").read_text())
     assert saved["metrics"]["heldout"] == pytest.approx(m["heldout"], nan_ok=True)
     assert saved["status"] == "done"  # the rest of run.json is kept
@@ -46,12 +47,33 @@ def test_evaluate_run_writes_metrics(tiny_run):
     assert 0 <= h["content_cm_relu4_1"] <= 1
     assert "train" in m
     # Held-out groups: each camera's angle to the nearest training camera is reported.
-    assert sum(g["n"] for g in m["groups"]) == 4
-    near = [a for g in m["groups"] for a in g["nearest_train_deg"]]
-    assert len(near) == 4 and min(near) == pytest.approx(m["heldout_min_angle_deg"], abs=0.01)
+    own = [g for g in m["groups"] if "repeats" not in g]
+    assert sum(g["n"] for g in own) == 5
+    near = [a for g in own for a in g["nearest_train_deg"]]
+    assert len(near) == 5 and min(near) == pytest.approx(m["heldout_min_angle_deg"], abs=0.01)
     assert m["heldout_min_angle_deg"] > 10.0  # tiny: 8 training views, far apart
-    assert {g["name"] for g in m["groups"]} <= {"far", "wide", "close-up 2x", "close-up 3x",
-                                                 "close-up 4x"}
+    assert [g["name"] for g in own] == ["far", "wide", "close-up 2x", "close-up 3x",
+                                        "close-up 4x"]
+    # texel 1:1, last: the 4x cameras at the training views' texels of texture.png per pixel.
+    t, four = m["groups"][-1], own[-1]
+    assert t["name"] == "texel 1:1" and t["repeats"] == "close-up 4x"
+    assert t["magnification"] == pytest.approx(m["texture"]["texels_per_pixel"], rel=1e-9)
+    for k in ("n", "distance", "roll_deg", "nearest_train_deg"):
+        assert t[k] == four[k], k
+    assert math.tan(math.radians(t["fov_deg"] / 2)) * t["magnification"] == pytest.approx(
+        math.tan(math.radians(four["fov_deg"] / 2)) * 4.0, rel=1e-9)
+    # tiny: a 1024² texture.png seen at 96 px, ~6 texels per pixel: against the painting
+    # magnified as much, printed under the group's line as for the close-ups.
+    assert t["magnification"] > 1.5 and "note" not in t
+    for k in ("swd_relu4_1", "swd_relu4_1_mag", "swd_relu5_1_mag", "swd_relu4_1_mag_before"):
+        assert math.isfinite(t["metrics"][k]), k
+    lines = metrics_lines(m)
+    i = next(i for i, ln in enumerate(lines) if ln.strip().startswith("texel 1:1:"))
+    assert f"magnification {t['magnification']:.2f}" in lines[i]
+    assert "(the close-up 4x cameras)" in lines[i]
+    assert "against the painting magnified as much" in lines[i + 1]
+    # Its view repeats a 4x direction: the pooled held-out figures are over the 5 others only.
+    assert h["content"] == pytest.approx(np.mean([g["metrics"]["content"] for g in own]))
     assert all(k in m["optimized_by"] for k in ("swd_relu4_1", "nnfm", "align_dt_mean_deg"))
     # Close-ups are also compared with the painting magnified as much; the others are not.
     for g in m["groups"]:
@@ -157,3 +179,25 @@ def test_sliced_wasserstein_sees_direction_not_just_moments():
     two = torch.randint(0, 2, (8000, 4), generator=g).float() * 2 - 1  # ±1: var 1
     assert sliced_wasserstein(u, two) > 0.1
     assert sliced_wasserstein(u, u[torch.randperm(8000, generator=g)]) < 1e-9
+
+
+def test_texel_group_below_1_5_texels_per_pixel_says_so(tiny_run, monkeypatch):
+    """Training views at m = 1.2 texels per pixel (a texture no denser than the renders):
+    *texel 1:1* is still there, magnifying 1.2x (the 4x cameras with a wider field of view),
+    without ``swd_*_mag``, and its ``note`` (printed) says why."""
+    import sb_mitsuba.evaluate.metrics as metrics
+    from sb_mitsuba.outputs.outputs import metrics_lines
+
+    monkeypatch.setattr(metrics, "texels_per_pixel", lambda frags, shape: 1.2)
+    m = metrics.evaluate_run(tiny_run, n_views=5, train_views=0)
+    t, four = m["groups"][-1], m["groups"][-2]
+    assert (t["name"], t["magnification"], four["name"]) == ("texel 1:1", 1.2, "close-up 4x")
+    assert t["nearest_train_deg"] == four["nearest_train_deg"] and t["n"] == four["n"] == 1
+    assert math.tan(math.radians(t["fov_deg"] / 2)) * 1.2 == pytest.approx(
+        math.tan(math.radians(four["fov_deg"] / 2)) * 4.0, rel=1e-9)
+    assert not any(k.startswith(("swd_relu4_1_mag", "swd_relu5_1_mag")) for k in t["metrics"])
+    assert math.isfinite(t["metrics"]["swd_relu4_1"])
+    assert "no denser than the renders" in t["note"]
+    lines = metrics_lines(m)
+    i = next(i for i, ln in enumerate(lines) if ln.strip().startswith("texel 1:1:"))
+    assert "magnification 1.20" in lines[i] and lines[i + 1].strip() == t["note"]

@@ -1,12 +1,15 @@
-"""The stylebrush objective's orientation term (objectives.py, ``orient_weight``): it
-adds exactly ``orient_weight`` × the wu2019 direction loss of the same render, only to
-stylebrush, and its gradient turns stripes towards the guide."""
+"""The stylebrush objective (objectives.py). Its orientation term (``orient_weight``) adds
+exactly ``orient_weight`` × the wu2019 direction loss of the same render, only to stylebrush,
+and its gradient turns stripes towards the guide. Its scale jitter (``scale_jitter``) draws a
+factor per (seed, step, view) and shows VGG the render at that scale, cells on the render's
+grid."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -88,3 +91,64 @@ def test_the_orientation_terms_gradient_turns_stripes_towards_the_guide(prepared
     assert start["error_deg"] == pytest.approx(30, abs=3)
     assert end["error_deg"] < 15
 
+
+
+def test_the_scale_jitter_draws_a_factor_per_draw_spread_over_its_range():
+    from sb_mitsuba.optim.objectives import jitter_scale
+
+    a = 0.2
+    draws = np.array([jitter_scale(a, 0, step, view) for step in range(40) for view in range(10)])
+    assert jitter_scale(a, 0, 7, 3) == jitter_scale(a, 0, 7, 3)  # a resume draws the same
+    assert jitter_scale(a, 1, 7, 3) != jitter_scale(a, 0, 7, 3)
+    assert jitter_scale(0.0, 0, 7, 3) == 1.0
+    u = np.log(draws)
+    assert u.min() >= -a and u.max() <= a
+    assert u.min() < -0.9 * a and u.max() > 0.9 * a  # the whole range, not a few values
+    assert len(np.unique(draws.round(6))) > 300
+    assert abs(u.mean()) < 0.02
+
+
+def test_a_jittered_draw_shows_vgg_the_render_at_that_scale():
+    """Stripes of period 8 px zoomed out by 0.75 (same canvas, cells read where the zoom moved
+    them) give the hypercolumns (their mean over the central cells, blind to the stripes'
+    phase) of stripes of period 6 at scale 1, much more than the unzoomed period-8 stripes."""
+    from sb_mitsuba.optim.objectives import zoomed
+    from sb_mitsuba.style.features import cell_matrix, get_extractor
+
+    ext = get_extractor("cpu", 4)
+    size, g = 128, 32
+
+    def feats(period: float, scale: float) -> torch.Tensor:
+        img = torch.from_numpy(sine_stripes(size, 0.4, period)).permute(2, 0, 1)[None]
+        warp = None
+        if scale != 1:
+            (ch, _), (cw, _) = cell_matrix(g, 4, size, scale), cell_matrix(g, 4, size, scale)
+            warp = (ch, cw)
+            img = zoomed(img, scale)
+        assert img.shape[-2:] == (size, size)
+        return ext(img, None, warp)[0][:, 8:24, 8:24].flatten(1).mean(1)
+
+    want = feats(6.0, 1.0)
+    shrunk, as_is = feats(8.0, 0.75), feats(8.0, 1.0)
+
+    def err(f: torch.Tensor) -> float:
+        return float((f - want).norm() / want.norm())
+
+    assert err(shrunk) < 0.5 * err(as_is), (err(shrunk), err(as_is))
+
+
+def test_the_objective_with_a_scale_changes_only_the_style_term(prepared):
+    from sb_mitsuba.optim.objectives import objective_for
+
+    cfg, data, view = prepared
+    obj = objective_for(cfg.replace(orient_weight=0.5), data)
+    img = _stripes(0.3, data.fragments.resolution).requires_grad_(True)
+    l1, t1 = obj(img, view)
+    l0, t0 = obj(img, view, None, 1.0)
+    assert float(l0.detach()) == float(l1.detach())
+    ls, ts = obj(img, view, None, 1.2)
+    assert abs(ts["style"] - t1["style"]) > 1e-4 * abs(t1["style"])
+    assert ts["tv"] == t1["tv"] and ts["orient"] == t1["orient"]
+    obj(img, view, None, 0.8)  # zoomed out: every cell still in
+    (g,) = torch.autograd.grad(ls, img)
+    assert torch.isfinite(g).all() and float(g.abs().sum()) > 0

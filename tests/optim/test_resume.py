@@ -58,9 +58,11 @@ def stop_after(n: int):
 # ------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("k", [3, 4, 6])  # mid scale 1, at the scale change, mid scale 2
-def test_interrupted_then_resumed_equals_uninterrupted(spot, style, cache, tmp_path, k):
-    cfg = make_config("tiny", iterations=4, checkpoint_every=3, **SMALL)
+@pytest.mark.parametrize("k, jitter", [(3, 0.0), (4, 0.0), (6, 0.0), (3, 0.2)])
+def test_interrupted_then_resumed_equals_uninterrupted(spot, style, cache, tmp_path, k, jitter):
+    """k: mid scale 1, at the scale change, mid scale 2; jitter: the scale jitter's draws are
+    the same after a resume (objectives.jitter_scale)."""
+    cfg = make_config("tiny", iterations=4, checkpoint_every=3, scale_jitter=jitter, **SMALL)
     full = stylize(spot, [style], cfg, cache_dir=cache)
     assert not full.interrupted and len(full.history) == 8
 
@@ -111,8 +113,8 @@ def test_non_finite_loss_is_skipped_and_rolled_back(spot, style, cache, tmp_path
     def nan_at_step_5(cfg, data, extractor, device="cpu"):
         obj = real(cfg, data, extractor, device)
 
-        def call(img, view, window=None):
-            loss, terms = obj(img, view, window)
+        def call(img, view, window=None, scale=1.0):
+            loss, terms = obj(img, view, window, scale)
             calls["n"] += 1
             if calls["n"] == 5:
                 return loss * float("nan"), {**terms, "total": float("nan")}

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from sb_mitsuba.scene.views import bounding_sphere, fibonacci_sphere, is_elongated, make_views
 
@@ -115,17 +116,20 @@ def test_heldout_groups_differ_in_distance_field_of_view_and_up():
 
 
 def test_closeup_magnification_is_measured_on_a_render(variant):
-    """A square through the centre, facing a close-up camera: its UVs change m times slower
-    per pixel than from a training camera (same direction, same resolution)."""
+    """A square through the centre, facing a close-up camera (or a *texel 1:1* one, here at
+    m = 2.5): its UVs change m times slower per pixel than from a training camera (same
+    direction, same resolution)."""
     from sb_mitsuba.render.fragments import render_fragments
     from sb_mitsuba.scene.scene import MeshData
-    from sb_mitsuba.scene.views import Views, heldout_view_groups, view_directions
+    from sb_mitsuba.scene.views import TEXEL_GROUP, Views, heldout_view_groups, view_directions
 
     res = 96
     corners = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
     train = make_views(corners, 8, res)
-    for g in heldout_view_groups(corners, train, 10):
-        if not g.name.startswith("close-up"):
+    groups = heldout_view_groups(corners, train, 10, texel_magnification=2.5)
+    assert groups[-1].name == TEXEL_GROUP and groups[-1].magnification == 2.5
+    for g in groups:
+        if not (g.name.startswith("close-up") or g.name == TEXEL_GROUP):
             continue
         dirv, up = view_directions(g.views)[0], g.views.ups[0]
         side = np.cross(up, dirv)
@@ -149,3 +153,52 @@ def test_closeup_magnification_is_measured_on_a_render(variant):
             steps.append(du + dv)
         assert abs(steps[0] / steps[1] - g.magnification) < 0.05 * g.magnification, (
             g.name, steps[0] / steps[1])
+
+
+def test_texel_group_repeats_the_4x_cameras_at_the_given_magnification():
+    """``texel_magnification=m`` appends *texel 1:1*: the 4× close-ups' directions, rolls and
+    distance, with the field of view that magnifies the centre plane m times (the relation
+    of ViewGroup.magnification), and leaves the five groups as they were."""
+    from sb_mitsuba.scene.views import (
+        TEXEL_GROUP,
+        TEXEL_GROUP_REPEATS,
+        heldout_view_groups,
+        view_directions,
+    )
+
+    verts = _spot_like_vertices()
+    train = make_views(verts, 64, 64)
+    center, radius = bounding_sphere(verts)
+    d_t = np.linalg.norm(train.origins[0] - center) / radius
+    base = heldout_view_groups(verts, train, 16)
+    for m in (2.37, 1.2, 0.8, 6.0):
+        groups = heldout_view_groups(verts, train, 16, texel_magnification=m)
+        assert [g.name for g in groups] == [g.name for g in base] + [TEXEL_GROUP]
+        for a, b in zip(base, groups[:-1], strict=True):  # the five groups are untouched
+            assert (a.name, a.distance, a.magnification, a.views.fov, a.views.resolution,
+                    a.repeats) == (b.name, b.distance, b.magnification, b.views.fov,
+                                   b.views.resolution, None)
+            for x, y in ((a.views.origins, b.views.origins), (a.views.ups, b.views.ups),
+                         (a.roll_deg, b.roll_deg), (a.nearest_train_deg, b.nearest_train_deg)):
+                np.testing.assert_array_equal(x, y)
+        t, four = groups[-1], next(g for g in groups if g.name == "close-up 4x")
+        assert t.repeats == TEXEL_GROUP_REPEATS == four.name
+        assert t.magnification == m and t.distance == four.distance == 1.8
+        np.testing.assert_allclose(view_directions(t.views), view_directions(four.views),
+                                   atol=1e-12)
+        np.testing.assert_allclose(t.views.origins, four.views.origins, atol=1e-12)
+        np.testing.assert_allclose(t.views.ups, four.views.ups, atol=1e-12)
+        np.testing.assert_array_equal(t.roll_deg, four.roll_deg)
+        np.testing.assert_array_equal(t.nearest_train_deg, four.nearest_train_deg)
+        assert t.views.resolution == train.resolution
+        # Its field of view magnifies the centre plane m times, as the 4x one does 4 times.
+        half, half_t = np.radians(t.views.fov / 2), np.radians(train.fov / 2)
+        assert d_t * np.tan(half_t) / (t.distance * np.tan(half)) == pytest.approx(m, rel=1e-9)
+        assert np.tan(np.radians(four.views.fov / 2)) * 4.0 == pytest.approx(
+            np.tan(half) * m, rel=1e-9)
+    # No magnification (or none measurable): no group; no 4x cameras (n < 5): none either.
+    for m in (None, float("nan"), 0.0):
+        assert [g.name for g in heldout_view_groups(verts, train, 16, texel_magnification=m)] \
+            == [g.name for g in base]
+    assert TEXEL_GROUP not in [g.name for g in heldout_view_groups(verts, train, 4,
+                                                                   texel_magnification=2.0)]
