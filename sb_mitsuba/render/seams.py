@@ -224,7 +224,9 @@ def build_gutter_map(mesh: MeshData, shape: tuple[int, int],
         i = np.arange(len(k))
         dk, tk = dist[i, k], t[i, k]
         ok = np.isfinite(dk)
-        depth = dk * len_g[k] / len_d[k]  # as far into the other copy, in its texels
+        # as far into the other copy, in its texels (0 where no seam is in reach: those rows
+        # are dropped below, and inf × 0 would only warn)
+        depth = np.where(ok, dk, 0.0) * len_g[k] / len_d[k]
         tgt = f0[k] + tk[:, None] * g[k] + depth[:, None] * n_g[k]
         best[start:start + 2048] = dk
         target[start:start + 2048] = np.where(ok[:, None], tgt, np.nan)
