@@ -85,7 +85,7 @@ from ..style.loss import (
 )
 from ..style.style import load_style, prepare_style
 from .alignment import direction_alignment, etf_alignment, guide_field_structure
-from .texture_metrics import crop_origin, magnified_style, texels_per_pixel, texture_quality
+from .texture_metrics import crop_origin, magnified_style, texture_quality
 
 __all__ = ["OPTIMIZED_BY", "evaluate_run", "sliced_wasserstein"]
 
@@ -382,10 +382,9 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     scene = load_scene(scene_path, texture=_resolve(inv.get("texture"), run_dir),
                        guide=_resolve(inv.get("guide"), run_dir),
                        unwrap=bool(inv.get("unwrap", False)))
-    stylized = load_image(run_dir / "texture.png", what="stylized texture")
-    shape, written_shape = scene.texture.shape[:2], stylized.shape[:2]
-    if stylized.shape[:2] != shape:
-        stylized = resize_image(stylized, shape)
+    written = load_image(run_dir / "texture.png", what="stylized texture")
+    shape = scene.texture.shape[:2]
+    stylized = written if written.shape[:2] == shape else resize_image(written, shape)
     textures = {"stylized": stylized, "original": scene.texture}
     if (run_dir / "texture_color_matched.png").exists():
         cmt = load_image(run_dir / "texture_color_matched.png", what="colour-matched texture")
@@ -418,13 +417,18 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         pick = np.unique(np.linspace(0, len(train) - 1, min(n, len(train))).round().astype(int))
         return render_fragments(scene.mesh, train.subset(pick), cache_dir=cache)
 
-    # The training views' texels of texture.png per rendered pixel (texture_quality's
-    # ``texels_per_pixel``, its reference's scale) set the magnification of the held-out group
-    # that shows texture.png at one texel per pixel. (Its texels, not the input texture's: the
-    # renders resample texture.png resized to the input's shape where the run wrote another.)
+    # Texel noise of the texture as written, against the painting at its magnification on the
+    # texture: the texel density of the *training* views (always; a held-out close-up group's
+    # density would magnify the reference 2-4x too little). That density of texture.png's
+    # texels (``texels_per_pixel``; not the input texture's: the renders resample texture.png
+    # resized to the input's shape where the run wrote another) is also the magnification of
+    # the held-out group that shows texture.png at one texel per pixel.
     frags_d = train_fragments(TEXEL_DENSITY_VIEWS)
+    quality = texture_quality(scene.mesh, written, [st["image"] for st in styles], frags_d,
+                              cfg.style_size, [st["mask"] for st in styles],
+                              stride=cfg.feature_downsample)
     groups = heldout_view_groups(scene.mesh.vertices, train, n_views,
-                                 texel_magnification=texels_per_pixel(frags_d, written_shape))
+                                 texel_magnification=quality["texels_per_pixel"])
     near = np.concatenate([g.nearest_train_deg for g in groups if g.repeats is None])
     out: dict[str, Any] = {"n_views": n_views, "render_size": train.resolution,
                            "heldout_min_angle_deg": float(near.min()),
@@ -455,13 +459,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
         frags_t = frags_d if train_views == TEXEL_DENSITY_VIEWS else train_fragments(train_views)
         out["train"] = _summarize(_view_metrics(scene, frags_t, textures, styles, cfg, extractor,
                                                 dev, region_t), styles)
-    # Texel noise of the texture as written, against the painting at its magnification on the
-    # texture: the texel density of the *training* views (always; a held-out close-up group's
-    # density would magnify the reference 2-4x too little).
-    written = load_image(run_dir / "texture.png", what="stylized texture")
-    out["texture"] = texture_quality(scene.mesh, written, [st["image"] for st in styles],
-                                     frags_d, cfg.style_size, [st["mask"] for st in styles],
-                                     stride=cfg.feature_downsample)
+    out["texture"] = quality
     # The two sides of the UV seams, one texel in (seams.py), beside the colour-matched start's.
     out["texture"]["seam_rms"] = seam_difference(written, scene.mesh, **scene.sampling)
     if (run_dir / "texture_color_matched.png").is_file():

@@ -186,9 +186,11 @@ def test_texel_group_below_1_5_texels_per_pixel_says_so(tiny_run, monkeypatch):
     *texel 1:1* is still there, magnifying 1.2x (the 4x cameras with a wider field of view),
     without ``swd_*_mag``, and its ``note`` (printed) says why."""
     import sb_mitsuba.evaluate.metrics as metrics
+    import sb_mitsuba.evaluate.texture_metrics as texture_metrics
     from sb_mitsuba.outputs.outputs import metrics_lines
 
-    monkeypatch.setattr(metrics, "texels_per_pixel", lambda frags, shape: 1.2)
+    # the group takes texture_quality's density (its texels_per_pixel)
+    monkeypatch.setattr(texture_metrics, "texels_per_pixel", lambda frags, shape: 1.2)
     m = metrics.evaluate_run(tiny_run, n_views=5, train_views=0)
     t, four = m["groups"][-1], m["groups"][-2]
     assert (t["name"], t["magnification"], four["name"]) == ("texel 1:1", 1.2, "close-up 4x")
