@@ -1,8 +1,8 @@
 """The stylebrush objective (objectives.py). Its orientation term (``orient_weight``) adds
 exactly ``orient_weight`` × the wu2019 direction loss of the same render, only to stylebrush,
 and its gradient turns stripes towards the guide. Its scale jitter (``scale_jitter``) draws a
-factor per (seed, step, view) and shows VGG the render at that scale, cells on the render's
-grid."""
+factor per (seed, step, view) and shows VGG the render zoomed by it, each cell read where the
+zoom moved it."""
 
 from __future__ import annotations
 
@@ -92,7 +92,6 @@ def test_the_orientation_terms_gradient_turns_stripes_towards_the_guide(prepared
     assert end["error_deg"] < 15
 
 
-
 def test_the_scale_jitter_draws_a_factor_per_draw_spread_over_its_range():
     from sb_mitsuba.optim.objectives import jitter_scale
 
@@ -149,6 +148,7 @@ def test_the_objective_with_a_scale_changes_only_the_style_term(prepared):
     ls, ts = obj(img, view, None, 1.2)
     assert abs(ts["style"] - t1["style"]) > 1e-4 * abs(t1["style"])
     assert ts["tv"] == t1["tv"] and ts["orient"] == t1["orient"]
-    obj(img, view, None, 0.8)  # zoomed out: every cell still in
+    _, t8 = obj(img, view, None, 0.8)  # zoomed out
+    assert math.isfinite(t8["style"]) and t8["style"] != t1["style"]
     (g,) = torch.autograd.grad(ls, img)
     assert torch.isfinite(g).all() and float(g.abs().sum()) > 0

@@ -170,7 +170,7 @@ def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_pat
     sheet = load_image(outputs.closeup_sheet(spot, spot.texture, [style], train, 96, tmp_path,
                                              masks=[part]))
     yp, xp = crop_origin(seen.shape[:2], side,
-                                  resize_image(part.astype(np.float32), seen.shape[:2]) > 0.5)
+                         resize_image(part.astype(np.float32), seen.shape[:2]) > 0.5)
     assert xp >= 2 * seen.shape[1] // 3 and yp == y  # inside the mask, nearest the centre
     want = resize_image(seen[yp:yp + side, xp:xp + side], (round(side * mag),) * 2)
     got = sheet[:, 2 * 136:2 * 136 + want.shape[1]][: want.shape[0]]
