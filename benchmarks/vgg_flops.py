@@ -1,12 +1,14 @@
 """How close is the VGG loss to what the CPU can do? (docs/PERFORMANCE.md "The paper preset on
 the AVX2 machine")
 
-    .venv/bin/python benchmarks/vgg_flops.py [--sizes 256 540] [--reps 4]
+    .venv/bin/python benchmarks/vgg_flops.py [--sizes 256 540] [--reps 4] [--dtype fp32|bf16]
 
-Times the seven VGG layers the method uses (``features.VGGBackbone`` in fp32, channels-last, torch's
-threads) on a random image of each size, forward alone and forward + hypercolumns + backward to
-the image (what a step runs), best of ``--reps``; prints seconds and GFLOP/s, counting
-2 · 9 · C_in · C_out · H · W per 3×3 convolution (the backward to the input as much again).
+Times the seven VGG layers the method uses (``features.VGGBackbone`` in fp32 or bf16,
+channels-last, torch's threads) on a random image of each size, forward alone and forward +
+hypercolumns + backward to the image (what a step runs), best of ``--reps``; prints seconds
+and GFLOP/s, counting 2 · 9 · C_in · C_out · H · W per 3×3 convolution (the backward to the
+input as much again). ``ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2`` times the AVX2 path
+on an AVX-512 CPU.
 """
 
 from __future__ import annotations
@@ -42,9 +44,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[256, 540])
     p.add_argument("--reps", type=int, default=4)
+    p.add_argument("--dtype", choices=("fp32", "bf16"), default="fp32",
+                   help="the backbone's compute dtype (vgg_precision)")
     args = p.parse_args()
-    bb = get_backbone("cpu", torch.float32)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    bb = get_backbone("cpu", {"fp32": torch.float32, "bf16": torch.bfloat16}[args.dtype])
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.dtype}, "
+          f"CPU capability {torch.backends.cpu.get_cpu_capability()}")
     print("| size | GFLOP forward | forward s | GFLOP/s | forward + backward s | GFLOP/s |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: |")
     for n in args.sizes:

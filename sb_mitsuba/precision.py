@@ -15,7 +15,12 @@ import torch
 def bf16_is_fast() -> bool:
     """Whether this CPU has native bfloat16 matrix units (AMX tiles or AVX512-BF16), as torch
     reports them; CPUs without emulate bf16 and are slower than float32 with it. A flag, not a
-    timing, so the choice (and with it the result) does not depend on the machine's load."""
+    timing, so the choice (and with it the result) does not depend on the machine's load.
+
+    False too when torch's kernels are capped below AVX-512 (``ATEN_CPU_CAPABILITY=avx2``, as
+    benchmarks do to time the AVX2 path on an AVX-512 CPU): oneDNN then emulates bf16."""
+    if torch.backends.cpu.get_cpu_capability() != "AVX512":
+        return False
     cpu = torch.cpu
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(bool(getattr(cpu, p, lambda: False)()) for p in probes)

@@ -146,13 +146,22 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     if sigma <= 0:
         return grad
     r = _radius(sigma)
-    x = torch.arange(-r, r + 1, dtype=grad.dtype, device=grad.device)
+    x = torch.arange(-r, r + 1, dtype=torch.float64)
     k = torch.exp(-0.5 * (x / sigma) ** 2)
-    k = k / k.sum()
-    g = grad.permute(2, 0, 1)[:, None]  # (C, 1, H, W)
-    g = F.conv2d(F.pad(g, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1))
-    g = F.conv2d(F.pad(g, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1))
-    return g[:, 0].permute(1, 2, 0)
+    k = (k / k.sum()).to(grad.dtype).tolist()
+    # Weighted sums of shifted slices, not F.conv2d: oneDNN runs a one-channel convolution
+    # slowly (~80 ms for an 881² RGB texture whatever σ, against 12–28 ms this way, 2 cores of
+    # an AMD EPYC family 26), and a paper-preset step blurs eight times.
+    h, w = grad.shape[:2]
+    g = F.pad(grad.permute(2, 0, 1)[None], (r, r, 0, 0), mode="replicate")[0]  # (C, H, W + 2r)
+    a = g[:, :, 0:w] * k[0]
+    for i in range(1, 2 * r + 1):
+        a.add_(g[:, :, i:i + w], alpha=k[i])
+    g = F.pad(a[None], (0, 0, r, r), mode="replicate")[0]  # (C, H + 2r, W)
+    b = g[:, 0:h] * k[0]
+    for i in range(1, 2 * r + 1):
+        b.add_(g[:, i:i + h], alpha=k[i])
+    return b.permute(1, 2, 0)
 
 
 #: The wide blur (texels) of the step a texel takes where few views reach it (``blur_step``).

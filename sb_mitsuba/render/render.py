@@ -118,10 +118,12 @@ class TextureRenderer:
                     "film": film, "sampler": sampler}
 
         self._sensor_dict = sensor
-        # One sensor object per view for the differentiable render: mi.render's backward pass
-        # re-renders with the sensor it was given, so re-posing one shared sensor before the
-        # backward pass of an earlier view would send that view's gradients to wrong texels.
-        self._ad_sensors: dict[tuple, object] = {}
+        # One sensor per kind of sampler for the differentiable render, re-posed and re-cropped
+        # for each view (ad_sensor). mi.render's backward pass re-renders with the sensor it was
+        # given, so it must run before the next render poses that sensor elsewhere (as
+        # render_mitsuba's contract says). A sensor per view kept each view's film: ~8 MiB a
+        # view at 512², 2 GiB more over the paper preset's 250 views.
+        self._ad_sensors: dict[tuple, list] = {}
         self.scene = mi.load_dict(with_occluders({
             "type": "scene",
             "integrator": {"type": "sb_fragments", "background": background},
@@ -147,21 +149,34 @@ class TextureRenderer:
         self._view = i
 
     def ad_sensor(self, i: int, centered: bool = False, window=None, grid: int = 0):
-        """The (cached) sensor of view ``i`` for the differentiable render; ``window``
-        ``(rows, cols)`` slices (window.py) crops its film to those pixels; ``grid`` k > 0: a
-        stratified, non-jittered k×k sampler (the sub-cell centres ``(a + 0.5) / k``)."""
-        win = None if window is None else tuple((int(s.start), int(s.stop)) for s in window)
-        if win == ((0, self.views.resolution),) * 2:
-            win = None  # the whole view: the uncropped sensor
-        key = (i, centered, win, grid)
-        if key not in self._ad_sensors:
-            mi = _mi()
+        """The sensor of the differentiable render posed at view ``i``; ``window`` ``(rows,
+        cols)`` slices (window.py) crops its film to those pixels; ``grid`` k > 0: a
+        stratified, non-jittered k×k sampler (the sub-cell centres ``(a + 0.5) / k``).
+        One sensor per sampler kind, re-posed by each call: render with it (and run the
+        backward pass) before the next call."""
+        res = self.views.resolution
+        win = ((0, res), (0, res)) if window is None else \
+            tuple((int(s.start), int(s.stop)) for s in window)
+        kind = (centered, grid)
+        mi = _mi()
+        if kind not in self._ad_sensors:
             sampler = ({"type": "stratified", "sample_count": grid * grid, "jitter": False}
                        if grid else
                        {"type": "stratified", "sample_count": 1, "jitter": False} if centered
                        else {"type": "independent", "sample_count": 4})
-            self._ad_sensors[key] = mi.load_dict(self._sensor_dict(sampler, i, win))
-        return self._ad_sensors[key]
+            sensor = mi.load_dict(self._sensor_dict(sampler, i, win))
+            self._ad_sensors[kind] = [sensor, mi.traverse(sensor), (i, win)]
+        entry = self._ad_sensors[kind]
+        sensor, params, posed = entry
+        if posed != (i, win):
+            (y0, y1), (x0, x1) = win
+            params["to_world"] = look_at(self.views.origins[i], self.views.center,
+                                         self.views.ups[i])
+            params["film.crop_offset"] = mi.ScalarPoint2u(x0, y0)
+            params["film.crop_size"] = mi.ScalarVector2u(x1 - x0, y1 - y0)
+            params.update()
+            entry[2] = (i, win)
+        return sensor
 
     def fragments(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Pixel-centre UVs ``(R, R, 2)`` float32 and coverage ``(R, R)`` bool of view ``i``."""

@@ -37,11 +37,22 @@ STYLE = "scenes/styles/starry_night.jpg"
 #: (issue 11: ``lr_end = 0.1``).
 #: Recorded with torch's default threads on the 2-core CI machine (2): another thread count
 #: changes the order of float reductions, and so the hashes (OMP_NUM_THREADS=1 fails them all).
-#: This first set was of the Intel CPU with AVX-512 and AMX the project began on; it went stale
-#: with the colour match of every texel (commit ddc6e9c: the originals' unseen texels are
-#: matched too, so every hash changed) and no such CPU was at hand to record it again: those
-#: CPUs skip the test until someone records it there (``python tests/test_reproducible.py``).
+#: AVX-512 CPUs differ among themselves (oneDNN picks its kernels and blockings by the CPU's
+#: ISA extensions and caches), so their sets are keyed by vendor and family too. The Intel CPU
+#: with AMX the project began on lost its set with the colour match of every texel (commit
+#: ddc6e9c changed every hash) and skips the test until someone records it there.
 GOLDEN_AVX512: dict[str, tuple[str, str]] = {}
+#: AMD EPYC family 26 (Zen 5: AVX-512 with BF16, no AMX), 2 cores, 2 threads.
+GOLDEN_AVX512_AMD_26 = {
+    "gram": ("dc8a9e190d5ea39016b3c84af724fb93c1dcf75b3a7675b1a83567283a3cd453",
+             "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "nnfm": ("67d8ece2e3f0acadd359f3b7048a7bb4a20b9a6d0bb2bbfb72ef619da5b2c4c4",
+             "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "stylebrush": ("150bf0c8283430a02551dbe10c2bf247f7fc98487b582647cd5e26f4a35663fd",
+                   "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+    "wu2019": ("10917b02995c8750a21f4933c1406ba4438cffa85aea3811c3283c98569b969d",
+               "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
+}
 #: The AVX2 CPU without AVX-512 (AMD EPYC, 2 cores, 2 threads; torch's and numpy's kernels take
 #: other SIMD paths than on AVX-512, so the float sums round differently), recorded again
 #: when the fp32 VGG went channels-last (its convolutions sum in another order).
@@ -55,17 +66,31 @@ GOLDEN_AVX2 = {
     "wu2019": ("653d2dba02153f3b0e7b28c6876a9378db4e594e217f2cbee4f26602e02fe497",
                "5f0b3917211e263d1216bda5335aea08205be563571d4fbbfb03cb43605241b3"),
 }
-#: CPU family (torch's SIMD capability) → method → hashes.
-GOLDEN_BY_CPU = {"avx512": GOLDEN_AVX512, "avx2": GOLDEN_AVX2}
+#: CPU family (:func:`cpu_family`) → method → hashes.
+GOLDEN_BY_CPU = {"avx512 GenuineIntel": GOLDEN_AVX512,
+                 "avx512 AuthenticAMD 26": GOLDEN_AVX512_AMD_26, "avx2": GOLDEN_AVX2}
 GOLDEN = GOLDEN_AVX2  # the method list
 
 
 def cpu_family() -> str:
-    """``avx512`` or ``avx2`` (or another of torch's CPU capabilities, lower-case)."""
+    """``avx2`` (or another of torch's CPU capabilities, lower-case), or for AVX-512 CPUs
+    ``avx512 <vendor>`` with the CPU family for AMD (``avx512 AuthenticAMD 26``)."""
     import torch
 
     cap = torch.backends.cpu.get_cpu_capability().lower()
-    return "avx512" if cap.startswith("avx512") else cap
+    if not cap.startswith("avx512"):
+        return cap
+    info = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                k, _, v = line.partition(":")
+                info.setdefault(k.strip(), v.strip())
+    except OSError:
+        pass
+    vendor = info.get("vendor_id", "unknown")
+    return f"avx512 {vendor}" + (f" {info.get('cpu family', '?')}"
+                                 if vendor == "AuthenticAMD" else "")
 
 
 def sha(a: np.ndarray) -> str:

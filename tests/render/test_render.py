@@ -50,6 +50,28 @@ def test_antialiased_render_has_soft_silhouettes(setup):
     assert (a - rgb).abs()[inner].mean() < 0.03
 
 
+def test_one_sensor_reposed_for_every_view_renders_each_view_as_a_fresh_renderer_does(
+        setup):
+    """The differentiable render keeps one sensor per kind of sampler and re-poses it (a
+    sensor per view kept each view's film: gigabytes over the paper preset's 250 views):
+    rendering views and windows in any order gives what a renderer that never rendered
+    another view gives, gradients included."""
+    tex, views, renderer, frags = setup
+    wins = [None, (slice(8, 40), slice(4, 44)), None, (slice(0, 24), slice(10, 48))]
+    order = [(2, wins[1]), (0, None), (1, wins[3]), (2, wins[1]), (0, wins[3])]
+    for view, win in order:
+        out = []
+        for r in (renderer, TextureRenderer(renderer.mesh, views, tex)):
+            t = torch.tensor(tex, requires_grad=True)
+            rgb, _ = r.render_mitsuba(t, view, spp=4, seed=5, window=win)
+            rgb.sum().backward()
+            out.append((rgb.detach(), t.grad))
+        (a, ga), (b, gb) = out
+        assert torch.equal(a, b), (view, win)
+        assert torch.allclose(ga, gb, atol=1e-6) and ga.abs().sum() > 0
+    assert len(renderer._ad_sensors) <= 3  # centred, jittered, stratified: not one per view
+
+
 def test_windowed_mitsuba_render_is_the_window_of_the_whole_view(setup):
     """The loop renders only the loss's window (the film's crop): centred, it equals that window
     of the whole render, and its gradient reaches the same texels with the same values."""
