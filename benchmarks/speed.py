@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
 
             with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
                 for v in map(int, order[:3]):
-                    step("fragments", v)
+                    step("fragments", 0, v)
             print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
             print(prof.key_averages(group_by_input_shape=True).table(
                 sort_by="self_cpu_time_total", row_limit=30, max_name_column_width=28,

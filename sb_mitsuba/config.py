@@ -126,7 +126,9 @@ class Config:
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
-    lr: float = _f(0.01, "Adam learning rate")
+    # Departure: the paper runs 1000 steps a scale at 0.01. Half the steps at 1.5× the rate
+    # reach its held-out quality in half the time (docs/PERFORMANCE.md "500 steps a scale").
+    lr: float = _f(0.015, "Adam learning rate (the paper's: 0.01)")
     # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
     # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
     # like lr·√steps (texel noise 1.98x the painting's at --preset preview, 1.41x with this
@@ -162,7 +164,7 @@ class Config:
                                "resolve them (docs/DESIGN.md); 0 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
-    iterations: int = _f(1000, "Adam iterations per scale")
+    iterations: int = _f(500, "Adam iterations per scale (the paper's: 1000)")
     scales: int = _f(2, "multiscale steps (each halves the resolution of the one after it)")
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
     tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
@@ -306,7 +308,7 @@ class Config:
 
 #: Named overrides of the paper's defaults.
 PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's settings (2048² texture, 250 views at 512², 2 × 1000 iterations).
+    # The paper's settings (2048² texture, 250 views at 512²), at 2 × 500 steps and lr 0.015.
     "paper": {},
     # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 130 steps a scale
     # at 1.5× the rate and every other rotation of the style reach the held-out quality of
@@ -345,6 +347,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "contour_etf_radius": 2,
         "contour_etf_iterations": 2,
         "tau": 15.0,
+        "lr": 0.01,  # (as step_sigma)
         "preview_spp": 4,
         "preview_size": 64,
         "checkpoint_every": 2,

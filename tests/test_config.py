@@ -8,11 +8,13 @@ def test_defaults_are_the_papers():
     c = Config()
     assert (c.tau, c.style_etf_radius, c.style_etf_iterations) == (5.0, 10, 10)
     assert (c.contour_etf_radius, c.contour_etf_iterations, c.feature_downsample) == (5, 5, 4)
-    assert (c.lr, c.iterations, c.scales, c.beta, c.tv_weight) == (0.01, 1000, 2, 0.25, 2e-5)
+    assert (c.scales, c.beta, c.tv_weight) == (2, 0.25, 2e-5)
     assert (c.n_views, c.texture_size, c.n_sets) == (250, 2048, 36)
     assert c.supersample == 1  # one fragment per pixel, the paper's
     # departures, each documented (docs/DESIGN.md): the automatic step blur; tiny pins none
     assert (c.step_sigma, c.grad_sigma, make_config("tiny").step_sigma) == (-1, 0, 0)
+    # half the paper's 1000 steps at 1.5× its rate 0.01 (the golden hashes' tiny keeps 0.01)
+    assert (c.lr, c.iterations, make_config("tiny").lr) == (0.015, 500, 0.01)
 
 
 @pytest.mark.parametrize("kw", [{"tau": 7}, {"iterations": -1}, {"lr": 0}, {"beta": 2},

@@ -1,12 +1,12 @@
 """``speed.py --step-blur``: seconds of the step blurs after Adam (``pyramid.StepBlur``) at a
-scene's preview scales.
+scene's scales of a preset (``--preset``, default preview).
 
 For each scene: the scale's texture shape (density-matched, as ``precompute`` makes it), the
 plain σ blur alone (``footprint_blur = confident_views = 0``) and the defaults' blur (σ per texel
 over its footprint, the confidence of rarely seen texels), median of 20 calls, and the levels of
 the per-texel blur. Compare with the seconds per step of a run's progress bar.
 
-    python benchmarks/speed.py --step-blur [scenes/spot/spot.xml scenes/bob/bob.xml]
+    python benchmarks/speed.py --step-blur [scenes/spot/spot.xml ...] [--preset paper]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def median_seconds(fn, n: int = 20) -> float:
 def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("scenes", nargs="*", default=["scenes/spot/spot.xml", "scenes/bob/bob.xml"],
                     help="scene files (default: scenes/spot/spot.xml scenes/bob/bob.xml)")
+    ap.add_argument("--preset", default="preview", help="the preset whose scales are timed")
 
 
 def run(a: argparse.Namespace) -> int:
@@ -45,7 +46,7 @@ def run(a: argparse.Namespace) -> int:
     from sb_mitsuba.scene.views import make_views
 
     choose_variant("llvm_ad_rgb")
-    cfg = make_config("preview")
+    cfg = make_config(a.preset)
     sigma = 0.5  # about what auto step_sigma gives (0.31-0.9 for the bundled paintings)
     for path in a.scenes:
         scene = load_scene(path)
