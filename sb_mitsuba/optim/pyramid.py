@@ -150,8 +150,8 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     k = torch.exp(-0.5 * (x / sigma) ** 2)
     k = (k / k.sum()).to(grad.dtype).tolist()
     # Weighted sums of shifted slices, not F.conv2d: oneDNN runs a one-channel convolution
-    # slowly, and a paper-preset step blurs eight times (its step blurs took 0.8 of its 1.27 s
-    # that way on an AMD EPYC family 26: docs/PERFORMANCE.md "make demo").
+    # slowly above a few hundred texels a side (a paper scale-2 step's blurs: 412 ms against
+    # 27 ms, docs/PERFORMANCE.md "make demo").
     h, w = grad.shape[:2]
     g = F.pad(grad.permute(2, 0, 1)[None], (r, r, 0, 0), mode="replicate")[0]  # (C, H, W + 2r)
     a = g[:, :, 0:w] * k[0]
