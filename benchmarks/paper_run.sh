@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # How long does a real `paper`-preset run take on this CPU, phase by phase? (docs/PERFORMANCE.md,
-# "The `paper` preset, for real"; prints the log's last lines.) Run time: ~12 min idle.
+# "Paper preset"; prints the log's last lines.) Run time: 7–25 min idle on 2 cores.
 # One real `paper`-preset run of scenes/spot with The Starry Night, cold caches (a fresh
 # cache folder), timed by /usr/bin/time; writes the log to benchmarks/paper_run_log.txt; a NAME
 # suffixes it (paper_run_log_NAME.txt), to keep one record per machine.

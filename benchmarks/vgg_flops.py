@@ -1,5 +1,5 @@
-"""How close is the VGG loss to what the CPU can do? (docs/PERFORMANCE.md "The paper preset on
-the AVX2 machine")
+"""How close is the VGG loss to what the CPU can do? (docs/PERFORMANCE.md "What the hardware
+allows")
 
     .venv/bin/python benchmarks/vgg_flops.py [--sizes 256 540] [--reps 4] [--dtype fp32|bf16]
 

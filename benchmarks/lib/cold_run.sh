@@ -15,7 +15,7 @@ cache=$(mktemp -d)
 {
   echo "# $title, cold cache ($cache, empty), $(date -u +%FT%TZ)"
   echo "# commit $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- sb_mitsuba scenes pyproject.toml || echo +dirty); $(nproc) CPUs; load before: $(cut -d' ' -f1-3 /proc/loadavg)"
-  echo "# CPU: $(lscpu | sed -n 's/^Model name: *//p'), family $(lscpu | sed -n 's/^CPU family: *//p') model $(lscpu | sed -n 's/^Model: *//p'); ISA caps: ATEN_CPU_CAPABILITY=${ATEN_CPU_CAPABILITY:-none} ONEDNN_MAX_CPU_ISA=${ONEDNN_MAX_CPU_ISA:-none}"
+  echo "# CPU: $(lscpu | awk -F': *' '/^Model name/ {n=$2} /^CPU family/ {f=$2} /^Model:/ {m=$2} END {print n ", family " f " model " m}'); ISA caps: ATEN_CPU_CAPABILITY=${ATEN_CPU_CAPABILITY:-none} ONEDNN_MAX_CPU_ISA=${ONEDNN_MAX_CPU_ISA:-none}"
   echo "# progress bars reduced to their final state"
 } > "$log"
 SB_MITSUBA_CACHE="$cache" /usr/bin/time -v "$@" 2>&1 | tr '\r' '\n' \

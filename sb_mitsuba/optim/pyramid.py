@@ -152,16 +152,20 @@ def smooth_gradient(grad: torch.Tensor, sigma: float) -> torch.Tensor:
     # Weighted sums of shifted slices, not F.conv2d: oneDNN runs a one-channel convolution
     # slowly above a few hundred texels a side (a paper scale-2 step's blurs: 412 ms against
     # 27 ms, docs/PERFORMANCE.md "make demo").
-    h, w = grad.shape[:2]
-    g = F.pad(grad.permute(2, 0, 1)[None], (r, r, 0, 0), mode="replicate")[0]  # (C, H, W + 2r)
-    a = g[:, :, 0:w] * k[0]
-    for i in range(1, 2 * r + 1):
-        a.add_(g[:, :, i:i + w], alpha=k[i])
-    g = F.pad(a[None], (0, 0, r, r), mode="replicate")[0]  # (C, H + 2r, W)
-    b = g[:, 0:h] * k[0]
-    for i in range(1, 2 * r + 1):
-        b.add_(g[:, i:i + h], alpha=k[i])
-    return b.permute(1, 2, 0)
+    g = grad.permute(2, 0, 1)  # (C, H, W)
+    g = _taps(F.pad(g[None], (r, r, 0, 0), mode="replicate")[0], k, 2)  # along rows
+    g = _taps(F.pad(g[None], (0, 0, r, r), mode="replicate")[0], k, 1)  # along columns
+    return g.permute(1, 2, 0)
+
+
+def _taps(padded: torch.Tensor, k: list[float], dim: int) -> torch.Tensor:
+    """Σ_i k[i] · ``padded`` shifted by i along ``dim``: ``padded`` is 2r texels longer there
+    than the result (len(k) = 2r + 1)."""
+    n = padded.shape[dim] - len(k) + 1
+    out = padded.narrow(dim, 0, n) * k[0]
+    for i in range(1, len(k)):
+        out.add_(padded.narrow(dim, i, n), alpha=k[i])
+    return out
 
 
 #: The wide blur (texels) of the step a texel takes where few views reach it (``blur_step``).
