@@ -93,13 +93,17 @@ class Objective:
         self.centres = set_angles(cfg.tau)
 
     def __call__(self, img: torch.Tensor, view: int, window: Window | None = None,
-                 scale: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
+                 scale: float = 1.0, focus: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
         """img ``(h, w, 3)`` render in [0, 1] of view ``view`` cropped to ``window`` (default:
         the whole ``(R, R)`` view) → (loss, terms). ``scale``: VGG sees the render zoomed by
         this factor about the window's centre (:func:`jitter_scale`, :func:`zoomed`), and each
         cell's hypercolumn is read where the zoom moved it, so its angle set, mask and the TV
         and orientation terms stay the render's own; zoomed in, the cells pushed out of the
-        window or within VGG's reach of its border have no style term in this draw."""
+        window or within VGG's reach of its border have no style term in this draw.
+        ``focus``: (h, w) bool, the pixels whose cells have a style term (default: all; a
+        touch-up's cells within VGG's reach of its region, the rest having no gradient there).
+        """
         cfg, data = self.cfg, self.data
         win = window or full_window(data.sets[view].shape)
         mask = data.fragments.mask(view)[win].to(img.device)
@@ -108,6 +112,8 @@ class Objective:
         fg = feature_grid_mask(mask, d)
         sets = feature_grid_labels(data.sets[view][win].long().to(img.device), d)
         keep = fg & (sets >= 0)
+        if focus is not None:
+            keep = keep & feature_grid_labels(focus.to(img.device), d)
         if data.regions is not None:
             reg = feature_grid_labels(data.regions[view][win].long().to(img.device), d)
             keep = keep & (reg >= 0)
@@ -243,10 +249,11 @@ class GramObjective:
         return t["style"] + cfg.content_weight * t["content"] + cfg.tv_weight * t["tv"]
 
     def __call__(self, img: torch.Tensor, view: int, window: Window | None = None,
-                 scale: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
+                 scale: float = 1.0, focus: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
         """img ``(h, w, 3)`` render in [0, 1] of view ``view`` in ``window`` (default: the
-        whole view) → (loss, terms). ``scale`` is not used: Gram matrices are statistics of
-        the whole view, with no nearest-neighbour packing to break."""
+        whole view) → (loss, terms). ``scale`` and ``focus`` are not used: Gram matrices are
+        statistics of the whole view, with no nearest-neighbour packing to break."""
         t = self.terms(img, view, window or full_window(self.data.sets[view].shape))
         loss = self.combine(t)
         out = {k: float(v.detach()) for k, v in t.items()}

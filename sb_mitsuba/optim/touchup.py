@@ -17,8 +17,9 @@ result (``stylebrush touchup``).
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
    their contour sets alone are computed for the new guide, each view's window is the box of
-   its region pixels plus the loss's reach, and each scale runs ``touchup_steps`` ×
-   ``iterations`` steps.
+   its region pixels plus the loss's reach, only the cells within that reach of a region
+   pixel have a style term (the others have no gradient on the region), and each scale runs
+   ``touchup_steps`` × ``iterations`` steps.
 4. The caller composes the output (:func:`compose`): the new texture inside the region, blended
    across the band (a smooth ramp of the distance), the previous texture — bit for bit —
    outside.
@@ -127,24 +128,28 @@ def plan_region(changed: np.ndarray, chart: np.ndarray, reach: float, band: floa
 
 
 def region_views(frags, movable: torch.Tensor, downsample: int,
-                 wrap_mode: str) -> tuple[np.ndarray, dict[int, Window]]:
+                 wrap_mode: str) -> tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor]]:
     """The views of ``frags`` that see the ``movable`` texels ((H, W) bool at a scale's
     texture shape) most — at most ``MAX_VIEWS``, each with at least ``MIN_VIEW_SHARE`` of the
-    best view's region pixels, sorted — and each one's window: the box of its region pixels
-    plus the loss's reach."""
-    counts, windows = [], {}
+    best view's region pixels, sorted — each one's window (the box of its region pixels plus
+    the loss's reach) and its focus: the window's (h, w) bool pixels within the loss's reach
+    of a region pixel, the only cells whose style term has a gradient on the region."""
+    counts, windows, focus = [], {}, {}
     for v in range(len(frags)):
         m = frags.mask(v)
         hit = sample_nearest(movable.to(torch.int64), frags.uv(v), m, fill=0,
                              wrap_mode=wrap_mode).bool() & m
         counts.append(int(hit.sum()))
         if counts[-1]:
-            windows[v] = foreground_window(hit, downsample)
+            windows[v] = ys, xs = foreground_window(hit, downsample)
+            near = distance_transform_edt(~hit.numpy()) <= RECEPTIVE_RADIUS
+            focus[v] = torch.from_numpy(near[ys, xs])
     counts = np.asarray(counts)
     best = counts.max() if len(counts) else 0
     order = np.argsort(-counts, kind="stable")[:MAX_VIEWS]
     views = np.sort(order[counts[order] >= max(1, MIN_VIEW_SHARE * best)])
-    return views, {int(v): windows[int(v)] for v in views}
+    return (views, {int(v): windows[int(v)] for v in views},
+            {int(v): focus[int(v)] for v in views})
 
 
 def movable_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:
@@ -157,10 +162,10 @@ class ScaleLimit:
     that may move (``optimize``'s ``limits``)."""
 
     def __init__(self, data: ScaleData, region: Region, previous: np.ndarray,
-                 picked: tuple[np.ndarray, dict[int, Window]]) -> None:
+                 picked: tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor]]) -> None:
         self.movable = movable_texels(region, data.tex_shape)[..., None]
         self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
-        self.views, self.windows = picked
+        self.views, self.windows, self.focus = picked
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
         # original, as a full run does; the rest of the region from the previous result.

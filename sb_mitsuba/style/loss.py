@@ -12,8 +12,9 @@ Departures / choices not fixed by the paper:
   (directions are axial, so set 0 neighbours set n−1); ties go to the lower set index side
   (α − δ before α + δ).
 * The search runs in ``search_dtype`` (float32 by default; bfloat16/float16 optional). With a
-  low-precision search the best ``rerank`` candidates per feature are re-scored in float32,
-  so the chosen neighbour equals the float32 one unless the true best is not among them
+  low-precision search each angle set's matmul keeps the best ``rerank`` candidates per
+  feature, and one float32 re-score of all features' candidates (:func:`rescore`) picks among
+  them, so the chosen neighbour equals the float32 one unless the true best is not among them
   (tests/test_loss.py and benchmarks/bench_loss.py: identical neighbours on VGG features;
   2.5–4× faster on this AMX CPU with bfloat16). Final distances are always float32
   (float64 for float64 inputs, e.g. gradcheck).
@@ -84,23 +85,28 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
     Similarity blocks of at most ``chunk`` elements (rows × key columns) are formed at a time.
     ``rerank`` > 0 (with ``keys_exact`` (m, C) and ``queries_exact`` (n, C) float32): keep the
     top ``rerank`` candidates per query and re-score them exactly — for low-precision search
-    dtypes. If ``key_mean`` (C,) is given, ``keys_exact`` are raw (e.g. float16 dictionary)
-    features, centred and normalised in float32 after the gather, so no float32 copy of the
-    dictionary is needed; with ``key_norms`` (m,) = ‖keys_exact − key_mean‖ as well, the
-    re-score is (q·c − q·μ)/‖c − μ‖, the same number without centring and normalising the
-    (rows, rerank, C) candidates. Returns (n,) int64 in [0, m).
+    dtypes (:func:`rescore`). Returns (n,) int64 in [0, m).
     """
+    exact = rerank and keys_exact is not None and queries_exact is not None
+    cand = candidates(queries, keys, min(rerank, keys.shape[0]) if exact else 1, chunk=chunk)
+    if cand.shape[1] == 1:
+        return cand[:, 0]
+    return rescore(queries_exact, cand, keys_exact, key_mean, key_norms)
+
+
+def candidates(queries: torch.Tensor, keys: torch.Tensor, k: int, *,
+               chunk: int = DEFAULT_CHUNK) -> torch.Tensor:
+    """(n, k) int64 in [0, m): each of the (n, C) ``queries``' ``k`` ≤ m best (m, C) ``keys``
+    by dot product in the search dtype, best first, in similarity blocks of at most ``chunk``
+    elements."""
     n0 = queries.shape[0]
     pad = -n0 % ROW_BUCKET if queries.dtype in (torch.bfloat16, torch.float16) else 0
     if pad:  # zero rows, dropped at the end: few distinct (oneDNN) matmul shapes
         queries = F.pad(queries, (0, 0, 0, pad))
-        if queries_exact is not None:
-            queries_exact = F.pad(queries_exact, (0, 0, 0, pad))
     n, m = queries.shape[0], keys.shape[0]
     cols = min(m, max(1, chunk))
     rows = max(1, chunk // cols)
-    k = min(rerank, m) if rerank else 1
-    idx = torch.empty(n, dtype=torch.int64, device=queries.device)
+    out = torch.empty(n, k, dtype=torch.int64, device=queries.device)
     for r0 in range(0, n, rows):
         q = queries[r0: r0 + rows]
         best_v = best_i = None
@@ -117,20 +123,29 @@ def nn_search(queries: torch.Tensor, keys: torch.Tensor, *, chunk: int = DEFAULT
                 v, i = torch.cat([best_v, v], 1), torch.cat([best_i, i], 1)
                 best_v, sel = v.topk(min(k, v.shape[1]), dim=1)
                 best_i = i.gather(1, sel)
-        if k > 1 and keys_exact is not None and queries_exact is not None:
-            qe = queries_exact[r0: r0 + rows]
-            best_i = torch.cat([  # in row blocks: (rows, k, C) float32 candidates were 0.2 GiB
-                _rerank(qe[b: b + RERANK_ROWS], best_i[b: b + RERANK_ROWS], keys_exact,
-                        key_mean, key_norms)
-                for b in range(0, best_i.shape[0], RERANK_ROWS)])
-        idx[r0: r0 + rows] = best_i[:, 0]
-    return idx[:n0]
+        out[r0: r0 + rows] = best_i
+    return out[:n0]
+
+
+def rescore(queries_exact: torch.Tensor, cand: torch.Tensor, keys_exact: torch.Tensor,
+            key_mean: torch.Tensor | None = None,
+            key_norms: torch.Tensor | None = None) -> torch.Tensor:
+    """(n,) int64: the best of each row's candidate keys ``cand`` (n, k), re-scored exactly
+    against the (n, C) float32 ``queries_exact``, in blocks of ``RERANK_ROWS`` rows. If
+    ``key_mean`` (C,) is given, ``keys_exact`` are raw (e.g. float16 dictionary) features,
+    centred and normalised in float32 after the gather, so no float32 copy of the dictionary
+    is needed; with ``key_norms`` (m,) = ‖keys_exact − key_mean‖ as well, the score is
+    (q·c − q·μ)/‖c − μ‖, the same number without centring the (rows, k, C) candidates."""
+    return torch.cat([  # in row blocks: (rows, k, C) float32 candidates were 0.2 GiB
+        _rerank(queries_exact[b: b + RERANK_ROWS], cand[b: b + RERANK_ROWS], keys_exact,
+                key_mean, key_norms)[:, 0]
+        for b in range(0, cand.shape[0], RERANK_ROWS)])
 
 
 def _rerank(qe: torch.Tensor, cand_i: torch.Tensor, keys_exact: torch.Tensor,
-             key_mean: torch.Tensor | None, key_norms: torch.Tensor | None) -> torch.Tensor:
+            key_mean: torch.Tensor | None, key_norms: torch.Tensor | None) -> torch.Tensor:
     """The best of each row's candidates ``cand_i`` (r, k) re-scored exactly against the
-    (r, C) queries ``qe`` → (r, 1) indices (see :func:`nn_search`)."""
+    (r, C) queries ``qe`` → (r, 1) indices (see :func:`rescore`)."""
     cand = keys_exact[cand_i].to(qe.dtype)  # (r, k, C)
     exact = torch.einsum("rc,rkc->rk", qe, cand)
     if key_mean is not None:  # raw keys: q·(c − μ)/‖c − μ‖
@@ -171,21 +186,25 @@ def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDi
     qs, keys, rerank, exact, norms = _search_setup(q, dictionary, search_dtype, rerank, dims)
     order = torch.argsort(eff_sets, stable=True)
     counts = torch.bincount(eff_sets, minlength=dictionary.n_sets).cpu().tolist()
-    idx_sorted = torch.empty_like(order)
+    k = max(1, rerank)
+    cand = torch.empty(len(order), k, dtype=torch.int64, device=q.device)  # global, sorted
     start = 0
     for a, cnt in enumerate(counts):  # one matmul block per present set
         if cnt == 0:
             continue
-        rows = order[start: start + cnt]
         lo, hi = offsets[a], offsets[a + 1]
-        local = nn_search(qs[rows], keys[lo:hi], chunk=chunk, rerank=rerank,
-                          keys_exact=None if exact is None else exact[lo:hi],
-                          queries_exact=q[rows], key_mean=dictionary.mean,
-                          key_norms=None if norms is None else norms[lo:hi])
-        idx_sorted[start: start + cnt] = local + lo
+        local = candidates(qs[order[start: start + cnt]], keys[lo:hi], min(k, hi - lo),
+                           chunk=chunk) + lo
+        # a set with fewer keys than k: its best candidate repeated (it wins the re-score)
+        fill = local[:, :1].expand(-1, k - local.shape[1])
+        cand[start: start + cnt] = torch.cat([local, fill], 1)
         start += cnt
+    # One exact re-score of every query's candidates, not one per set: a set's few queries
+    # were padded to ROW_BUCKET rows and re-scored with them (a touch-up's 100-odd cells in
+    # 23 sets spent 36 ms a step searching, as much as a full view's 2000).
+    best = rescore(q[order], cand, exact, dictionary.mean, norms) if rerank else cand[:, 0]
     idx = torch.empty_like(order)
-    idx[order] = idx_sorted
+    idx[order] = best
     return idx
 
 

@@ -152,3 +152,30 @@ def test_the_objective_with_a_scale_changes_only_the_style_term(prepared):
     assert math.isfinite(t8["style"]) and t8["style"] != t1["style"]
     (g,) = torch.autograd.grad(ls, img)
     assert torch.isfinite(g).all() and float(g.abs().sum()) > 0
+
+
+def test_a_focus_keeps_the_style_term_to_its_cells(prepared):
+    """``focus`` (a touch-up's pixels near its region): only the cells on it have a style term,
+    so the render's gradient vanishes beyond VGG's reach of it; without it, it does not."""
+    from sb_mitsuba.optim.objectives import objective_for
+    from sb_mitsuba.render.window import RECEPTIVE_RADIUS
+
+    cfg, data, view = prepared
+    r = data.fragments.resolution
+    obj = objective_for(cfg.replace(orient_weight=0.0, tv_weight=0.0), data)
+    cols = torch.nonzero(data.fragments.mask(view))[:, 1].float()
+    split = int(cols.quantile(0.3))  # the focus: the object's left 30 %
+    focus = torch.zeros(r, r, dtype=torch.bool)
+    focus[:, :split] = True
+    far = slice(split + RECEPTIVE_RADIUS + cfg.feature_downsample, None)
+    grads = []
+    for f in (focus, None):
+        img = _stripes(0.3, r).clone().requires_grad_(True)
+        loss, terms = obj(img, view, focus=f)
+        loss.backward()
+        grads.append(img.grad.abs().sum(-1))
+        assert terms["style"] > 0.05
+    with_focus, without = grads
+    assert float(with_focus[:, :split].sum()) > 0
+    assert float(with_focus[:, far].max()) == 0.0
+    assert float(without[:, far].sum()) > 0.1 * float(without.sum())

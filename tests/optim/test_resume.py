@@ -113,8 +113,8 @@ def test_non_finite_loss_is_skipped_and_rolled_back(spot, style, cache, tmp_path
     def nan_at_step_5(cfg, data, extractor, device="cpu"):
         obj = real(cfg, data, extractor, device)
 
-        def call(img, view, window=None, scale=1.0):
-            loss, terms = obj(img, view, window, scale)
+        def call(img, view, window=None, scale=1.0, focus=None):
+            loss, terms = obj(img, view, window, scale, focus=focus)
             calls["n"] += 1
             if calls["n"] == 5:
                 return loss * float("nan"), {**terms, "total": float("nan")}

@@ -166,3 +166,40 @@ def test_touchup_refuses_bad_input(finished_run, tmp_path, capsys):
                  str(tmp_path / "o")]) == 2
     assert "full run" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # nothing was left behind
+
+
+def test_each_views_focus_is_the_reach_of_its_region_pixels(spot, tmp_path):
+    """region_views: a view's focus (the cells with a style term) holds every window pixel
+    within the loss's reach of the region's pixels in that view, and none beyond it."""
+    import torch
+    from scipy.ndimage import distance_transform_edt
+
+    from sb_mitsuba.optim.touchup import region_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.render import sample_nearest
+    from sb_mitsuba.render.window import RECEPTIVE_RADIUS
+    from sb_mitsuba.scene.charts import chart_texels
+    from sb_mitsuba.scene.views import make_views
+
+    frags = render_fragments(spot.mesh, make_views(spot.mesh.vertices, 8, 128),
+                             cache_dir=tmp_path)
+    chart = chart_texels(spot.mesh, (256, 256))
+    ys, xs = np.nonzero(chart)
+    cy, cx = int(ys.mean()), int(xs.mean())
+    box = np.zeros_like(chart)
+    box[cy - 12:cy + 12, cx - 12:cx + 12] = True
+    movable = torch.from_numpy(box & chart)
+    views, windows, focus = region_views(frags, movable, 4, spot.wrap_mode)
+    assert len(views) and set(windows) == set(focus) == {int(v) for v in views}
+    beyond = 0
+    for v in map(int, views):
+        m = frags.mask(v)
+        hit = (sample_nearest(movable.to(torch.int64), frags.uv(v), m, fill=0,
+                              wrap_mode=spot.wrap_mode).bool() & m).numpy()
+        wy, wx = windows[v]
+        dist = distance_transform_edt(~hit)[wy, wx]
+        f = focus[v].numpy()
+        assert f.shape == dist.shape
+        assert f[dist <= RECEPTIVE_RADIUS].all() and not f[dist > RECEPTIVE_RADIUS].any()
+        beyond += int((dist > RECEPTIVE_RADIUS).sum())
+    assert beyond > 0  # the windows hold pixels beyond the reach: the focus drops cells

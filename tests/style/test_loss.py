@@ -178,6 +178,24 @@ def test_projected_search_same_neighbours(realistic):
     assert (raw != nn_search(q, d.search_keys("cpu", torch.float32))).any()
 
 
+def test_re_scored_search_with_sets_smaller_than_the_candidates(realistic):
+    """Sets with fewer keys than the re-score's candidates (here 1, 3 and 5 keys against 16)
+    and sets with one query: the bf16 projected search, re-scored once for every query, picks
+    the float32 exact neighbour in each set."""
+    fs, fr = realistic
+    sets = torch.full((fs.shape[0],), 3, dtype=torch.int64)
+    sets[:1], sets[1:4], sets[4:9] = 0, 1, 2
+    d = make_dict(fs, sets, 4)
+    rs = torch.randint(0, 4, (fr.shape[0],), generator=torch.Generator().manual_seed(2))
+    rs[:1] = 0
+    rs[1] = 1
+    l32, i32 = nnfm_loss(fr, rs, d, return_indices=True)
+    l, i = nnfm_loss(fr, rs, d, search_dtype=torch.bfloat16, dims=32, return_indices=True)
+    assert torch.equal(i, i32), (i != i32).float().mean()
+    assert torch.equal(d.sets[i], rs)  # same-set neighbours
+    assert torch.allclose(l, l32, atol=1e-6)
+
+
 def test_search_basis_is_the_keys_principal_subspace(realistic):
     fs, _ = realistic
     d = make_dict(fs, torch.zeros(fs.shape[0], dtype=torch.int64), 1)
