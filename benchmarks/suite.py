@@ -69,7 +69,14 @@ METRICS = (
     # its strokes have there; issue 11's goal is 1.0 for both, so neither has a better side.
     ("noise_ratio", "texel noise ÷ painting", None),
     ("structure_ratio", "structure ÷ painting", None),
+    ("periodicity_ratio", "periodicity ÷ painting", None),
+    # Up close, against the painting magnified as much as the views magnify the texture
+    # (bilinear, as the render resamples it): the 4× close-ups and the texel 1:1 group.
+    ("closeup4_swd_relu4_1_mag", "SWD relu4_1, close-up 4× vs magnified painting", True),
+    ("texel_swd_relu4_1_mag", "SWD relu4_1, texel 1:1 vs magnified painting", True),
 )
+#: Held-out groups whose metrics enter :data:`METRICS` under a prefix (``<prefix>_<key>``).
+GROUP_PREFIX = {"close-up 4x": "closeup4", "texel 1:1": "texel"}
 
 
 def optimized_by(key: str) -> str:
@@ -216,9 +223,12 @@ def fmt(x, nd: int = 3) -> str:
 
 
 def _held(row: dict) -> dict:
-    """A run's metrics of :data:`METRICS`: the held-out views' and the texture's."""
+    """A run's metrics of :data:`METRICS`: the held-out views', the texture's and those of the
+    groups of :data:`GROUP_PREFIX`, prefixed."""
     m = row.get("metrics", {})
-    return {**m.get("texture", {}), **m.get("heldout", {})}
+    groups = {f"{GROUP_PREFIX[g['name']]}_{k}": v for g in m.get("groups", [])
+              if g.get("name") in GROUP_PREFIX for k, v in g.get("metrics", {}).items()}
+    return {**m.get("texture", {}), **m.get("heldout", {}), **groups}
 
 
 def aggregate(rows: list[dict]) -> dict:

@@ -38,6 +38,22 @@ def rows():
     return r
 
 
+def test_the_close_up_groups_reach_the_tables():
+    """The 4× close-ups' and the texel 1:1 group's SWD against the magnified painting live in
+    run.json's metrics["groups"]: aggregate sees them under their prefixes, other groups'
+    not at all."""
+    r = [row("stylebrush", s, align_dt_mean_deg=10.0) for s in range(2)]
+    for x, v in zip(r, (200.0, 240.0), strict=True):
+        x["metrics"]["groups"] = [
+            {"name": "close-up 4x", "metrics": {"swd_relu4_1_mag": v}},
+            {"name": "texel 1:1", "metrics": {"swd_relu4_1_mag": v + 100}},
+            {"name": "far", "metrics": {"swd_relu4_1_mag": 1.0, "swd_relu4_1": 5.0}}]
+    st = suite.aggregate(r)[("spot", "wave")]["stylebrush"]
+    assert st["closeup4_swd_relu4_1_mag"][0] == pytest.approx(220.0)
+    assert st["texel_swd_relu4_1_mag"][0] == pytest.approx(320.0)
+    assert "swd_relu4_1" not in st  # a group's metric is not the held-out pool's
+
+
 def test_aggregate_means_and_sample_spreads(rows):
     st = suite.aggregate(rows)
     assert set(st) == {("spot", "wave"), ("bob", "wave")}
