@@ -89,13 +89,12 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
 
 def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
               objective, windows: dict[int, Window], weights: dict[int, torch.Tensor],
-              focus: dict[int, torch.Tensor] | None = None):
+              focus: torch.Tensor | None = None):
     """The loss of one view (one term of a step): render the view's window, weight the
     gradient per pixel, evaluate the objective → (loss, terms).
 
     ``windows``: each view's crop (window.py); ``weights``: a per-view cache of the pixel
-    weights (footprint.py), filled on a view's first draw; ``focus``: per view, the window's
-    pixels whose cells have a style term (a touch-up's; default all).
+    weights (footprint.py), filled on a view's first draw; ``focus``: the objective's.
     """
     win = windows[view]
     img = _render(cfg, data, tex, view, step, renderer, win)
@@ -104,8 +103,7 @@ def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: 
             weights[view] = view_weights(data.fragments, view, data.tex_shape,
                                          cfg.view_weight_cos)[win].to(tex.device)
         img = scale_gradient(img, weights[view])
-    return objective(img, view, win, jitter_scale(cfg.scale_jitter, cfg.seed, step, view),
-                     focus=None if focus is None else focus.get(view))
+    return objective(img, view, win, jitter_scale(cfg.scale_jitter, cfg.seed, step, view), focus)
 
 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,
@@ -200,7 +198,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             finite = True
             for v in map(int, views):
                 loss, terms = view_loss(cfg, data, tex, v, it + 1000 * s, renderer, objective,
-                                        windows, weights, lim and lim.focus)
+                                        windows, weights, lim.focus[v] if lim else None)
                 if not torch.isfinite(loss):
                     finite = False
                     break
