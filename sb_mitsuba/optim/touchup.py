@@ -134,22 +134,24 @@ def region_views(frags, movable: torch.Tensor, downsample: int,
     best view's region pixels, sorted — each one's window (the box of its region pixels plus
     the loss's reach) and its focus: the window's (h, w) bool pixels within the loss's reach
     of a region pixel, the only cells whose style term has a gradient on the region."""
-    counts, windows, focus = [], {}, {}
+    counts, hits = [], {}
     for v in range(len(frags)):
         m = frags.mask(v)
         hit = sample_nearest(movable.to(torch.int64), frags.uv(v), m, fill=0,
                              wrap_mode=wrap_mode).bool() & m
         counts.append(int(hit.sum()))
         if counts[-1]:
-            windows[v] = ys, xs = foreground_window(hit, downsample)
-            near = distance_transform_edt(~hit.numpy()) <= RECEPTIVE_RADIUS
-            focus[v] = torch.from_numpy(near[ys, xs])
+            hits[v] = hit
     counts = np.asarray(counts)
     best = counts.max() if len(counts) else 0
     order = np.argsort(-counts, kind="stable")[:MAX_VIEWS]
     views = np.sort(order[counts[order] >= max(1, MIN_VIEW_SHARE * best)])
-    return (views, {int(v): windows[int(v)] for v in views},
-            {int(v): focus[int(v)] for v in views})
+    windows, focus = {}, {}
+    for v in map(int, views):  # only the views drawn: the distance transforms cost
+        windows[v] = ys, xs = foreground_window(hits[v], downsample)
+        near = distance_transform_edt(~hits[v].numpy()) <= RECEPTIVE_RADIUS
+        focus[v] = torch.from_numpy(near[ys, xs])
+    return views, windows, focus
 
 
 def movable_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:

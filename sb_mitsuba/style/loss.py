@@ -199,9 +199,9 @@ def _search_in_sets(q: torch.Tensor, eff_sets: torch.Tensor, dictionary: StyleDi
         fill = local[:, :1].expand(-1, k - local.shape[1])
         cand[start: start + cnt] = torch.cat([local, fill], 1)
         start += cnt
-    # One exact re-score of every query's candidates, not one per set: a set's few queries
-    # were padded to ROW_BUCKET rows and re-scored with them (a touch-up's 100-odd cells in
-    # 23 sets spent 36 ms a step searching, as much as a full view's 2000).
+    # One exact re-score of every query's candidates, not one per set: per set, a set's few
+    # queries would be re-scored in a call of their own (a touch-up's hundred-odd cells in 23
+    # sets then cost as much search time as a full view's 2000).
     best = rescore(q[order], cand, exact, dictionary.mean, norms) if rerank else cand[:, 0]
     idx = torch.empty_like(order)
     idx[order] = best
