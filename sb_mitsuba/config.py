@@ -176,12 +176,12 @@ class Config:
     content_weight: float = _f(1.0, "content-loss weight (gram and wu2019 only)")
     direction_weight: float = _f(1.0, "directional-loss weight (wu2019 only)")
     # Departure from the paper: wu2019's orientation term added to stylebrush's directional
-    # NNFM (objectives.direction_term). The restricted search alone lets a weakly oriented
-    # match stand; with 0.15 the held-out alignment on spot goes 12.1° -> 8.0° for +1 % SWD
-    # at relu4_1 (docs/DESIGN.md §7 optim).
-    orient_weight: float = _f(0.15, "stylebrush only: weight of an orientation term (the "
-                              "render's structure tensor against the guide's angle sets); "
-                              "0 = off, the paper's")
+    # NNFM (objectives.direction_term), on the render pooled 2×2 (objectives.ORIENT_POOL). The
+    # restricted search alone lets a weakly oriented match stand; without the term the held-out
+    # alignment on spot × The Great Wave is 17.7° against 10.0° (docs/DESIGN.md §7 optim).
+    orient_weight: float = _f(0.3, "stylebrush only: weight of an orientation term (the "
+                              "structure tensor of the render, pooled 2x2, against the guide's "
+                              "angle sets); 0 = off, the paper's")
     init: str = _f("content", "initial texture", ("content", "random"))
     color_match: bool = _f(True, "match texture colours to the style before optimizing")
     seed: int = _f(0, "random seed (views, random init)")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from ..config import Config
 from ..flow.etf import set_angles
@@ -43,17 +44,37 @@ from ..style.loss import (
 from .precompute import ScaleData
 
 
+#: stylebrush's orientation term reads the render's luma averaged over 2×2 pixel blocks. On
+#: the pixels themselves the term drew a fine hatching along the guide: spot × The Great Wave's
+#: periodicity was 3.6× the painting's, 1.7× with the blocks, at the same held-out alignment
+#: (+0.3°) for weight 0.3 (docs/notes/2026-12-24-periodicity-causes.md).
+ORIENT_POOL = 2
+
+
 def direction_term(img: torch.Tensor, mask: torch.Tensor, sets: torch.Tensor,
-                   centres: torch.Tensor, sigma: float) -> torch.Tensor:
+                   centres: torch.Tensor, sigma: float, pool: int = 1) -> torch.Tensor:
     """½ mean ‖u_R − u_G‖² over the pixels of ``mask`` that have an angle set (``sets`` ≥ 0):
     u_R the doubled-angle vector of the render's structure-tensor orientation
     (:func:`orientation_field` of its luma, integration σ px), u_G = (cos 2θ, sin 2θ) of each
     pixel's set centre θ (``centres``, radians). img (h, w, 3), mask (h, w) bool, sets (h, w)
-    long. 0 aligned, 1 random, 2 perpendicular; ½ where the render has no pattern."""
+    long. 0 aligned, 1 random, 2 perpendicular; ½ where the render has no pattern.
+
+    ``pool`` p > 1: the luma is first averaged over p×p pixel blocks (the trailing rows and
+    columns that fill no block are dropped), σ stays in render pixels (σ/p blocks), a block
+    counts when all its pixels are in ``mask`` and takes the angle set of its pixel (p//2,
+    p//2): the term then sees only patterns coarser than p pixels and cannot be met by a
+    hatching finer than that."""
+    gray = to_gray(img)
+    if pool > 1:
+        h, w = (mask.shape[0] // pool) * pool, (mask.shape[1] // pool) * pool
+        gray = F.avg_pool2d(gray[:h, :w][None, None], pool)[0, 0]
+        mask = -F.max_pool2d(-mask[:h, :w][None, None].to(gray.dtype), pool)[0, 0] > 0.5
+        sets = sets[pool // 2:h:pool, pool // 2:w:pool]
+        sigma = sigma / pool
     keep = mask & (sets >= 0)
     if int(keep.sum()) == 0:
         return img.sum() * 0
-    vec, _, _ = orientation_field(to_gray(img), mask, sigma)
+    vec, _, _ = orientation_field(gray, mask, sigma)
     theta = centres.to(img.device, img.dtype)[sets.clamp_min(0)]
     guide = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)], dim=-1)
     return 0.5 * (vec[keep] - guide[keep]).square().sum(-1).mean()
@@ -145,7 +166,7 @@ class Objective:
         loss = style + cfg.tv_weight * tv
         if cfg.orient_weight > 0 and cfg.method == "stylebrush":
             orient = direction_term(img, mask, data.sets[view][win].long().to(img.device),
-                                    self.centres, float(d))
+                                    self.centres, float(d), ORIENT_POOL)
             terms["orient"] = float(orient.detach())
             loss = loss + cfg.orient_weight * orient
         terms["total"] = float(loss.detach())

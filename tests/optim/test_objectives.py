@@ -1,6 +1,7 @@
 """The stylebrush objective (objectives.py). Its orientation term (``orient_weight``) adds
-exactly ``orient_weight`` × the wu2019 direction loss of the same render, only to stylebrush,
-and its gradient turns stripes towards the guide. Its scale jitter (``scale_jitter``) draws a
+exactly ``orient_weight`` × the wu2019 direction loss of the same render pooled 2×2, only to
+stylebrush; its gradient turns stripes towards the guide, and a hatching finer than the pooling
+does not meet it. Its scale jitter (``scale_jitter``) draws a
 factor per (seed, step, view) and shows VGG the render zoomed by it, each cell read where the
 zoom moved it."""
 
@@ -39,7 +40,7 @@ def _stripes(theta: float, size: int) -> torch.Tensor:
 
 def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared):
     from sb_mitsuba.flow.etf import set_angles
-    from sb_mitsuba.optim.objectives import direction_term, objective_for
+    from sb_mitsuba.optim.objectives import ORIENT_POOL, direction_term, objective_for
 
     cfg, data, view = prepared
     r = data.fragments.resolution
@@ -48,13 +49,39 @@ def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared):
     loss, t1 = objective_for(cfg.replace(orient_weight=0.5), data)(img, view)
     assert "orient" not in t0
     want = direction_term(img, data.fragments.mask(view), data.sets[view].long(),
-                          set_angles(cfg.tau), float(cfg.feature_downsample))
+                          set_angles(cfg.tau), float(cfg.feature_downsample), ORIENT_POOL)
     assert 0.05 < float(want) < 2
     assert t1["orient"] == pytest.approx(float(want), rel=1e-6)
     assert float(loss) == pytest.approx(float(base) + 0.5 * float(want), rel=1e-5)
     nnfm = cfg.replace(method="nnfm", orient_weight=0.5)
     _, tn = objective_for(nnfm, data)(img, view)
     assert "orient" not in tn  # undirected nnfm has no guide to follow
+
+
+def test_the_pooled_orientation_term_is_not_met_by_a_hatching_finer_than_its_blocks(prepared):
+    """Stripes 4 px apart (2 px dark, 2 px light) along the guide meet the term on the pixels,
+    but averaged over 2×2 blocks they alternate block by block, which the Sobel derivative
+    does not see: the pooled term gives them its "no pattern" ½. Stripes 12 px apart along the
+    guide meet both."""
+    from sb_mitsuba.flow.etf import set_angles
+    from sb_mitsuba.flow.orientation import axial_difference
+    from sb_mitsuba.optim.objectives import direction_term
+
+    cfg, data, view = prepared
+    r = data.fragments.resolution
+    mask = data.fragments.mask(view)
+    centres = set_angles(cfg.tau)
+    k = int(axial_difference(centres, torch.zeros(())).argmin())  # the set nearest 0°
+    sets = torch.where(mask, k, -1).long()
+    rows = (torch.arange(r) // 2 % 2).float()[:, None, None].expand(r, r, 3)  # along x
+    coarse = torch.from_numpy(sine_stripes(r, 0.0, period=12.0))
+
+    def term(img, pool):
+        return float(direction_term(img, mask, sets, centres, 4.0, pool))
+
+    assert term(rows, 1) < 0.15
+    assert term(rows, 2) > 0.4
+    assert term(coarse, 2) < 0.15
 
 
 def test_the_orientation_terms_gradient_turns_stripes_towards_the_guide(prepared):
