@@ -43,7 +43,6 @@ from ..style.loss import (
 )
 from .precompute import ScaleData
 
-
 #: stylebrush's orientation term reads the render's luma averaged over 2×2 pixel blocks. On
 #: the pixels themselves the term drew a fine hatching along the guide: spot × The Great Wave's
 #: periodicity was 3.6× the painting's, 1.7× with the blocks, at the same held-out alignment
