@@ -84,6 +84,36 @@ def test_the_pooled_orientation_term_is_not_met_by_a_hatching_finer_than_its_blo
     assert term(coarse, 2) < 0.15
 
 
+def test_from_noise_the_orientation_term_draws_stripes_no_finer_than_its_blocks():
+    """Grey noise stepped down the orientation term alone (60 Adam steps, a constant guide)
+    turns into stripes along the guide. On the pixels they came 2.8–4.6 px apart, the hatching
+    of the close-ups; with ORIENT_POOL's blocks they come over 6 px apart."""
+    from sb_mitsuba.flow.etf import set_angles
+    from sb_mitsuba.optim.objectives import ORIENT_POOL, direction_term
+
+    r = 128
+    centres = set_angles(5.0)
+    mask = torch.ones(r, r, dtype=torch.bool)
+
+    def stripes_apart(k: int, pool: int) -> float:
+        torch.manual_seed(0)
+        img = (0.5 + 0.03 * torch.randn(r, r, 3)).clamp(0, 1).requires_grad_(True)
+        opt = torch.optim.Adam([img], lr=0.01)
+        for _ in range(60):
+            loss = direction_term(img, mask, torch.full((r, r), k), centres, 4.0, pool)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        g = img.detach().clamp(0, 1).mean(-1).numpy()
+        power = np.abs(np.fft.fft2(g - g.mean())) ** 2
+        fy, fx = np.unravel_index(np.argmax(power), power.shape)
+        return r / math.hypot(min(fy, r - fy), min(fx, r - fx))  # the strongest period, px
+
+    for k in (0, 12):  # guides at 2.5° and 62.5°
+        assert stripes_apart(k, 1) < 5.0
+        assert stripes_apart(k, ORIENT_POOL) > 6.0
+
+
 def test_the_orientation_terms_gradient_turns_stripes_towards_the_guide(prepared):
     """A constant guide (one angle set on the whole mesh): stripes 30° off it, stepped down the
     orientation term's gradient alone, turn towards it, as an independent estimate (the
