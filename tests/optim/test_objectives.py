@@ -109,7 +109,7 @@ def test_from_noise_the_orientation_term_draws_stripes_no_finer_than_its_blocks(
         fy, fx = np.unravel_index(np.argmax(power), power.shape)
         return r / math.hypot(min(fy, r - fy), min(fx, r - fx))  # the strongest period, px
 
-    for k in (0, 12):  # guides at 2.5° and 62.5°
+    for k in (0, 12):  # guides at 0° and 60°
         assert stripes_apart(k, 1) < 5.0
         assert stripes_apart(k, ORIENT_POOL) > 6.0
 
