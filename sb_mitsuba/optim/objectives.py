@@ -64,11 +64,9 @@ def direction_term(img: torch.Tensor, mask: torch.Tensor, sets: torch.Tensor,
     p//2): the term then sees only patterns coarser than p pixels and cannot be met by a
     hatching finer than that."""
     gray = to_gray(img)
-    if pool > 1:
-        h, w = (mask.shape[0] // pool) * pool, (mask.shape[1] // pool) * pool
-        gray = F.avg_pool2d(gray[:h, :w][None, None], pool)[0, 0]
-        mask = -F.max_pool2d(-mask[:h, :w][None, None].to(gray.dtype), pool)[0, 0] > 0.5
-        sets = sets[pool // 2:h:pool, pool // 2:w:pool]
+    if pool > 1:  # the blocks of the feature grid's helpers, at p instead of d
+        gray = F.avg_pool2d(gray[None, None], pool)[0, 0]
+        mask, sets = feature_grid_mask(mask, pool), feature_grid_labels(sets, pool)
         sigma = sigma / pool
     keep = mask & (sets >= 0)
     if int(keep.sum()) == 0:

@@ -149,8 +149,9 @@ def region_views(frags, movable: torch.Tensor, downsample: int,
     windows, focus = {}, {}
     for v in map(int, views):  # only the views drawn: the distance transforms cost
         windows[v] = ys, xs = foreground_window(hits[v], downsample)
-        near = distance_transform_edt(~hits[v].numpy()) <= RECEPTIVE_RADIUS
-        focus[v] = torch.from_numpy(near[ys, xs])
+        # every region pixel lies in the window, so the distances inside it are the view's
+        near = distance_transform_edt(~hits[v][ys, xs].numpy()) <= RECEPTIVE_RADIUS
+        focus[v] = torch.from_numpy(near)
     return views, windows, focus
 
 
