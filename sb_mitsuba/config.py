@@ -69,6 +69,10 @@ class Config:
     texel_density: bool = _f(True, "optimize at the texel density the views resolve (at most "
                              "texture_size; about one texel per rendered pixel), then upsample "
                              "to the output: no texel speckle (docs/DESIGN.md)")
+    density_quantile: float = _f(0.5, "texel_density's density: this quantile of the views' "
+                                 "pixels' texels per pixel side; lower gives a larger optimized "
+                                 "texture (0.25: texel noise +15-35 %, SWD relu4_1 -3 %, the 4x "
+                                 "close-ups 3-7 % further from the painting; docs/DESIGN.md)")
     view_weight_cos: float = _f(0.3, "angle-aware views: each pixel's gradient is weighted by "
                                 "how squarely it sees the surface (footprint cosine); pixels "
                                 "below this cosine get none; 0 = off")
@@ -126,9 +130,10 @@ class Config:
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
-    # Departure: the paper runs 1000 steps a scale at 0.01. Half the steps at 1.5× the rate
-    # reach its held-out quality in half the time (docs/PERFORMANCE.md "500 steps a scale").
-    lr: float = _f(0.015, "Adam learning rate (the paper's: 0.01)")
+    # Departure: the paper runs 1000 steps a scale at 0.01. A quarter of the steps at 3× the
+    # rate reach its held-out alignment, and a lower style distance, in about a quarter of the
+    # time (docs/PERFORMANCE.md "250 steps a scale").
+    lr: float = _f(0.03, "Adam learning rate (the paper's: 0.01)")
     # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
     # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
     # like lr·√steps (texel noise 1.98x the painting's at --preset preview, 1.41x with this
@@ -164,7 +169,7 @@ class Config:
                                "resolve them (docs/DESIGN.md); 0 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
-    iterations: int = _f(500, "Adam iterations per scale (the paper's: 1000)")
+    iterations: int = _f(250, "Adam iterations per scale (the paper's: 1000)")
     scales: int = _f(2, "multiscale steps (each halves the resolution of the one after it)")
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
     tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
@@ -233,6 +238,8 @@ class Config:
                      "render_size", "texture_size", "search_dims", "spp"):
             if getattr(self, name) < 0:
                 bad(name, "an integer >= 0")
+        if not 0 < self.density_quantile < 1:
+            bad("density_quantile", "a quantile in (0, 1)")
         if not 0 < self.touchup_steps <= 1:
             bad("touchup_steps", "a share of the iterations in (0, 1]")
         if self.touchup_band < 0:
@@ -308,7 +315,7 @@ class Config:
 
 #: Named overrides of the paper's defaults.
 PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's settings (2048² texture, 250 views at 512²), at 2 × 500 steps and lr 0.015.
+    # The paper's settings (2048² texture, 250 views at 512²), at 2 × 250 steps and lr 0.03.
     "paper": {},
     # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 130 steps a scale
     # at 1.5× the rate and every other rotation of the style reach the held-out quality of

@@ -308,7 +308,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                                    progress=_half(prog, 1))
         done(f"fragments{tag}", t0)
         if cfg.texel_density:  # optimize at the density the views resolve (footprint.py)
-            tex_shape = density_matched_shape(tex_shape, frags)
+            tex_shape = density_matched_shape(tex_shape, frags, cfg.density_quantile)
 
         t0 = time.perf_counter()
         sets = contour_sets(scene, frags, cfg, cache, report("contours" + tag),

@@ -108,15 +108,17 @@ def best_footprint(frags, tex_shape: tuple[int, int], smooth: float = 3.0) -> np
     return out.astype(np.float32)
 
 
-def texels_per_pixel(frags, tex_shape: tuple[int, int], max_views: int = 32) -> float:
-    """Median texels per rendered pixel side over the covered pixels of (up to ``max_views``
-    evenly spread) views of ``frags`` (:class:`sb_mitsuba.render.fragments.Fragments`)."""
+def texels_per_pixel(frags, tex_shape: tuple[int, int], max_views: int = 32,
+                     quantile: float = 0.5) -> float:
+    """Median (or the given ``quantile`` in (0, 1)) of the texels per rendered pixel side over
+    the covered pixels of (up to ``max_views`` evenly spread) views of ``frags``
+    (:class:`sb_mitsuba.render.fragments.Fragments`)."""
     n = len(frags)
     idx = np.unique(np.linspace(0, n - 1, min(n, max_views)).round().astype(int))
     vals = [pixel_texel_density(frags.uv(i), frags.mask(i), tex_shape) for i in idx]
     vals = np.concatenate(vals) if vals else np.zeros(0)
-    # UV seams give huge finite differences: the median ignores them.
-    return float(np.median(vals)) if len(vals) else float("nan")
+    # UV seams give huge finite differences: the median (any quantile short of 1) ignores them.
+    return float(np.quantile(vals, quantile)) if len(vals) else float("nan")
 
 
 #: Fewest and most samples per pixel that :func:`samples_per_pixel` picks.
@@ -141,10 +143,13 @@ def scale_sizes(render_size: int, texture_shape: tuple[int, int], factor: float,
     return res, scaled_size(texture_shape, max(8, int(round(tex_long * factor))))
 
 
-def density_matched_shape(tex_shape: tuple[int, int], frags) -> tuple[int, int]:
+def density_matched_shape(tex_shape: tuple[int, int], frags,
+                          quantile: float = 0.5) -> tuple[int, int]:
     """The texture shape at which one texel covers about one rendered pixel side: ``tex_shape``
-    divided by :func:`texels_per_pixel` (never larger than ``tex_shape``, at least 16 texels)."""
-    m = texels_per_pixel(frags, tex_shape)
+    divided by :func:`texels_per_pixel` at ``quantile`` of the pixels (the median: half the
+    pixels see more texels than one, half fewer; lower: a larger texture), never larger than
+    ``tex_shape``, at least 16 texels."""
+    m = texels_per_pixel(frags, tex_shape, quantile=quantile)
     if not m > 1.0:
         return tuple(tex_shape)
     h, w = tex_shape

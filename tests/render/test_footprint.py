@@ -80,3 +80,24 @@ def test_best_footprint_scales_with_the_texture_and_stays_under_the_median_view(
     fewer = best_footprint(half, (128, 128))
     assert float(np.median(fewer[chart] / small[chart])) > 1.05
     assert 0.3 < texels_per_pixel(frags, (128, 128)) < float(small[chart].max())
+
+
+def test_a_lower_density_quantile_gives_a_larger_texture_at_that_quantiles_density(spot):
+    from sb_mitsuba.render.footprint import (
+        density_matched_shape,
+        pixel_texel_density,
+        texels_per_pixel,
+    )
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.scene.views import make_views
+
+    frags = render_fragments(spot.mesh, make_views(spot.mesh.vertices, n=8, resolution=96))
+    shape = (1024, 1024)
+    rho = np.concatenate([pixel_texel_density(frags.uv(i), frags.mask(i), shape)
+                          for i in range(len(frags))])
+    for q in (0.25, 0.5):  # the shape divides by the density at that share of the pixels
+        m = texels_per_pixel(frags, shape, quantile=q)
+        assert abs(float((rho < m).mean()) - q) < 0.01
+        assert density_matched_shape(shape, frags, q) == (round(1024 / m),) * 2
+    median, lower = density_matched_shape(shape, frags), density_matched_shape(shape, frags, 0.25)
+    assert lower[0] > 1.2 * median[0]
