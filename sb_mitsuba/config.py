@@ -71,7 +71,7 @@ class Config:
                              "to the output: no texel speckle (docs/DESIGN.md)")
     density_quantile: float = _f(0.5, "texel_density's density: this quantile of the views' "
                                  "pixels' texels per pixel side; lower gives a larger optimized "
-                                 "texture (0.25: texel noise +15-35 %, SWD relu4_1 -3 %, the 4x "
+                                 "texture (0.25: texel noise +15-37 %, SWD relu4_1 -3 %, the 4x "
                                  "close-ups 3-7 % further from the painting; docs/DESIGN.md)")
     view_weight_cos: float = _f(0.3, "angle-aware views: each pixel's gradient is weighted by "
                                 "how squarely it sees the surface (footprint cosine); pixels "
