@@ -131,8 +131,8 @@ class Config:
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
     # Departure: the paper runs 1000 steps a scale at 0.01. A quarter of the steps at 3× the
-    # rate reach its held-out alignment, and a lower style distance, in about a quarter of the
-    # time (docs/PERFORMANCE.md "250 steps a scale").
+    # rate reach its held-out alignment with a lower style distance; the 2× close-ups are
+    # further from the painting (docs/PERFORMANCE.md "250 steps a scale").
     lr: float = _f(0.03, "Adam learning rate (the paper's: 0.01)")
     # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
     # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
