@@ -22,7 +22,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 #: Bin edges, texels per pixel side: √2 apart.
 EDGES = [0.0, *(2.0 ** (k / 2) for k in range(1, 10)), np.inf]
@@ -32,6 +31,8 @@ MIN_SHARE = 0.005
 
 def report(run: Path, n_views: int) -> None:
     from sb_mitsuba.cache import default_cache_dir
+    from sb_mitsuba.config import Config
+    from sb_mitsuba.evaluate.metrics import _resolve, run_scene
     from sb_mitsuba.evaluate.texture_metrics import (
         chart_mask,
         magnified_style,
@@ -44,22 +45,21 @@ def report(run: Path, n_views: int) -> None:
     from sb_mitsuba.render.fragments import render_fragments
     from sb_mitsuba.render.variant import choose_variant
     from sb_mitsuba.scene.imageio import load_image
-    from sb_mitsuba.scene.scene import load_scene
     from sb_mitsuba.scene.views import make_views
 
     choose_variant()
-    inv = json.loads((run / "run.json").read_text())["invocation"]
-    cfg = tomllib.loads((run / "config.toml").read_text())
-    scene = load_scene(inv["scene"])
+    info = json.loads((run / "run.json").read_text())
+    inv, cfg = info["invocation"], Config(**info["config"])
+    scene = run_scene(run, info)
     tex = load_image(run / "texture.png")
     shape = tex.shape[:2]
-    views = make_views(scene.mesh.vertices, cfg["n_views"], cfg["render_size"])
+    views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     pick = np.unique(np.linspace(0, len(views) - 1, min(n_views, len(views))).round().astype(int))
     frags = render_fragments(scene.mesh, views.subset(pick),
                              cache_dir=Path(inv.get("cache") or default_cache_dir()))
     chart = chart_mask(scene.mesh, shape)
     best = best_footprint(frags, shape)
-    seen = style_as_seen(load_image(inv["style"][0]), cfg["style_size"])
+    seen = style_as_seen(load_image(_resolve(inv["style"][0], run)), cfg.style_size)
     m = texels_per_pixel(frags, shape)
     ref = magnified_style(seen, m)
     whole = texel_noise(tex, chart) / texel_noise(ref, reference_mask(ref.shape[:2]))

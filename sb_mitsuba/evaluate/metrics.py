@@ -331,6 +331,19 @@ def _resolve(p: str | None, run_dir: Path) -> str | None:
     return str(alt) if alt.exists() else p
 
 
+def run_scene(run_dir: Path, info: dict):
+    """The :class:`~sb_mitsuba.scene.scene.SceneInput` a finished run in ``run_dir`` was made
+    from (``info``: its run.json): the invocation's scene or mesh, texture, guide and unwrap,
+    each path as :func:`_resolve` finds it. Raises InputError when run.json names no scene."""
+    inv = info.get("invocation", {})
+    scene_path = _resolve(inv.get("scene") or inv.get("mesh") or info.get("scene"), run_dir)
+    if scene_path is None:
+        raise InputError(f"{run_dir / 'run.json'} names no scene")
+    return load_scene(scene_path, texture=_resolve(inv.get("texture"), run_dir),
+                      guide=_resolve(inv.get("guide"), run_dir),
+                      unwrap=bool(inv.get("unwrap", False)))
+
+
 def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8,
                  device: str | None = None, region: np.ndarray | None = None) -> dict[str, Any]:
     """Evaluate a finished run folder and store the metrics in its ``run.json``.
@@ -376,12 +389,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     dev = device or torch_device()
     inv = info.get("invocation", {})
     cfg = Config(**info["config"])
-    scene_path = _resolve(inv.get("scene") or inv.get("mesh") or info.get("scene"), run_dir)
-    if scene_path is None:
-        raise InputError(f"{rj} names no scene")
-    scene = load_scene(scene_path, texture=_resolve(inv.get("texture"), run_dir),
-                       guide=_resolve(inv.get("guide"), run_dir),
-                       unwrap=bool(inv.get("unwrap", False)))
+    scene = run_scene(run_dir, info)
     written = load_image(run_dir / "texture.png", what="stylized texture")
     shape = scene.texture.shape[:2]
     stylized = written if written.shape[:2] == shape else resize_image(written, shape)
