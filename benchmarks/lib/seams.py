@@ -32,11 +32,13 @@ INSETS = (0.0, 1.0, 2.0, 4.0)
 
 
 def overlay(run: Path, scene_path: str | None, out: Path) -> int:
+    from sb_mitsuba.evaluate.metrics import run_scene
     from sb_mitsuba.render.seams import seam_samples
     from sb_mitsuba.scene.imageio import load_image, save_image
     from sb_mitsuba.scene.scene import load_scene
 
-    scene = load_scene(scene_path or json.loads((run / "run.json").read_text())["scene"])
+    scene = (load_scene(scene_path) if scene_path
+             else run_scene(run, json.loads((run / "run.json").read_text())))
     tex = load_image(run / "texture.png")[..., :3]
     tex = 0.5 + 0.5 * tex  # lightened, so the red stands out
     h, w = tex.shape[:2]
