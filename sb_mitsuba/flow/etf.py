@@ -48,7 +48,7 @@ import torch
 
 from ..config import n_angle_sets
 
-__all__ = ["angle_sets", "edge_tangent_flow", "set_angles"]
+__all__ = ["angle_sets", "edge_tangent_flow", "flow_norms", "flow_reach", "set_angles"]
 
 # Rank of the separable split of w_m and number of Chebyshev nodes it is built from.
 _WM_RANK = 5
@@ -307,6 +307,7 @@ def edge_tangent_flow(
     mask=None,
     *,
     method: str = "fft",
+    norms: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Edge tangent flow of Kang et al. 2007.
 
@@ -317,6 +318,8 @@ def edge_tangent_flow(
         values (e.g. a continuation of the foreground).
     radius: kernel radius r ≥ 1 (neighbours with ‖x − y‖ < r). iterations: smoothing rounds ≥ 0.
     method: "fft" (default, exact rewrite, see module doc) or "direct" (literal per-offset sum).
+    norms: (B,) maxima from :func:`flow_norms` of the images ``gray`` was cropped from (default:
+        ``gray``'s own): the flow of a crop is then its image's away from the crop's border.
     Returns (angle, magnitude): angle float32 in [0, π), measured from the +x (column) axis towards
     +y (row, downwards), same shape as gray; magnitude float32 in [0, 1] (Sobel gradient magnitude
     normalised by its maximum over the mask; 0 outside the mask). Pixels with zero gradient have
@@ -346,7 +349,9 @@ def edge_tangent_flow(
     step = max(1, _CHUNK_PIXELS // (h * w)) if method == "fft" else b
     angles, mags = [], []
     for s in range(0, b, step):
-        a, m = _etf_chunk(img[s : s + step], fg[s : s + step], radius, iterations, method)
+        part = None if norms is None else (torch.as_tensor(norms[0])[s : s + step],
+                                            torch.as_tensor(norms[1])[s : s + step])
+        a, m = _etf_chunk(img[s : s + step], fg[s : s + step], radius, iterations, method, part)
         angles.append(a)
         mags.append(m)
     angle = torch.cat(angles)
@@ -356,17 +361,45 @@ def edge_tangent_flow(
     return angle, mag
 
 
-def _etf_chunk(img, fg, radius, iterations, method):
+def _gradients(img, fg, scale):
+    """Sobel (gx, gy, |∇|·fg) of (B, H, W) ``img``, zero where |∇| ≤ _ZERO_GRADIENT · ``scale``
+    ((B, 1, 1)): gradients at float32 rounding level (e.g. 1e-7 on a symmetric ridge instead
+    of 0) have a meaningless direction, so they count as exactly zero (t = 0, ĝ = 0)."""
     gx, gy = sobel(img)
     gmag = torch.sqrt(gx * gx + gy * gy) * fg
-    # Gradients at float32 rounding level (e.g. 1e-7 on a symmetric ridge instead of 0) have a
-    # meaningless direction; treat them as exactly zero (t = 0, ĝ = 0).
-    scale = img.abs().flatten(1).amax(dim=1)[:, None, None]
     flat = gmag <= _ZERO_GRADIENT * scale
-    gmag = torch.where(flat, torch.zeros_like(gmag), gmag)
-    gx = torch.where(flat, torch.zeros_like(gx), gx)
-    gy = torch.where(flat, torch.zeros_like(gy), gy)
-    gmax = gmag.flatten(1).amax(dim=1).clamp_min(1e-30)[:, None, None]
+    zero = torch.zeros_like(gmag)
+    return torch.where(flat, zero, gx), torch.where(flat, zero, gy), torch.where(flat, zero, gmag)
+
+
+def flow_norms(gray, mask=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two per-image maxima :func:`edge_tangent_flow` normalises by, (B,) float32 each:
+    max |gray| (the zero-gradient threshold's scale) and the largest Sobel gradient magnitude
+    over the mask (ĝ's). ``gray`` (B, H, W), ``mask`` (B, H, W) bool or None. Pass them as
+    ``norms`` to compute the flow on a crop of these images: inside it, farther than
+    :func:`flow_reach` from the crop's border, the flow is the whole image's."""
+    img = torch.as_tensor(gray).to(torch.float32)
+    fg = torch.ones_like(img, dtype=torch.bool) if mask is None else torch.as_tensor(mask)
+    scale = img.abs().flatten(1).amax(dim=1)
+    _, _, gmag = _gradients(img, fg.to(img.device), scale[:, None, None])
+    return scale, gmag.flatten(1).amax(dim=1)
+
+
+def flow_reach(radius: int, iterations: int) -> int:
+    """Pixels from a crop's border within which its flow can differ from the whole image's:
+    the Sobel's one pixel, then each smoothing round reaches radius − 1 pixels further."""
+    return 1 + iterations * (radius - 1)
+
+
+def _etf_chunk(img, fg, radius, iterations, method, norms=None):
+    if norms is None:
+        scale = img.abs().flatten(1).amax(dim=1)[:, None, None]
+    else:
+        scale = torch.as_tensor(norms[0], dtype=torch.float32).to(img.device)[:, None, None]
+    gx, gy, gmag = _gradients(img, fg, scale)
+    gmax = (gmag.flatten(1).amax(dim=1) if norms is None
+            else torch.as_tensor(norms[1], dtype=torch.float32).to(img.device))
+    gmax = gmax.clamp_min(1e-30)[:, None, None]
     ghat = (gmag / gmax).clamp(0, 1)
     tx, ty = _normalize(-gy, gx)  # gradient rotated by 90°
     if method == "direct":

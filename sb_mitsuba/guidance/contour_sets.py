@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +34,10 @@ __all__ = ["contour_sets", "texture_space_sets"]
 
 def contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Path | None,
                   progress: Callable[[int, int], None] | None,
-                  views: np.ndarray | None = None) -> torch.Tensor:
+                  views: Mapping[int, tuple[slice, slice]] | None = None) -> torch.Tensor:
     """(V, R, R) int8 angle sets of the guidance rendered from every view, or only from
-    ``views`` (a touch-up's; −1 = none, and everywhere in the other views)."""
+    ``views`` (a touch-up's: ``{view: window}``, each view's sets needed only inside its
+    ``(rows, cols)`` window); −1 = none, and everywhere else in those views and the others."""
     v, r = len(frags), frags.resolution
     if scene.guide is None or cfg.method == "nnfm":
         return torch.where(frags.masks(), 0, -1).to(torch.int8)
@@ -54,7 +55,9 @@ def contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Pa
         h.update(f"{cfg.contour_etf_radius}/{cfg.contour_etf_iterations}/{cfg.tau}/"
                  f"{sorted(scene.sampling.items())}/{cfg.guide_space}/"
                  f"v{_CONTOURS_FORMAT}".encode())
-        h.update(b"" if views is None else np.asarray(views, np.int64).tobytes())
+        if views is not None:
+            h.update(np.asarray([(k, *w[0].indices(r), *w[1].indices(r))
+                                 for k, w in sorted(views.items())], np.int64).tobytes())
         path = cache_dir / f"contours-{h.hexdigest()[:24]}.npz"
 
     def load(p: Path) -> torch.Tensor:
@@ -68,11 +71,12 @@ def contour_sets(scene: SceneInput, frags: Fragments, cfg: Config, cache_dir: Pa
     def build() -> torch.Tensor:
         if cfg.guide_space == "texture":
             return texture_space_sets(scene, frags, cfg, progress)
-        guides, masks = rendered_guides(scene.guide, frags, **scene.sampling)
-        pick = np.arange(v) if views is None else np.asarray(views, np.int64)
-        _, sets = contour_fields(guides[pick], masks[pick], radius=cfg.contour_etf_radius,
+        pick = np.arange(v) if views is None else np.asarray(sorted(views), np.int64)
+        guides, masks = rendered_guides(scene.guide, frags, **scene.sampling, views=pick)
+        _, sets = contour_fields(guides, masks, radius=cfg.contour_etf_radius,
                                  iterations=cfg.contour_etf_iterations, tau_deg=cfg.tau,
-                                 progress=progress)
+                                 progress=progress,
+                                 windows=None if views is None else [views[int(i)] for i in pick])
         out = torch.full((v, r, r), -1, dtype=torch.int8)
         out[torch.from_numpy(pick)] = torch.as_tensor(sets).to(torch.int8)
         return out

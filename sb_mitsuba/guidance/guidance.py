@@ -30,14 +30,14 @@ dictionaries or optimize.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
 from scipy.ndimage import binary_erosion, distance_transform_edt
 
-from ..flow.etf import angle_sets, edge_tangent_flow, set_angles
+from ..flow.etf import angle_sets, edge_tangent_flow, flow_norms, flow_reach, set_angles
 from ..render.footprint import uv_jacobian
 from ..render.render import sample_texture
 from ..scene.charts import texel_surface_points
@@ -98,20 +98,23 @@ def _fill_undefined(angle: np.ndarray, defined: np.ndarray, mask: np.ndarray) ->
 
 
 def rendered_guides(guide, frags, *, filter_type: str = "bilinear",
-                    wrap_mode: str = "repeat") -> tuple[torch.Tensor, torch.Tensor]:
+                    wrap_mode: str = "repeat",
+                    views: Sequence[int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The guidance texture rendered from every view through its fragments.
 
     guide: (H, W) float grey in [0, 1] (UV space).
     frags: :class:`~sb_mitsuba.render.fragments.Fragments`.
     filter_type, wrap_mode: the scene's bitmap lookup (``SceneInput.sampling``), the same as
-    the texture's renders. Returns (guides (V, R, R) float32, white (1.0) off the mesh; masks
-    (V, R, R) bool), the inputs of :func:`contour_fields`.
+    the texture's renders. views: only these views, in this order (default: all).
+    Returns (guides (V, R, R) float32, white (1.0) off the mesh; masks (V, R, R) bool), the
+    inputs of :func:`contour_fields`.
     """
     g = torch.from_numpy(np.asarray(guide, np.float32))[..., None]
-    masks = frags.masks()
-    guides = torch.stack([sample_texture(g, frags.uv(i), filter_type=filter_type,
-                                         wrap_mode=wrap_mode)[..., 0]
-                          for i in range(len(frags))])
+    pick = np.arange(len(frags)) if views is None else np.asarray(views, np.int64)
+    masks = frags.masks()[torch.from_numpy(pick)]
+    guides = [sample_texture(g, frags.uv(int(i)), filter_type=filter_type,
+                             wrap_mode=wrap_mode)[..., 0] for i in pick]
+    guides = torch.stack(guides) if guides else torch.ones(masks.shape)
     return torch.where(masks, guides, torch.ones(())), masks
 
 
@@ -125,6 +128,7 @@ def contour_fields(
     progress: Callable[[int, int], None] | None = None,
     *,
     threshold: float = LINE_THRESHOLD,
+    windows: Sequence[tuple[slice, slice] | None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Contour fields of many views, batched through the ETF.
 
@@ -132,12 +136,20 @@ def contour_fields(
         view (dark painted lines on light; background values are ignored).
     masks: (V, H, W) bool foreground pixels.
     radius, iterations: ETF parameters (paper: 5 and 5). tau_deg: angle-set width τ.
-    batch: views per ETF call. progress: optional ``progress(done, total)`` after each batch.
-    threshold: guide values below it are painted line.
+    batch: views per batch of distance transforms. progress: optional ``progress(done, total)``
+        after each batch. threshold: guide values below it are painted line.
+    windows: per view, None or the ``(rows, cols)`` slices where its field is needed (a
+        touch-up's windows): the flow is computed only on that box grown by the flow's reach,
+        and the view's other pixels get angle 0 and set −1.
     Returns (angle, sets): angle (V, H, W) float32 in [0, π) (0 on the background); sets
     (V, H, W) int64 in [0, 180/τ) on the foreground and −1 on the background. A view without
     any contour pixel gets sets = −1 everywhere (the caller decides what to do with it). Results
     are on the device of ``guides`` (CPU for numpy); the distance transforms run on the CPU.
+
+    Each view's flow is computed on its foreground's bounding box (grown by the Sobel's pixel),
+    normalised by the whole view's maxima: the background neither contributes to nor is updated
+    by the smoothing, so the field is the whole view's, at a fraction of the pixels (the object
+    covers about a quarter of a Fibonacci view).
     """
     device = guides.device if isinstance(guides, torch.Tensor) else torch.device("cpu")
     g_np = np.asarray(torch.as_tensor(guides).detach().cpu(), dtype=np.float32)
@@ -145,6 +157,9 @@ def contour_fields(
     if g_np.ndim != 3 or m_np.shape != g_np.shape:
         raise ValueError(f"guides/masks must both be (V, H, W), got {g_np.shape} and {m_np.shape}")
     v, h, w = g_np.shape
+    if windows is not None and len(windows) != v:
+        raise ValueError(f"windows: one per view expected, {v} views and {len(windows)} windows")
+    reach = flow_reach(radius, iterations)
     angle_out = torch.zeros((v, h, w), dtype=torch.float32, device=device)
     sets_out = torch.full((v, h, w), -1, dtype=torch.int64, device=device)
     batch = max(1, int(batch))
@@ -152,23 +167,56 @@ def contour_fields(
         for start in range(0, v, batch):
             idx = list(range(start, min(v, start + batch)))
             dists = list(pool.map(_distance_image, g_np[idx], m_np[idx], [threshold] * len(idx)))
-            todo = [i for i, d in zip(idx, dists, strict=True) if d is not None]
+            todo = [(i, d) for i, d in zip(idx, dists, strict=True) if d is not None]
+            boxes = [_flow_box(m_np[i], None if windows is None else windows[i], reach)
+                     for i, _ in todo]
+            todo = [(i, d, b) for (i, d), b in zip(todo, boxes, strict=True) if b is not None]
             if todo:
-                stack = torch.from_numpy(np.stack([d for d in dists if d is not None]))
-                fg = torch.from_numpy(m_np[todo])
-                ang, mag = edge_tangent_flow(stack.to(device), radius, iterations, fg.to(device))
-                ang_np, defined = ang.cpu().numpy(), (mag > 0).cpu().numpy()
-                filled = list(pool.map(_fill_undefined, ang_np, defined, m_np[todo]))
-                for k, i in enumerate(todo):
+                full = torch.from_numpy(np.stack([d for _, d, _ in todo])).to(device)
+                fg = torch.from_numpy(m_np[[i for i, _, _ in todo]]).to(device)
+                scale, gmax = flow_norms(full, fg)
+                crops = []
+                for k, (i, _, (ys, xs)) in enumerate(todo):
+                    ang, mag = edge_tangent_flow(full[k, ys, xs], radius, iterations,
+                                                 fg[k, ys, xs], norms=(scale[k:k + 1],
+                                                                       gmax[k:k + 1]))
+                    crops.append((ang.cpu().numpy(), (mag > 0).cpu().numpy(), m_np[i, ys, xs]))
+                filled = list(pool.map(lambda c: _fill_undefined(*c), crops))
+                for k, (i, _, (ys, xs)) in enumerate(todo):
                     if filled[k] is None:
                         continue
                     a = torch.from_numpy(filled[k]).to(device)
-                    fg_i = torch.from_numpy(m_np[i]).to(device)
-                    angle_out[i] = torch.where(fg_i, a, torch.zeros_like(a))
-                    sets_out[i] = torch.where(fg_i, angle_sets(a, tau_deg), -1)
+                    keep = m_np[i, ys, xs].copy()
+                    if windows is not None and windows[i] is not None:  # not the reach's ring
+                        inside = np.zeros((h, w), bool)
+                        inside[windows[i]] = True
+                        keep &= inside[ys, xs]
+                    fg_i = torch.from_numpy(keep).to(device)
+                    angle_out[i, ys, xs] = torch.where(fg_i, a, torch.zeros_like(a))
+                    sets_out[i, ys, xs] = torch.where(fg_i, angle_sets(a, tau_deg), -1)
             if progress is not None:
                 progress(idx[-1] + 1, v)
     return angle_out, sets_out
+
+
+def _flow_box(mask: np.ndarray, window: tuple[slice, slice] | None,
+              reach: int) -> tuple[slice, slice] | None:
+    """The crop of a view whose flow gives its field wherever it is needed: the foreground's
+    bounding box grown by one pixel (the Sobel of its border pixels reads it), cut to
+    ``window`` grown by the flow's ``reach``; None when no foreground pixel is needed."""
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if len(rows) == 0:
+        return None
+    h, w = mask.shape
+    y0, y1, x0, x1 = rows[0] - 1, rows[-1] + 2, cols[0] - 1, cols[-1] + 2
+    if window is not None:
+        (wy0, wy1, _), (wx0, wx1, _) = window[0].indices(h), window[1].indices(w)
+        y0, y1 = max(y0, wy0 - reach), min(y1, wy1 + reach)
+        x0, x1 = max(x0, wx0 - reach), min(x1, wx1 + reach)
+    y0, y1, x0, x1 = max(0, y0), min(h, y1), max(0, x0), min(w, x1)
+    if y1 <= y0 or x1 <= x0 or not mask[y0:y1, x0:x1].any():
+        return None
+    return slice(int(y0), int(y1)), slice(int(x0), int(x1))
 
 
 def contour_field(guide, mask, **options) -> tuple[torch.Tensor, torch.Tensor]:

@@ -228,8 +228,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
             only_views: Callable | None = None,
             ) -> tuple[list[ScaleData], dict[str, float], list[str]]:
     """Precompute every scale: views, fragments, contour sets, dictionaries, colour matching.
-    ``only_views(scale, fragments, tex_shape)``: the views whose contour sets are needed (a
-    touch-up's), None for all.
+    ``only_views(scale, fragments, tex_shape)``: the views whose contour sets are needed, each
+    with the window it needs them in (a touch-up's ``{view: (rows, cols)}``); None for all.
 
     Returns the scales, seconds per phase and notices; ``memory``, if given, receives the peak
     RSS (MiB) of each phase (memory.py).

@@ -281,10 +281,10 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
                          "run; run `stylebrush run` with the new guide instead")
     picked: dict[int, tuple] = {}
 
-    def only_views(s: int, frags, tex_shape: tuple[int, int]) -> np.ndarray:
+    def only_views(s: int, frags, tex_shape: tuple[int, int]) -> dict[int, Window]:
         picked[s] = region_views(frags, movable_texels(plan, tex_shape), cfg.feature_downsample,
                                  scene.wrap_mode)
-        return picked[s][0]
+        return picked[s][1]
 
     scales, timings, notices = prepare(scene, styles, cfg, cache_dir=cache_dir,
                                        callback=callback, device=dev, only_views=only_views)

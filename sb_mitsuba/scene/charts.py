@@ -35,8 +35,21 @@ def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
     verts = np.asarray(mesh.vertices, np.float64)
     faces = np.asarray(mesh.faces, np.int64)
     uv = np.asarray(uv, np.float64)
+    points = np.zeros((s, s, 3), np.float32)
+    mask = np.zeros((s, s), bool)
+    for f, ii, jj, bary in _rasterize(uv[:, 0], 1.0 - uv[:, 1], faces, s):
+        points[ii, jj] = np.einsum("nk,nkc->nc", bary, verts[faces[f]])
+        mask[ii, jj] = True
+    return points, mask
+
+
+def _rasterize(u: np.ndarray, v_down: np.ndarray, faces: np.ndarray, s: int, *,
+               bary: bool = True):
+    """The texel centres of an s × s texture inside (or on the edge of) each UV triangle, in
+    chunks: ``(face, row, col, barycentrics (n, 3) or None)``. ``u``, ``v_down``: per-vertex
+    texture coordinates with ``v`` running down the image (row = v·s)."""
     # Continuous texel coordinates: texel (i, j) centre sits at (x, y) = (j, i).
-    xy = np.stack([uv[:, 0] * s - 0.5, (1.0 - uv[:, 1]) * s - 0.5], axis=1)
+    xy = np.stack([u * s - 0.5, v_down * s - 0.5], axis=1)
     tri = xy[faces]  # (F, 3, 2)
     a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
@@ -45,9 +58,6 @@ def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
     inside_img = (tri.max(axis=1) >= 0).all(1) & (tri.min(axis=1) <= s - 1).all(1)
     wh = np.maximum(hi - lo + 1, 0)
     counts = np.where((np.abs(det) > 1e-12) & inside_img, wh[:, 0] * wh[:, 1], 0)
-
-    points = np.zeros((s, s, 3), np.float32)
-    mask = np.zeros((s, s), bool)
     order = np.flatnonzero(counts)
     csum = np.cumsum(counts[order])
     start = 0
@@ -68,13 +78,9 @@ def texel_surface_points(mesh, size: int) -> tuple[np.ndarray, np.ndarray]:
         l0 = 1.0 - l1 - l2
         eps = -1e-9
         ok = (l0 >= eps) & (l1 >= eps) & (l2 >= eps)
-        f, ii, jj = fid[ok], ii[ok], jj[ok]
-        bary = np.stack([l0[ok], l1[ok], l2[ok]], axis=1)  # (n, 3)
-        p = np.einsum("nk,nkc->nc", bary, verts[faces[f]])
-        points[ii, jj] = p
-        mask[ii, jj] = True
+        yield (fid[ok], ii[ok], jj[ok],
+               np.stack([l0[ok], l1[ok], l2[ok]], axis=1) if bary else None)
         start = stop
-    return points, mask
 
 
 #: :func:`chart_texels` of the meshes seen in this process, by (content hash, shape): a run
@@ -97,7 +103,15 @@ def chart_texels(mesh, shape: tuple[int, int]) -> np.ndarray:
         if key in _CHARTS:
             return _CHARTS[key].copy()
     s = max(h, w)
-    _, m = texel_surface_points(mesh.to_trimesh(), s)
+    m = np.zeros((s, s), bool)
+    if hasattr(mesh, "uvs"):  # MeshData: v already runs down the image, no trimesh needed
+        uv = np.asarray(mesh.uvs, np.float64)
+        v_down = 1.0 - (1.0 - uv[:, 1])  # as through to_trimesh's v: the same texels, bit for bit
+        for _, ii, jj, _ in _rasterize(uv[:, 0], v_down, np.asarray(mesh.faces, np.int64), s,
+                                       bary=False):
+            m[ii, jj] = True
+    else:
+        _, m = texel_surface_points(mesh.to_trimesh(), s)
     m = resize_image(m, (h, w), nearest=True) if (h, w) != (s, s) else m
     if key is not None:
         while len(_CHARTS) >= _CHARTS_KEPT:

@@ -17,6 +17,8 @@ from sb_mitsuba.flow.etf import (
     _wm_split,
     angle_sets,
     edge_tangent_flow,
+    flow_norms,
+    flow_reach,
     set_angles,
 )
 
@@ -170,6 +172,29 @@ def test_spatial_and_fft_convolutions_agree():
             ox, oy = _smooth_spatial(tx[i:i + 1], ty[i:i + 1], ghat[i:i + 1], fg[i:i + 1],
                                      radius, 3)
             assert torch.equal(ox[0], sx[i]) and torch.equal(oy[0], sy[i])
+
+
+def test_a_crop_with_its_images_norms_has_the_images_flow_away_from_its_border():
+    """The flow of a crop, normalised by its image's maxima (flow_norms), is the image's
+    farther than flow_reach from the crop's border; with the crop's own maxima it is not."""
+    rng = np.random.default_rng(3)
+    img = gaussian_filter(rng.random((96, 96)), 4).astype(np.float32)
+    img[10:20, 60:80] *= 4  # the image's steepest gradient, outside the crop
+    img /= img.max()
+    mask = rng.random(img.shape) > 0.05
+    full, full_mag = edge_tangent_flow(img, radius=5, iterations=5, mask=mask)
+    ys, xs = slice(30, 90), slice(5, 70)
+    crop = torch.from_numpy(img[ys, xs])
+    norms = flow_norms(torch.from_numpy(img)[None], torch.from_numpy(mask)[None])
+    a, mag = edge_tangent_flow(crop, radius=5, iterations=5, mask=mask[ys, xs], norms=norms)
+    r = flow_reach(5, 5)
+    inner = (slice(r, -r), slice(r, -r))
+    assert float(axial_error(a[inner], full[ys, xs][inner]).max()) < 1e-5
+    torch.testing.assert_close(mag[inner], full_mag[ys, xs][inner])
+    own, own_mag = edge_tangent_flow(crop, radius=5, iterations=5, mask=mask[ys, xs])
+    assert float((own_mag[inner] - full_mag[ys, xs][inner]).abs().max()) > 0.1
+    # nearer the border than the reach, the crop's flow may differ (it cannot see beyond it)
+    assert float(axial_error(a, full[ys, xs]).max()) > 1e-3
 
 
 def test_mask_pixels_stay_out():

@@ -18,6 +18,7 @@ from sb_mitsuba.guidance.guidance import (
     contour_fields,
     direction_overlay,
     generate_guidance,
+    rendered_guides,
 )
 from sb_mitsuba.scene.charts import texel_surface_points
 
@@ -128,6 +129,29 @@ def plane(k: int = 8, uv_lo: float = 0.0, uv_hi: float = 1.0, sx: float = 2.0, s
     mesh = trimesh.Trimesh(verts, faces, process=False)
     mesh.visual = trimesh.visual.TextureVisuals(uv=uv)
     return mesh
+
+
+def test_a_views_field_inside_a_window_is_the_whole_views(spot):
+    """contour_fields with windows (a touch-up's) gives, inside each window, the sets and angles
+    of the whole view; outside, set −1. Each view's flow is computed on a crop (its foreground's
+    box, cut to the window) normalised by the whole view's maxima."""
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.scene.views import make_views
+
+    frags = render_fragments(spot.mesh, make_views(spot.mesh.vertices, 3, 128))
+    guides, masks = rendered_guides(spot.guide, frags)
+    angle, sets = contour_fields(guides, masks)
+    assert int((sets >= 0).sum()) > 0.9 * int(masks.sum())  # a guide seen by every view
+    windows = [(slice(40, 72), slice(50, 90)), None, (slice(0, 128), slice(64, 100))]
+    wa, ws = contour_fields(guides, masks, windows=windows)
+    for v, win in enumerate(windows):
+        win = win or (slice(None), slice(None))
+        assert torch.equal(ws[v][win], sets[v][win])
+        assert float((wa[v][win] - angle[v][win]).abs().max()) < 1e-5
+        outside = torch.ones(128, 128, dtype=torch.bool)
+        outside[win] = False
+        assert bool((ws[v][outside] == -1).all())
+    assert int((ws[0] >= 0).sum()) < int((sets[0] >= 0).sum())
 
 
 def test_texel_points_match_analytic_map():
@@ -244,7 +268,6 @@ def test_the_guide_is_rendered_with_the_scenes_bitmap_lookup(spot, monkeypatch):
     import dataclasses
 
     from sb_mitsuba.config import make_config
-    from sb_mitsuba.guidance.guidance import rendered_guides
     from sb_mitsuba.optim import precompute
     from sb_mitsuba.render.fragments import render_fragments
     from sb_mitsuba.render.render import sample_texture
@@ -269,7 +292,8 @@ def test_the_guide_is_rendered_with_the_scenes_bitmap_lookup(spot, monkeypatch):
     scene = dataclasses.replace(spot, filter_type="nearest", wrap_mode="mirror")
     precompute.prepare(scene, [Style(load_image(ROOT / "scenes/styles/starry_night.jpg"))],
                        make_config("tiny", iterations=0, scales=1), cache_dir=None)
-    assert seen == [{"filter_type": "nearest", "wrap_mode": "mirror"}]
+    assert [{k: v for k, v in s.items() if k != "views"} for s in seen] == [
+        {"filter_type": "nearest", "wrap_mode": "mirror"}]
 
 
 # --------------------------------------------------------------------------------------------
