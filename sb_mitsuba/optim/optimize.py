@@ -120,7 +120,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         mesh: the :class:`~sb_mitsuba.scene.mesh.MeshData` (needed for ``renderer="mitsuba"``).
         release: free each finished scale but the last (set it to None in ``scales``).
         limits: a touch-up's :class:`~.touchup.ScaleLimit` per scale: its warm start, views,
-            windows and the texels that may move.
+            windows, seam pairs and the texels that may move.
         live: ``(N, fn)``: ``fn(scale, texture (H, W, 3) float32)`` every N steps.
     """
     history: list[dict[str, Any]] = list(resume["history"]) if resume else []
@@ -135,10 +135,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         rng.bit_generator.state = resume["rng"]
     interrupted, tex = False, None
     for s in range(start_scale, len(scales)):
-        data = scales[s]
+        data, lim, t0 = scales[s], limits[s] if limits else None, time.perf_counter()
         phase = f"scale {s + 1}/{len(scales)}"
-        t0 = time.perf_counter()
-        lim = limits[s] if limits else None
         if resume is not None and s == start_scale:
             tex = resume["texture"].to(device).clone().requires_grad_(True)
         else:
@@ -162,6 +160,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         seen = None if len(seen) == len(data.views) else seen
         keep = torch.from_numpy(lim.start(None, cfg.beta)).to(device) if lim else None
         weights: dict[int, torch.Tensor] = {}
+        seams, share = (lim.seams, lim.seam_share) if lim is not None else (data.seams, 1.0)
         if resume is not None and s == start_scale:
             opt.load_state_dict(resume["optimizer"])
         renderer = None
@@ -206,8 +205,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
                 (loss / len(views)).backward()
                 for k, val in terms.items():
                     terms_sum[k] = terms_sum.get(k, 0.0) + val / len(views)
-            if finite and data.seams is not None:  # the UV seams' two sides (seams.py)
-                seam = cfg.seam_weight * seam_loss(tex, *data.seams, **data.sampling)
+            if finite and seams is not None:  # the UV seams' two sides (seams.py)
+                seam = cfg.seam_weight * share * seam_loss(tex, *seams, **data.sampling)
                 seam.backward()
                 terms_sum["seam"] = float(seam.detach())
             if not finite or (tex.grad is not None and not torch.isfinite(tex.grad).all()):

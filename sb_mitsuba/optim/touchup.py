@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.ndimage import distance_transform_edt
+from scipy.ndimage import distance_transform_edt, maximum_filter
 
 from ..config import Config
 from ..errors import InputError
@@ -175,6 +175,15 @@ class ScaleLimit:
         fresh = resize_image(region.changed.astype(np.float32), data.tex_shape) > 0
         self.fresh = fresh[..., None] & self.movable.numpy()
         self.original = np.asarray(data.original, np.float32)
+        # The seam term's pairs that can move a region texel (a bilinear lookup's taps lie
+        # within a texel of its nearest one) and their share of all pairs: the term is a mean,
+        # so share × the mean over these pairs has the whole term's gradient on the region.
+        self.seams, self.seam_share = data.seams, 1.0
+        if data.seams is not None:
+            near = maximum_filter(self.movable[..., 0].numpy(), size=3, mode="wrap")
+            hit = _touches(near, data.seams[0]) | _touches(near, data.seams[1])
+            self.seams = (data.seams[0][hit], data.seams[1][hit])
+            self.seam_share = float(hit.float().mean())
 
     def start(self, up: np.ndarray | None, beta: float) -> np.ndarray:
         """The start: the previous result (the colour-matched original where the guide
@@ -204,6 +213,15 @@ class ScaleLimit:
         """Put every texel outside the region back to the start."""
         with torch.no_grad():
             tex.copy_(torch.where(self.movable.to(tex.device), tex, start))
+
+
+def _touches(texels: np.ndarray, uv: torch.Tensor) -> torch.Tensor:
+    """(K,) bool: whether the texel nearest each of the (K, 2) ``uv`` (Mitsuba's convention,
+    v down) is set in ``texels`` (H, W) bool."""
+    h, w = texels.shape
+    col = torch.clamp((uv[:, 0] * w).floor().long(), 0, w - 1)
+    row = torch.clamp((uv[:, 1] * h).floor().long(), 0, h - 1)
+    return torch.from_numpy(texels)[row, col]
 
 
 def compose(previous: np.ndarray, new: np.ndarray, region: Region) -> np.ndarray:

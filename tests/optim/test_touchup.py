@@ -58,6 +58,36 @@ def test_plan_region_grows_by_the_reach_then_blends():
     assert 0 < r.share < 1
 
 
+def test_a_touchups_seam_pairs_give_the_whole_terms_gradient_on_its_region(spot, rng):
+    """A touch-up's seam term keeps only the pairs that can move a region texel, weighted by
+    their share: on the region its gradient is the whole term's, from far fewer pairs."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from sb_mitsuba.optim.touchup import ScaleLimit
+    from sb_mitsuba.render.seams import seam_loss, seam_points
+    from sb_mitsuba.scene.charts import chart_texels
+
+    shape = (96, 96)
+    seams = seam_points(spot.mesh, shape, 1.0)
+    r, c = int(seams[0][0, 1] * 96), int(seams[0][0, 0] * 96)  # a box around a seam point
+    changed = np.zeros(shape, bool)
+    changed[max(0, r - 4):r + 4, max(0, c - 4):c + 4] = True
+    region = plan_region(changed, chart_texels(spot.mesh, shape), 3.0, 1.0)
+    data = SimpleNamespace(tex_shape=shape, original=rng.random((*shape, 3)), seams=seams)
+    lim = ScaleLimit(data, region, rng.random((*shape, 3)).astype(np.float32),
+                     (np.zeros(0, np.int64), {}, {}))
+    assert 0 < len(lim.seams[0]) < 0.2 * len(seams[0])
+    tex = torch.rand(*shape, 3, requires_grad=True)
+    seam_loss(tex, *seams).backward()
+    whole, tex.grad = tex.grad.clone(), None
+    (lim.seam_share * seam_loss(tex, *lim.seams)).backward()
+    m = lim.movable[..., 0]
+    assert float(whole[m].abs().sum()) > 0  # the region has a seam gradient to keep
+    torch.testing.assert_close(tex.grad[m], whole[m])
+
+
 def test_compose_keeps_the_previous_texture_where_the_weight_is_zero(rng):
     prev = rng.random((64, 64, 3), dtype=np.float32)
     new = rng.random((64, 64, 3), dtype=np.float32)
