@@ -16,9 +16,10 @@ result (``stylebrush touchup``).
    back (:class:`ScaleLimit`), so nothing outside them can drift.
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
-   their contour sets alone are computed for the new guide, each view's window is the box of
-   its region pixels plus the loss's reach, only the cells within that reach of a region
-   pixel have a style term (the others have no gradient on the region), and each scale runs
+   their contour sets alone are computed for the new guide (in their windows), each view's
+   window is the box of its region pixels plus the loss's reach, only the cells within that
+   reach of a region pixel have a style term (the others have no gradient on the region), the
+   seam term keeps the pairs that can reach a region texel, and each scale runs
    ``touchup_steps`` × ``iterations`` steps.
 4. The caller composes the output (:func:`compose`): the new texture inside the region, blended
    across the band (a smooth ramp of the distance), the previous texture — bit for bit —
