@@ -191,7 +191,12 @@ class Config:
     color_match: bool = _f(True, "match texture colours to the style before optimizing")
     seed: int = _f(0, "random seed (views, random init)")
     # --- touch-ups (stylebrush touchup: optim/touchup.py) ----------------------------------
-    touchup_steps: float = _f(0.5, "a touch-up runs this share of the iterations at each "
+    # Departure from a touch-up that redoes the run's whole pyramid: at about the same cost the
+    # finest scale alone at 0.75 of the steps came within 0.5 degrees of a full rerun's
+    # alignment on 5 % and 16 % regions (3 seeds), both scales at 0.5 2.6 and 0.7 degrees
+    # behind (docs/notes/2026-12-24-contour-box.md).
+    touchup_scales: int = _f(1, "a touch-up runs the finest this many scales of the run's")
+    touchup_steps: float = _f(0.75, "a touch-up runs this share of the iterations at each "
                               "scale, warm-started from the previous result")
     touchup_band: float = _f(0.5, "a touch-up blends its texels into the untouched texture "
                              "across a band this many times the loss's reach wide")
@@ -231,7 +236,7 @@ class Config:
             bad("style_rotation_step", f"an integer >= 1 that divides 180/tau = {self.n_sets}")
         for name in ("n_views", "style_etf_radius", "contour_etf_radius", "feature_downsample",
                      "style_size", "scales", "views_per_iter", "preview_spp",
-                     "preview_size", "checkpoint_every"):
+                     "preview_size", "checkpoint_every", "touchup_scales"):
             if getattr(self, name) < 1:
                 bad(name, "an integer >= 1")
         for name in ("iterations", "style_etf_iterations", "contour_etf_iterations",

@@ -286,7 +286,10 @@ def cmd_touchup(args: argparse.Namespace) -> int:
     run = Path(args.run_dir)
     info = _finished_run(run)
     inv = info.get("invocation", {})
-    base = Config.from_toml(run / "config.toml")
+    # The touch-up's own options are this invocation's or the defaults: a run's config.toml
+    # holds touchup_* only because it holds every field, and they never acted on the run.
+    base = {k: v for k, v in Config.from_toml(run / "config.toml").items()
+            if not k.startswith("touchup_")}
     over = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config)
             if getattr(args, f.name, None) is not None}
     cfg = Config(**(resume_cfg if resume else {**base, **over})).validate()

@@ -8,12 +8,13 @@ result (``stylebrush touchup``).
    far. Or a painted ``--region`` mask. The region is grown by the loss's reach on the surface
    (:data:`~sb_mitsuba.render.window.RECEPTIVE_RADIUS` rendered pixels, in texels at the views'
    median density), then by a blend band of ``touchup_band`` × that reach (:func:`plan_region`).
-2. **Only those texels move**: every scale starts from the previous result resized to it,
-   except the texels whose guide changed, which start from the colour-matched original as in a
-   full run (their old strokes otherwise held: see :data:`MAX_VIEWS`). The coarse scale keeps
-   its role: it re-lays the large patterns along the new guide, then its result is blended in
-   with β as a full run does. After each Adam step every texel outside region + band is put
-   back (:class:`ScaleLimit`), so nothing outside them can drift.
+2. **Only those texels move**: a touch-up runs the finest ``touchup_scales`` scales of the
+   run's pyramid (default 1: the finest alone, with more steps, was better aligned at the same
+   cost than both scales, config.py). Every scale starts from the previous result resized to
+   it, except the texels whose guide changed, which start from the colour-matched original as
+   in a full run (their old strokes otherwise held: see :data:`MAX_VIEWS`); a coarser scale's
+   result is blended in with β as a full run does. After each Adam step every texel outside
+   region + band is put back (:class:`ScaleLimit`), so nothing outside them can drift.
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
    their contour sets alone are computed for the new guide (in their windows), each view's
@@ -305,12 +306,13 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
                                  scene.wrap_mode)
         return picked[s][1]
 
-    scales, timings, notices = prepare(scene, styles, cfg, cache_dir=cache_dir,
+    # The finest touchup_scales scales of the run's pyramid (config.py says why).
+    run_cfg = dataclasses.replace(cfg, scales=min(cfg.scales, cfg.touchup_scales),
+                                  iterations=max(1, round(cfg.iterations * cfg.touchup_steps)))
+    scales, timings, notices = prepare(scene, styles, run_cfg, cache_dir=cache_dir,
                                        callback=callback, device=dev, only_views=only_views)
     limits = [ScaleLimit(d, plan, previous, picked[s]) for s, d in enumerate(scales)]
     timings["precompute"] = time.perf_counter() - t0
-    steps = max(1, round(cfg.iterations * cfg.touchup_steps))
-    run_cfg = dataclasses.replace(cfg, iterations=steps)
     result = optimize(run_cfg, scales, callback=callback, should_stop=should_stop,
                       checkpoint_path=checkpoint_path, resume=resume, device=dev,
                       mesh=scene.mesh, release=True, limits=limits,

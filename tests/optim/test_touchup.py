@@ -130,7 +130,8 @@ def finished_run(tmp_path_factory):
 
 def test_only_the_region_moves(finished_run, tmp_path, spot):
     """The API: every texel of the optimized texture outside the region stays its start value
-    (the previous result at that scale): remove ScaleLimit.keep and this fails."""
+    (the previous result at that scale): remove ScaleLimit.keep and this fails. A touch-up runs
+    the finest ``touchup_scales`` scales of the run's, so both end at the same (finest) shape."""
     import dataclasses
 
     from sb_mitsuba.optim.touchup import touchup
@@ -139,17 +140,23 @@ def test_only_the_region_moves(finished_run, tmp_path, spot):
     new_guide = edited_guide(tmp_path / "g.png")
     previous = load_image(finished_run / "texture.png")
     old_guide = load_image(finished_run / "guide.png", mode="gray")
-    cfg = make_config("tiny", iterations=4, touchup_steps=1.0)
     scene = dataclasses.replace(spot, guide=new_guide)
-    tu = touchup(scene, [load_style(STYLE)], previous, cfg, old_guide=old_guide,
-                 cache_dir=finished_run.parent / "cache")
-    tex = tu.result.texture
-    frozen = resize_image(tu.region.weight, tex.shape[:2]) == 0
-    start = resize_image(previous, tex.shape[:2])
-    assert frozen.any() and (~frozen).any()
-    assert np.array_equal(tex[frozen], start[frozen])
-    assert not np.allclose(tex[~frozen], start[~frozen], atol=1e-3)  # the region did move
-    assert 0 < tu.region.share < 0.9 and tu.views
+    shapes = []
+    for scales in (1, 2):
+        cfg = make_config("tiny", iterations=4, touchup_steps=1.0, touchup_scales=scales)
+        tu = touchup(scene, [load_style(STYLE)], previous, cfg, old_guide=old_guide,
+                     cache_dir=finished_run.parent / "cache")
+        assert [h["scale"] for h in tu.result.history] == [s for s in range(scales)
+                                                          for _ in range(4)]
+        tex = tu.result.texture
+        shapes.append(tex.shape)
+        frozen = resize_image(tu.region.weight, tex.shape[:2]) == 0
+        start = resize_image(previous, tex.shape[:2])
+        assert frozen.any() and (~frozen).any()
+        assert np.array_equal(tex[frozen], start[frozen])
+        assert not np.allclose(tex[~frozen], start[~frozen], atol=1e-3)  # the region did move
+        assert 0 < tu.region.share < 0.9 and tu.views
+    assert shapes[0] == shapes[1]
 
 
 def test_cli_touchup_writes_a_run_outside_the_region_unchanged(finished_run, tmp_path):
@@ -175,6 +182,30 @@ def test_cli_touchup_writes_a_run_outside_the_region_unchanged(finished_run, tmp
     assert main(["touchup", str(out), "--guide", str(tmp_path / "g.png"), "--out",
                  str(again)]) == 0
     assert not again.exists()
+
+
+def test_a_touchups_own_options_are_not_the_runs(finished_run, tmp_path):
+    """The touchup_* fields a run's config.toml holds (every field is there) never acted on the
+    run: a touch-up takes its own flags or the defaults, and the run's other fields."""
+    import shutil
+
+    from sb_mitsuba.cli import main
+    from sb_mitsuba.config import Config
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    toml = (run / "config.toml").read_text()
+    assert "touchup_steps = " in toml and "touchup_scales = " in toml
+    (run / "config.toml").write_text(toml.replace("touchup_steps = ", "touchup_steps = 0.3 #")
+                                     .replace("touchup_scales = ", "touchup_scales = 2 #"))
+    edited_guide(tmp_path / "g.png")
+    out = tmp_path / "t"
+    assert main(["touchup", str(run), "--guide", str(tmp_path / "g.png"), "--out", str(out),
+                 "--no-previews", "--touchup-band", "0.25"]) == 0
+    cfg = json.loads((out / "run.json").read_text())["config"]
+    assert cfg["touchup_steps"] == Config().touchup_steps
+    assert cfg["touchup_scales"] == Config().touchup_scales
+    assert cfg["touchup_band"] == 0.25 and cfg["iterations"] == 4  # a flag; the run's own
 
 
 def test_touchup_refuses_bad_input(finished_run, tmp_path, capsys):
