@@ -184,13 +184,15 @@ def test_cli_touchup_writes_a_run_outside_the_region_unchanged(finished_run, tmp
     assert not again.exists()
 
 
-def test_a_touchups_own_options_are_not_the_runs(finished_run, tmp_path):
+def test_a_touchups_own_options_are_not_the_runs(finished_run, tmp_path, monkeypatch):
     """The touchup_* fields a run's config.toml holds (every field is there) never acted on the
     run: a touch-up takes its own flags or the defaults, and the run's other fields."""
     import shutil
 
+    from sb_mitsuba import runs
     from sb_mitsuba.cli import main
     from sb_mitsuba.config import Config
+    from sb_mitsuba.optim.touchup import NothingToDo
 
     run = tmp_path / "run"
     shutil.copytree(finished_run, run)
@@ -198,14 +200,20 @@ def test_a_touchups_own_options_are_not_the_runs(finished_run, tmp_path):
     assert "touchup_steps = " in toml and "touchup_scales = " in toml
     (run / "config.toml").write_text(toml.replace("touchup_steps = ", "touchup_steps = 0.3 #")
                                      .replace("touchup_scales = ", "touchup_scales = 2 #"))
+    seen = []
+
+    def fake_touchup(scene, styles, previous, cfg, **kw):  # the config only, no optimization
+        seen.append(cfg)
+        raise NothingToDo("recorded")
+
+    monkeypatch.setattr(runs, "touchup", fake_touchup)
     edited_guide(tmp_path / "g.png")
-    out = tmp_path / "t"
-    assert main(["touchup", str(run), "--guide", str(tmp_path / "g.png"), "--out", str(out),
-                 "--no-previews", "--touchup-band", "0.25"]) == 0
-    cfg = json.loads((out / "run.json").read_text())["config"]
-    assert cfg["touchup_steps"] == Config().touchup_steps
-    assert cfg["touchup_scales"] == Config().touchup_scales
-    assert cfg["touchup_band"] == 0.25 and cfg["iterations"] == 4  # a flag; the run's own
+    assert main(["touchup", str(run), "--guide", str(tmp_path / "g.png"), "--out",
+                 str(tmp_path / "t"), "--no-previews", "--touchup-band", "0.25"]) == 0
+    (cfg,) = seen
+    assert cfg.touchup_steps == Config().touchup_steps
+    assert cfg.touchup_scales == Config().touchup_scales
+    assert cfg.touchup_band == 0.25 and cfg.iterations == 4  # a flag; the run's own
 
 
 def test_touchup_refuses_bad_input(finished_run, tmp_path, capsys):
