@@ -26,3 +26,15 @@ def test_chart_is_remembered_per_mesh_and_shape(spot):
     assert wide.shape == (64, 128)
     moved = dataclasses.replace(spot.mesh, uvs=spot.mesh.uvs * 0.5)
     assert chart_texels(moved, (128, 128)).mean() < 0.5 * b.mean()
+
+
+def test_the_chart_is_the_surface_points_mask(spot):
+    """chart_texels rasterises a MeshData's UVs (v down) itself: the same texels as
+    texel_surface_points of its trimesh (OBJ's v up), on a mesh whose charts are not
+    symmetric, so a flipped v would show."""
+    from sb_mitsuba.scene.charts import texel_surface_points
+
+    _, want = texel_surface_points(spot.mesh.to_trimesh(), 200)
+    got = chart_texels(dataclasses.replace(spot.mesh), (200, 200))
+    assert got.shape == want.shape and (got == want).all()
+    assert (want != want[::-1]).mean() > 0.05
