@@ -182,8 +182,12 @@ class ScaleLimit:
         # so share × the mean over these pairs has the whole term's gradient on the region.
         self.seams, self.seam_share = data.seams, 1.0
         if data.seams is not None:
-            near = maximum_filter(self.movable[..., 0].numpy(), size=3, mode="wrap")
-            hit = _touches(near, data.seams[0]) | _touches(near, data.seams[1])
+            near = torch.from_numpy(maximum_filter(self.movable[..., 0].numpy(), size=3,
+                                                   mode="wrap"))
+            every = torch.ones(len(data.seams[0]), dtype=torch.bool)
+            hit = [sample_nearest(near, uv, every, fill=0, wrap_mode=data.sampling["wrap_mode"])
+                   for uv in data.seams]  # the texel nearest each end of a pair
+            hit = hit[0] | hit[1]
             self.seams = (data.seams[0][hit], data.seams[1][hit])
             self.seam_share = float(hit.float().mean())
 
@@ -215,15 +219,6 @@ class ScaleLimit:
         """Put every texel outside the region back to the start."""
         with torch.no_grad():
             tex.copy_(torch.where(self.movable.to(tex.device), tex, start))
-
-
-def _touches(texels: np.ndarray, uv: torch.Tensor) -> torch.Tensor:
-    """(K,) bool: whether the texel nearest each of the (K, 2) ``uv`` (Mitsuba's convention,
-    v down) is set in ``texels`` (H, W) bool."""
-    h, w = texels.shape
-    col = torch.clamp((uv[:, 0] * w).floor().long(), 0, w - 1)
-    row = torch.clamp((uv[:, 1] * h).floor().long(), 0, h - 1)
-    return torch.from_numpy(texels)[row, col]
 
 
 def compose(previous: np.ndarray, new: np.ndarray, region: Region) -> np.ndarray:

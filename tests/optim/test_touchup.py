@@ -75,7 +75,8 @@ def test_a_touchups_seam_pairs_give_the_whole_terms_gradient_on_its_region(spot,
     changed = np.zeros(shape, bool)
     changed[max(0, r - 4):r + 4, max(0, c - 4):c + 4] = True
     region = plan_region(changed, chart_texels(spot.mesh, shape), 3.0, 1.0)
-    data = SimpleNamespace(tex_shape=shape, original=rng.random((*shape, 3)), seams=seams)
+    data = SimpleNamespace(tex_shape=shape, original=rng.random((*shape, 3)), seams=seams,
+                           sampling={"wrap_mode": "repeat"})
     lim = ScaleLimit(data, region, rng.random((*shape, 3)).astype(np.float32),
                      (np.zeros(0, np.int64), {}, {}))
     assert 0 < len(lim.seams[0]) < 0.2 * len(seams[0])
