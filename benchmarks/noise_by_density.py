@@ -32,7 +32,7 @@ MIN_SHARE = 0.005
 def report(run: Path, n_views: int) -> None:
     from sb_mitsuba.cache import default_cache_dir
     from sb_mitsuba.config import Config
-    from sb_mitsuba.evaluate.metrics import _resolve, run_scene
+    from sb_mitsuba.evaluate.metrics import run_scene, run_styles
     from sb_mitsuba.evaluate.texture_metrics import (
         chart_mask,
         magnified_style,
@@ -59,7 +59,7 @@ def report(run: Path, n_views: int) -> None:
                              cache_dir=Path(inv.get("cache") or default_cache_dir()))
     chart = chart_mask(scene.mesh, shape)
     best = best_footprint(frags, shape)
-    seen = style_as_seen(load_image(_resolve(inv["style"][0], run)), cfg.style_size)
+    seen = style_as_seen(run_styles(run, info)[0].image, cfg.style_size)
     m = texels_per_pixel(frags, shape)
     ref = magnified_style(seen, m)
     whole = texel_noise(tex, chart) / texel_noise(ref, reference_mask(ref.shape[:2]))

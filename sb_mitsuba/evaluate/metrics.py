@@ -344,6 +344,17 @@ def run_scene(run_dir: Path, info: dict):
                       unwrap=bool(inv.get("unwrap", False)))
 
 
+def run_styles(run_dir: Path, info: dict) -> list:
+    """The :class:`~sb_mitsuba.style.style.Style` images (and partial-style masks) a finished
+    run in ``run_dir`` was made with (``info``: its run.json), each path as :func:`_resolve`
+    finds it; [] when run.json names none."""
+    inv = info.get("invocation", {})
+    paths = inv.get("style") or info.get("styles") or []
+    masks = inv.get("style_image_mask") or []
+    return [load_style(_resolve(sp, run_dir), _resolve(masks[k], run_dir) if k < len(masks)
+                       else None) for k, sp in enumerate(paths)]
+
+
 def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8,
                  device: str | None = None, region: np.ndarray | None = None) -> dict[str, Any]:
     """Evaluate a finished run folder and store the metrics in its ``run.json``.
@@ -400,19 +411,15 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
 
     extractor = get_extractor(dev, cfg.feature_downsample)
     cache = Path(inv.get("cache") or default_cache_dir())
-    style_paths = inv.get("style") or info.get("styles") or []
-    masks_paths = inv.get("style_image_mask") or []
     styles = []
-    for k, sp in enumerate(style_paths):
-        st = load_style(_resolve(sp, run_dir),
-                        _resolve(masks_paths[k], run_dir) if k < len(masks_paths) else None)
+    for st in run_styles(run_dir, info):
         st, scaled = prepare_style(st, cfg)
         img_s, mask_s = scaled[-1]
         dictionary = build_or_load(img_s, mask_s, cache_dir=cache, tau=180.0,
                                    etf_radius=cfg.style_etf_radius,
                                    etf_iterations=cfg.style_etf_iterations, extractor=extractor)
         grams = style_layer_grams(extractor, img_s, mask_s, GRAM_LAYERS)
-        styles.append({"name": Path(sp).stem, "dictionary": dictionary, "grams": grams,
+        styles.append({"name": st.name, "dictionary": dictionary, "grams": grams,
                        "deep": _style_deep_features(img_s, mask_s, dev), "image": st.image,
                        "scaled": (img_s, mask_s),
                        "mask": st.mask})
