@@ -223,14 +223,16 @@ def main(argv: list[str] | None = None) -> int:
                 d = dataclasses.replace(d, spp=loop_spp(cfg.spp, d.fragments, d.tex_shape))
                 rend = TextureRenderer(scene.mesh, d.views, d.original, **d.sampling)
             # the step blur after Adam (optimize.py), its maps made as prepare makes them
-            if (cfg.footprint_blur, cfg.confident_views) != (base.footprint_blur,
-                                                               base.confident_views):
+            keys = ("footprint_blur", "confident_views", "footprint_gain")
+            if any(getattr(cfg, k) != getattr(base, k) for k in keys):
                 counts = texel_counts(d.fragments, d.subpixel, d.tex_shape, d.sampling)
-                conf, mask, smap = rare_texel_blurs(cfg, scene.mesh, d.fragments, counts,
-                                                    d.tex_shape, d.step_sigma)
-                d = dataclasses.replace(d, confidence=conf, step_mask=mask, sigma_map=smap)
+                conf, mask, smap, gain = rare_texel_blurs(cfg, scene.mesh, d.fragments, counts,
+                                                          d.tex_shape, d.step_sigma)
+                d = dataclasses.replace(d, confidence=conf, step_mask=mask, sigma_map=smap,
+                                        step_gain=gain)
             blur = StepBlur.plan(d.step_sigma, d.used, "cpu", step_mask=d.step_mask,
-                                 sigma_map=d.sigma_map, confidence=d.confidence)
+                                 sigma_map=d.sigma_map, confidence=d.confidence,
+                                 gain=d.step_gain)
             state[name] = (cfg, d, tex, Adam([tex], lr=cfg.lr),
                            objective_for(cfg, d), wins, {}, rend, blur)
         times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}

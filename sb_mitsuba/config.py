@@ -167,6 +167,14 @@ class Config:
                                "footprint (texels per pixel side at the view that sees it "
                                "best), against stipple on charts drawn larger than the views "
                                "resolve them (docs/DESIGN.md); 0 = off, the paper's")
+    # Off by default: on a chart drawn larger than the views resolve it (bob's head) Adam's
+    # steps, blurred over the footprint, leave it near its grey start; scaled by the footprint
+    # it takes the painting's colours, but the close-ups measure further from the painting
+    # (precompute.rare_texel_blurs, docs/DESIGN.md "Footprint gain").
+    footprint_gain: float = _f(1.0, "scale each texel's step by its footprint (texels per pixel "
+                               "side at the view that sees it best), up to this factor, so that "
+                               "a magnified chart moves as fast as the others (docs/DESIGN.md); "
+                               "1 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
     iterations: int = _f(250, "Adam iterations per scale (the paper's: 1000)")
@@ -278,6 +286,8 @@ class Config:
                 bad(name, "a weight >= 0")
         if not self.footprint_blur >= 0:
             bad("footprint_blur", "a multiple of the footprint >= 0 (0 = off)")
+        if not self.footprint_gain >= 1:
+            bad("footprint_gain", "a factor >= 1 (1 = off)")
         if not 0 <= self.scale_jitter <= 0.7:
             bad("scale_jitter", "a log-scale amplitude in [0, 0.7] (0 = off; 0.2 = ±22 %)")
         if not self.confident_views >= 0:

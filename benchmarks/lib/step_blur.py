@@ -58,7 +58,8 @@ def run(a: argparse.Namespace) -> int:
                 shape = density_matched_shape(shape, frags)
             counts = texel_counts(frags, None, shape, scene.sampling)
             used = counts > 0
-            conf, mask, smap = rare_texel_blurs(cfg, scene.mesh, frags, counts, shape, sigma)
+            conf, mask, smap, _ = rare_texel_blurs(cfg, scene.mesh, frags, counts, shape,
+                                                   sigma)
             plain = StepBlur.plan(sigma, used, "cpu")
             full_blur = StepBlur.plan(sigma, used, "cpu", step_mask=mask, sigma_map=smap,
                                       confidence=conf)

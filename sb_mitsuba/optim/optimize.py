@@ -173,7 +173,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         objective = make_objective(cfg, data, extractor, device)
         used = torch.from_numpy(np.asarray(data.used, np.float32)[..., None]).to(device)
         blur = StepBlur.plan(data.step_sigma, data.used, device, step_mask=data.step_mask,
-                             sigma_map=data.sigma_map, confidence=data.confidence)
+                             sigma_map=data.sigma_map, confidence=data.confidence,
+                             gain=data.step_gain)
         if blur is not None and lim is not None:  # a touch-up blurs its region's box only
             blur = blur.crop(lim.box(blur.reach()))
         # The last good state, restored when a step goes non-finite. ``state_dict()`` holds

@@ -178,6 +178,9 @@ class ScaleData:
     # Per-texel step blur (H, W) float32 texels, max(step_sigma, Config.footprint_blur ×
     # footprint.best_footprint) when footprint_blur > 0, else None (step_sigma everywhere).
     sigma_map: np.ndarray | None = None
+    # Per-texel factor of each step (H, W) float32 in [1, Config.footprint_gain]: the texel's
+    # footprint.best_footprint, when footprint_gain > 1, else None.
+    step_gain: np.ndarray | None = None
     # Points along the UV seams at tex_shape, (uv_a, uv_b) float32 tensors (K, 2) of the same
     # surface points in the two islands (seams.seam_samples), when Config.seam_weight > 0.
     seams: tuple | None = None
@@ -185,23 +188,27 @@ class ScaleData:
 
 def rare_texel_blurs(cfg: Config, mesh, frags: Fragments, counts: np.ndarray,
                      tex_shape: tuple[int, int], sigma: float
-                     ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-    """The step blurs of rarely seen texels and magnified charts at one scale (docs/DESIGN.md
-    "Rarely seen texels and magnified charts"): ``(confidence, step_mask, sigma_map)`` of
-    :class:`ScaleData`, each None when its option is off. ``counts`` (H, W) int: the views
-    reaching each texel (``Fragments.view_counts``); ``sigma``: the scale's step blur."""
-    confidence = step_mask = sigma_map = None
+                     ) -> tuple[np.ndarray | None, ...]:
+    """The step blurs and gains of rarely seen texels and magnified charts at one scale
+    (docs/DESIGN.md "Rarely seen texels and magnified charts"): ``(confidence, step_mask,
+    sigma_map, step_gain)`` of :class:`ScaleData`, each None when its option is off.
+    ``counts`` (H, W) int: the views reaching each texel (``Fragments.view_counts``);
+    ``sigma``: the scale's step blur."""
+    confidence = step_mask = sigma_map = gain = None
     if cfg.confident_views > 0:
         confidence = step_confidence(counts, cfg.confident_views)
-    if cfg.footprint_blur > 0:
+    if cfg.footprint_blur > 0 or cfg.footprint_gain > 1:
         # per pixel, not per sub-pixel tap: the loss sees the pixels
         fp = best_footprint(frags, tex_shape)
-        sigma_map = np.maximum(sigma, cfg.footprint_blur * fp).astype(np.float32)
-    if confidence is not None or sigma_map is not None:
+        if cfg.footprint_blur > 0:
+            sigma_map = np.maximum(sigma, cfg.footprint_blur * fp).astype(np.float32)
+        if cfg.footprint_gain > 1:
+            gain = np.clip(fp, 1.0, cfg.footprint_gain).astype(np.float32)
+    if confidence is not None or sigma_map is not None or gain is not None:
         # where a view's pixel centres reach only some texels, the ones between take the
         # (blurred) step too: a mask of the reached ones alone would stipple it again
         step_mask = (counts > 0) | chart_texels(mesh, tex_shape)
-    return confidence, step_mask, sigma_map
+    return confidence, step_mask, sigma_map, gain
 
 
 def step_blur(cfg: Config, style_images: list, style_masks: list) -> float:
@@ -357,8 +364,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                                                [p for p in pix for _ in range(n)])
         done(f"color{tag}", t0)
         sigma = step_blur(cfg, style_images, style_masks)
-        confidence, step_mask, sigma_map = rare_texel_blurs(cfg, scene.mesh, frags, counts,
-                                                            tex_shape, sigma)
+        confidence, step_mask, sigma_map, gain = rare_texel_blurs(cfg, scene.mesh, frags,
+                                                                  counts, tex_shape, sigma)
         spp = loop_spp(cfg.spp, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
         out.append(ScaleData(f, tex_shape, views, frags, sets, regions, dicts,
                              np.asarray(content, np.float32), used,
@@ -366,7 +373,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                              sampling=scene.sampling, spp=spp or 4, subpixel=sub,
                              step_sigma=sigma,
                              confidence=confidence, step_mask=step_mask,
-                             sigma_map=sigma_map,
+                             sigma_map=sigma_map, step_gain=gain,
                              seams=seam_points(scene.mesh, tex_shape, cfg.seam_weight)))
     if cfg.step_sigma < 0:
         notices.append("step blur (step_sigma = -1, auto from the style's texel noise): σ = "

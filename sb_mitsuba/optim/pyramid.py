@@ -251,16 +251,20 @@ class VaryingBlur:
 
 
 def blur_step(tex: torch.Tensor, before: torch.Tensor, sigma: float | VaryingBlur,
-              mask: torch.Tensor, confidence: torch.Tensor | None = None) -> None:
+              mask: torch.Tensor, confidence: torch.Tensor | None = None,
+              gain: torch.Tensor | None = None) -> None:
     """Replace the step ``tex − before`` just taken on the (H, W, C) texture ``tex`` by that step
     blurred (:func:`smooth_gradient`, σ texels) and multiplied by ``mask`` (H, W, 1) float, in
     place: the texels off the mask keep ``before`` (``step_sigma``; docs/DESIGN.md); a
     :class:`VaryingBlur` blurs each texel by its own σ. With a
     ``confidence`` c (H, W, 1) float in [0, 1] (:func:`step_confidence`), the step is
     c·blur_σ(step) + (1 − c)·blur_WIDE(step): a rarely seen texel takes its neighbourhood's
-    mean step, a sparse one's small mean, instead of its own."""
+    mean step, a sparse one's small mean, instead of its own. ``gain`` (H, W, 1) float ≥ 1
+    (``Config.footprint_gain``) multiplies each texel's step before the blur."""
     with torch.no_grad():
         d = tex - before
+        if gain is not None:
+            d = d * gain
         s = sigma(d) if isinstance(sigma, VaryingBlur) else smooth_gradient(d, sigma)
         if confidence is not None:
             s = confidence * s + (1 - confidence) * smooth_gradient(d, WIDE_SIGMA)
@@ -270,12 +274,13 @@ def blur_step(tex: torch.Tensor, before: torch.Tensor, sigma: float | VaryingBlu
 class StepBlur:
     """The blur of each Adam step of a scale (:func:`blur_step`), its tensors made once.
 
-    ``StepBlur.plan(...)`` returns None when nothing blurs (σ = 0, no σ map, no confidence).
+    ``StepBlur.plan(...)`` returns None when nothing blurs or scales (σ = 0, no σ map, no
+    confidence, no gain).
     """
 
     def __init__(self, sigma, mask: torch.Tensor, confidence: torch.Tensor | None,
-                 box: tuple[slice, slice] | None = None):
-        self.sigma, self.mask, self.confidence = sigma, mask, confidence
+                 box: tuple[slice, slice] | None = None, gain: torch.Tensor | None = None):
+        self.sigma, self.mask, self.confidence, self.gain = sigma, mask, confidence, gain
         self.box = box  # (rows, cols): only these texels are blurred (see crop)
 
     def reach(self) -> int:
@@ -297,16 +302,19 @@ class StepBlur:
         anyway, blurs its region's box only."""
         sigma = self.sigma.crop(box) if isinstance(self.sigma, VaryingBlur) else self.sigma
         conf = None if self.confidence is None else self.confidence[box]
-        return StepBlur(sigma, self.mask[box], conf, box)
+        gain = None if self.gain is None else self.gain[box]
+        return StepBlur(sigma, self.mask[box], conf, box, gain)
 
     @classmethod
     def plan(cls, sigma: float, used: np.ndarray, device, *, step_mask: np.ndarray | None = None,
-             sigma_map: np.ndarray | None = None, confidence: np.ndarray | None = None
-             ) -> StepBlur | None:
+             sigma_map: np.ndarray | None = None, confidence: np.ndarray | None = None,
+             gain: np.ndarray | None = None) -> StepBlur | None:
         """σ texels everywhere, or per texel ``sigma_map`` (H, W) float32; the texels that may
         move: ``step_mask`` (H, W) bool, default ``used`` (H, W) bool; ``confidence`` (H, W)
-        float32 in [0, 1] or None (:func:`step_confidence`)."""
-        if not (sigma > 0 or sigma_map is not None or confidence is not None):
+        float32 in [0, 1] or None (:func:`step_confidence`); ``gain`` (H, W) float32 ≥ 1 or
+        None: each texel's factor of its step."""
+        if not (sigma > 0 or sigma_map is not None or confidence is not None
+                or gain is not None):
             return None
 
         def t(a: np.ndarray) -> torch.Tensor:
@@ -314,15 +322,17 @@ class StepBlur:
 
         s = VaryingBlur(t(sigma_map)) if sigma_map is not None else sigma
         return cls(s, t(used if step_mask is None else step_mask),
-                   None if confidence is None else t(confidence))
+                   None if confidence is None else t(confidence),
+                   gain=None if gain is None else t(gain))
 
     def __call__(self, tex: torch.Tensor, before: torch.Tensor) -> None:
         if self.box is None:
-            blur_step(tex, before, self.sigma, self.mask, self.confidence)
+            blur_step(tex, before, self.sigma, self.mask, self.confidence, self.gain)
             return
         with torch.no_grad():
             part = tex[self.box]  # a view: blur_step writes into tex
-            blur_step(part, before[self.box], self.sigma, self.mask, self.confidence)
+            blur_step(part, before[self.box], self.sigma, self.mask, self.confidence,
+                      self.gain)
 
 
 #: Texel noise (``texture_metrics.texel_noise``) of the speckle the optimizer leaves with

@@ -121,6 +121,22 @@ def test_footprint_blur_smooths_the_steps_on_magnified_charts(spot):
     assert n1 < 0.5 * n0, (n0, n1)
 
 
+def test_footprint_gain_moves_magnified_charts_further(spot):
+    """The same magnified texture (footprint ≈ 3–5 texels): with each texel's step scaled by
+    its footprint (up to 3×) the chart moves further from its start."""
+    from sb_mitsuba.scene.charts import chart_texels
+
+    cfg = make_config("tiny", iterations=4, scales=1, texture_size=512, texel_density=False,
+                      lr=0.02, footprint_blur=0.5)
+    style = [Style(load_image(STYLE))]
+    plain = stylize(spot, style, cfg)
+    gained = stylize(spot, style, cfg.replace(footprint_gain=3.0))
+    chart = chart_texels(spot.mesh, plain.texture.shape[:2])
+    d0 = np.abs(plain.texture - plain.original).sum(-1)[chart].mean()
+    d1 = np.abs(gained.texture - gained.original).sum(-1)[chart].mean()
+    assert d1 > 1.8 * d0, (d0, d1)
+
+
 def test_fixed_seed_reproduces(tiny_run):
     _, r1, r2 = tiny_run
     np.testing.assert_array_equal(r1.texture, r2.texture)

@@ -188,8 +188,9 @@ def test_step_blur_cropped_to_a_box_blurs_its_inside_as_the_whole():
     h, w = 70, 90
     sigma_map = g.uniform(0.3, 4.0, (h, w)).astype(np.float32)
     conf = g.uniform(0.0, 1.0, (h, w)).astype(np.float32)
+    gain = g.uniform(1.0, 3.0, (h, w)).astype(np.float32)
     used = g.random((h, w)) > 0.1
-    full = StepBlur.plan(0.3, used, "cpu", sigma_map=sigma_map, confidence=conf)
+    full = StepBlur.plan(0.3, used, "cpu", sigma_map=sigma_map, confidence=conf, gain=gain)
     region = np.zeros((h, w), bool)
     region[30:41, 40:52] = True
     r = full.reach()
@@ -206,3 +207,29 @@ def test_step_blur_cropped_to_a_box_blurs_its_inside_as_the_whole():
     outside = torch.ones(h, w, dtype=torch.bool)
     outside[box] = False
     assert torch.equal(b[outside], after[outside])
+
+
+def test_step_gain_scales_each_texels_step_before_the_blur():
+    """``footprint_gain``: each texel's step times its gain, then blurred; a gain alone (no σ,
+    no σ map, no confidence) still makes a StepBlur."""
+    from sb_mitsuba.optim.pyramid import StepBlur, blur_step, smooth_gradient
+
+    g = torch.Generator().manual_seed(0)
+    before = torch.rand(20, 30, 3, generator=g)
+    step = 0.1 * torch.randn(20, 30, 3, generator=g)
+    gain = torch.ones(20, 30, 1)
+    gain[:, 15:] = 3.0
+    mask = torch.ones(20, 30, 1)
+    tex = before + step
+    blur_step(tex, before, 0.0, mask, gain=gain)
+    torch.testing.assert_close(tex - before, step * gain, atol=1e-6, rtol=0)
+    tex = before + step
+    blur_step(tex, before, 1.0, mask, gain=gain)
+    torch.testing.assert_close(tex - before, smooth_gradient(step * gain, 1.0), atol=1e-6,
+                               rtol=0)
+    used = np.ones((20, 30), bool)
+    blur = StepBlur.plan(0.0, used, "cpu", gain=gain[..., 0].numpy())
+    assert blur is not None and StepBlur.plan(0.0, used, "cpu") is None
+    tex = before + step
+    blur(tex, before)
+    torch.testing.assert_close(tex - before, step * gain, atol=1e-6, rtol=0)
