@@ -51,7 +51,7 @@ def main() -> None:
     save_image(out / "texture.png", tex)
     from sb_mitsuba.outputs.export import export_mesh
 
-    export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, **scene.sampling)
+    export_mesh(out, "stylized", scene.mesh, tex, **scene.sampling)
     lit_previews(scene, {"after": tex}, out, cfg)
     print(f"sb_mitsuba {sb.__version__}: wrote {out}/texture.png, stylized.glb, preview_after.png")
 

@@ -126,8 +126,7 @@ def _live(out: Path, every: int, finish, bars) -> tuple[int, Any] | None:
 def _write_outputs(out: Path, scene: SceneInput, styles: list, cfg: Config, result, tex,
                    orig, before: np.ndarray, no_previews: bool) -> None:
     """Everything a finished run writes beside texture.png (the README's table)."""
-    export_mesh(out, "stylized", scene.mesh.to_trimesh(), tex, source=scene.source,
-                **scene.sampling)
+    export_mesh(out, "stylized", scene.mesh, tex, source=scene.source, **scene.sampling)
     save_texture(out / "texture_color_matched.png", orig, scene.texture_format)
     save_parts(out, scene, tex)
     if scene.guide is not None:  # what a touch-up of this run compares its new guide with

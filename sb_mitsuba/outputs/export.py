@@ -30,6 +30,7 @@ from scipy import ndimage
 from ..cache import PathLike, atomic_write_bytes, atomic_write_text
 from ..errors import InputError
 from ..scene.imageio import resize_image, save_image, to_uint8
+from ..scene.mesh import MeshData
 
 if TYPE_CHECKING:
     import trimesh
@@ -253,6 +254,22 @@ def glb_with_sampler(data: bytes, filter_type: str = "bilinear",
     return head + struct.pack("<I4s", len(chunk), b"JSON") + chunk + rest
 
 
+#: The material of a GLB of our own: the texture as the base colour, as it is (no factor), on
+#: a matte dielectric (glTF's defaults are a metal: metallicFactor 1).
+_MATTE = {"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0,
+                                   "roughnessFactor": 1.0}}
+
+
+def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(N, 3) unit vertex normals: the area-weighted sum of the faces' normals."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 0, n / np.maximum(length, 1e-30), [0.0, 0.0, 1.0])
+
+
 def write_glb(
     path: PathLike,
     vertices: np.ndarray,
@@ -264,33 +281,60 @@ def write_glb(
     filter_type: str = "bilinear",
     wrap_mode: str = "repeat",
 ) -> Path:
-    """Write a textured mesh as a binary glTF (.glb) with the texture embedded as PNG.
+    """Write a textured mesh as a binary glTF 2.0 (.glb) with the texture embedded as PNG, on a
+    matte material (:data:`_MATTE`). Written here, not by trimesh: its import costs a run ~0.5 s,
+    and its default material multiplied the texture by 0.4 on a metal.
 
     Args:
         path: destination ``.glb``.
-        vertices, faces, uvs: as in :func:`write_obj` (OBJ UV convention; trimesh flips v
-            for glTF).
+        vertices, faces, uvs: as in :func:`write_obj` (OBJ UV convention; the file holds
+            ``1 − v``, glTF's).
         texture: (H, W, 3) float in [0, 1] or uint8.
-        normals: optional (N, 3) per-vertex normals (otherwise trimesh computes them).
-        filter_type, wrap_mode: the scene bitmap's lookup, written as the glTF sampler
-            (:func:`glb_with_sampler`).
+        normals: optional (N, 3) per-vertex normals (otherwise area-weighted face normals).
+        filter_type, wrap_mode: the scene bitmap's lookup, written as the glTF sampler.
 
     Returns:
         ``Path(path)``.
     """
-    import trimesh  # local: ~0.3 s to import, needed only when a GLB is written
     from PIL import Image
 
     v, f, uv, n, tex = _check_mesh_arrays(vertices, faces, uvs, normals, texture)
     p = Path(path)
     if p.suffix.lower() != ".glb":
         raise InputError(f"GLB output '{p}' must end in .glb; got suffix '{p.suffix}'")
-    image = Image.fromarray(np.ascontiguousarray(to_uint8(tex)))
-    visual = trimesh.visual.TextureVisuals(uv=uv, image=image)
-    mesh = trimesh.Trimesh(
-        vertices=v, faces=f, vertex_normals=n, visual=visual, process=False, validate=False
-    )
-    data = glb_with_sampler(mesh.export(file_type="glb"), filter_type, wrap_mode)
+    n = _vertex_normals(v, f) if n is None else n / np.maximum(
+        np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    png = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(to_uint8(tex))).save(png, format="PNG")
+    pos = v.astype(np.float32)
+    parts = [f.astype(np.uint32).ravel().tobytes(), pos.tobytes(),
+             n.astype(np.float32).tobytes(),
+             np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(np.float32).tobytes(), png.getvalue()]
+    views, blob = [], b""
+    for part in parts:
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(part)})
+        blob += part + b"\0" * (-len(part) % 4)  # every view starts 4-byte aligned
+    acc = [{"bufferView": 0, "componentType": 5125, "count": f.size, "type": "SCALAR"},
+           {"bufferView": 1, "componentType": 5126, "count": len(v), "type": "VEC3",
+            "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
+           {"bufferView": 2, "componentType": 5126, "count": len(v), "type": "VEC3"},
+           {"bufferView": 3, "componentType": 5126, "count": len(v), "type": "VEC2"}]
+    fl, wr = _GLTF_FILTER[filter_type], _GLTF_WRAP[wrap_mode]
+    gltf = {"asset": {"version": "2.0", "generator": "sb_mitsuba"}, "scene": 0,
+            "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": p.stem}],
+            "meshes": [{"name": p.stem, "primitives": [{
+                "attributes": {"POSITION": 1, "NORMAL": 2, "TEXCOORD_0": 3},
+                "indices": 0, "material": 0, "mode": 4}]}],
+            "materials": [dict(_MATTE, name=p.stem)],
+            "textures": [{"source": 0, "sampler": 0}],
+            "images": [{"bufferView": 4, "mimeType": "image/png"}],
+            "samplers": [{"magFilter": fl, "minFilter": fl, "wrapS": wr, "wrapT": wr}],
+            "accessors": acc, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
+    chunk = json.dumps(gltf, separators=(",", ":")).encode()
+    chunk += b" " * (-len(chunk) % 4)  # the JSON chunk padded with spaces
+    total = 12 + 8 + len(chunk) + 8 + len(blob)
+    data = (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(chunk), b"JSON")
+            + chunk + struct.pack("<I4s", len(blob), b"BIN\0") + blob)
     return atomic_write_bytes(p, data)
 
 
@@ -338,7 +382,7 @@ def _check_rgb(texture: np.ndarray) -> np.ndarray:
 
 
 def export_mesh(
-    out_dir: PathLike, stem: str, mesh: trimesh.Trimesh, texture: np.ndarray, *,
+    out_dir: PathLike, stem: str, mesh: MeshData | trimesh.Trimesh, texture: np.ndarray, *,
     filter_type: str = "bilinear", wrap_mode: str = "repeat",
     source: PathLike | None = None,
 ) -> dict[str, Path]:
@@ -347,8 +391,10 @@ def export_mesh(
     Args:
         out_dir: output folder (created if needed).
         stem: base file name, without suffix or spaces.
-        mesh: ``trimesh.Trimesh`` with per-vertex UVs in ``mesh.visual.uv`` (OBJ convention).
-            Its vertex normals (as stored, or computed by trimesh) are written too.
+        mesh: a :class:`~sb_mitsuba.scene.mesh.MeshData` (a run's mesh: no trimesh import,
+            ~0.5 s, unless it has no normals), or a ``trimesh.Trimesh`` with per-vertex UVs in
+            ``mesh.visual.uv`` (OBJ convention). Its vertex normals (as stored, or computed by
+            trimesh) are written too.
         texture: (H, W, 3) float in [0, 1] or uint8, already padded.
         filter_type, wrap_mode: the scene bitmap's lookup, kept in the GLB's sampler (OBJ/MTL
             has no portable way to say it).
@@ -359,7 +405,13 @@ def export_mesh(
     Returns:
         ``{"obj": ..., "mtl": ..., "texture": ..., "glb": ...}`` paths.
     """
-    uv = getattr(getattr(mesh, "visual", None), "uv", None)
+    if isinstance(mesh, MeshData):
+        uv = None if mesh.uvs is None else mesh.obj_uvs()
+        normals = mesh.normals if mesh.normals is not None or uv is None else \
+            mesh.to_trimesh().vertex_normals
+    else:
+        uv = getattr(getattr(mesh, "visual", None), "uv", None)
+        normals = mesh.vertex_normals
     if uv is None or len(uv) != len(mesh.vertices):
         raise InputError(
             "the mesh has no per-vertex UVs to export; load a UV-mapped mesh or unwrap it first"
@@ -367,7 +419,7 @@ def export_mesh(
     out = Path(out_dir)
     v = np.asarray(mesh.vertices)
     fcs = np.asarray(mesh.faces)
-    normals = np.asarray(mesh.vertex_normals)
+    normals = np.asarray(normals)
     obj, mtl, tex = write_obj(out / f"{stem}.obj", v, fcs, uv, normals, texture)
     glb = None
     if source is not None and Path(source).suffix.lower() in (".glb", ".gltf"):

@@ -84,13 +84,13 @@ def machine() -> dict[str, Any]:
 
 def loss_plot(history: list[dict[str, Any]], path: Path) -> None:
     """Loss curves (style term and total) per step, one colour per scale."""
-    # Local: matplotlib costs ~0.5 s to import and must get its Agg backend before pyplot.
-    import matplotlib
+    # Local: matplotlib costs ~0.5 s to import. Its object API, not pyplot: no global state.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    fig = Figure(figsize=(6, 3.2), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
     if history:
         scales = sorted({h["scale"] for h in history})
         step = 0
@@ -111,7 +111,6 @@ def loss_plot(history: list[dict[str, Any]], path: Path) -> None:
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path: Path,

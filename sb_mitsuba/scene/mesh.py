@@ -43,15 +43,20 @@ class MeshData:
             return own
         return own + b"occluders" + self.occluders.content_hash()
 
-    def to_trimesh(self):
-        """A trimesh with OBJ-convention UVs (``v`` up), for export and the guidance generator."""
-        import trimesh  # local: ~0.3 s to import; only for export and non-Mitsuba formats
-
+    def obj_uvs(self) -> np.ndarray:
+        """``(N, 2)`` float64 UVs in the OBJ convention (``v`` up)."""
         uv = self.uvs.astype(np.float64).copy()
         uv[:, 1] = 1.0 - uv[:, 1]
+        return uv
+
+    def to_trimesh(self):
+        """A trimesh with OBJ-convention UVs (``v`` up), for the guidance generator and the
+        chart sampler (export takes a MeshData as it is)."""
+        import trimesh  # local: 0.3–0.7 s to import; only where trimesh does the work
+
         m = trimesh.Trimesh(self.vertices, self.faces, process=False,
                             vertex_normals=self.normals)
-        m.visual = trimesh.visual.TextureVisuals(uv=uv)
+        m.visual = trimesh.visual.TextureVisuals(uv=self.obj_uvs())
         return m
 
 

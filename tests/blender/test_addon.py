@@ -440,6 +440,11 @@ def test_import_run_glb(spot, original):
     imgs = [n.image for n in mat.node_tree.nodes if n.type == "TEX_IMAGE" and n.image]
     assert imgs and tuple(imgs[0].size) == tuple(bpy.data.images[original["image"]].size)
     assert pixels(imgs[0])[..., :3].std() > 0.05
+    # the texture as it is, on a matte surface: no colour factor mixed in, not a metal
+    bsdf = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    assert bsdf.inputs["Metallic"].default_value == 0.0
+    (link,) = bsdf.inputs["Base Color"].links
+    assert link.from_node.type == "TEX_IMAGE"
 
 
 def test_render_example_zoom_is_a_close_up(tmp_path):

@@ -72,8 +72,8 @@ def _material_image(mesh: trimesh.Trimesh) -> np.ndarray:
     return np.asarray(img.convert("RGB"), dtype=np.float64) / 255.0
 
 
-def _glb_texcoords(path: Path) -> np.ndarray:
-    """TEXCOORD_0 of the first primitive, parsed straight from the GLB container."""
+def _glb_attribute(path: Path, name: str = "TEXCOORD_0", width: int = 2) -> np.ndarray:
+    """A float32 vertex attribute of the first primitive, parsed straight from the GLB."""
     data = path.read_bytes()
     magic, _version, _length = struct.unpack_from("<4sII", data, 0)
     assert magic == b"glTF"
@@ -84,11 +84,16 @@ def _glb_texcoords(path: Path) -> np.ndarray:
     _bin_len, bin_type = struct.unpack_from("<I4s", data, bin_off)
     assert bin_type == b"BIN\x00"
     blob = data[bin_off + 8 :]
-    acc = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"]]
-    assert acc["componentType"] == 5126 and acc["type"] == "VEC2"  # float32 vec2
+    acc = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"][name]]
+    assert acc["componentType"] == 5126 and acc["type"] == f"VEC{width}"  # float32 vectors
     view = gltf["bufferViews"][acc["bufferView"]]
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-    return np.frombuffer(blob, np.float32, acc["count"] * 2, start).reshape(-1, 2)
+    return np.frombuffer(blob, np.float32, acc["count"] * width, start).reshape(-1, width)
+
+
+def _glb_texcoords(path: Path) -> np.ndarray:
+    """TEXCOORD_0 of the first primitive, parsed straight from the GLB container."""
+    return _glb_attribute(path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -159,6 +164,50 @@ def test_glb_roundtrip_uv_orientation(tmp_path):
     np.testing.assert_allclose(m.vertices, v, atol=1e-6)
     np.testing.assert_allclose(m.visual.uv, uv, atol=1e-6)
     np.testing.assert_allclose(_sample(_material_image(m), np.asarray(m.visual.uv)), EXPECTED)
+
+
+def _glb_json(path: Path) -> dict:
+    data = path.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    return json.loads(data[20:20 + n])
+
+
+def test_glb_material_is_the_texture_on_a_matte_surface(tmp_path):
+    """The base colour is the texture as it is (no factor: glTF multiplies by it) on a
+    dielectric (glTF's default metallicFactor is 1, a metal); the normals are unit length, and
+    without normals given they are the faces'."""
+    v, f, uv, n = _quad_mesh()
+    p = write_glb(tmp_path / "m.glb", v, f, uv, _quadrant_texture(), normals=3 * n)
+    (mat,) = _glb_json(p)["materials"]
+    pbr = mat["pbrMetallicRoughness"]
+    assert pbr.get("baseColorFactor", [1, 1, 1, 1]) == [1, 1, 1, 1]
+    assert pbr["metallicFactor"] == 0 and pbr["baseColorTexture"] == {"index": 0}
+    np.testing.assert_allclose(_glb_attribute(p, "NORMAL", 3), n, atol=1e-6)
+    q = write_glb(tmp_path / "flat.glb", v, f, uv, _quadrant_texture())
+    np.testing.assert_allclose(_glb_attribute(q, "NORMAL", 3), n, atol=1e-6)
+
+
+def test_export_of_a_run_mesh_needs_no_trimesh(tmp_path, spot):
+    """``export_mesh`` of a :class:`MeshData` writes what it writes for the mesh's trimesh,
+    without importing trimesh (a ~0.5 s import on every run); a fresh process checks it."""
+    import subprocess
+    import sys
+
+    tex = _quadrant_texture(32)
+    a = export_mesh(tmp_path / "a", "s", spot.mesh, tex)
+    b = export_mesh(tmp_path / "b", "s", spot.mesh.to_trimesh(), tex)
+    for key in ("obj", "glb"):
+        assert a[key].read_bytes() == b[key].read_bytes(), key
+    code = ("import sys, numpy as np\n"
+            "from sb_mitsuba.scene.mesh import MeshData\n"
+            "from sb_mitsuba.outputs.export import export_mesh\n"
+            "v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)\n"
+            "n = np.tile([0, 0, 1.0], (3, 1))\n"
+            "m = MeshData(v, np.array([[0, 1, 2]]), v[:, :2].copy(), n)\n"
+            f"export_mesh({str(tmp_path / 'c')!r}, 's', m, np.zeros((4, 4, 3)))\n"
+            "print('trimesh' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "False" and (tmp_path / "c" / "s.glb").is_file()
 
 
 def test_export_mesh_writes_both(tmp_path):
