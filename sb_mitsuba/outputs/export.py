@@ -311,8 +311,10 @@ def write_glb(
              n.astype(np.float32).tobytes(),
              np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(np.float32).tobytes(), png.getvalue()]
     views, blob = [], b""
-    for part in parts:
-        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(part)})
+    # indices, vertex attributes (ELEMENT_ARRAY_BUFFER, ARRAY_BUFFER), then the image (none)
+    for part, target in zip(parts, (34963, 34962, 34962, 34962, None), strict=True):
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(part)}
+                     | ({"target": target} if target else {}))
         blob += part + b"\0" * (-len(part) % 4)  # every view starts 4-byte aligned
     acc = [{"bufferView": 0, "componentType": 5125, "count": f.size, "type": "SCALAR"},
            {"bufferView": 1, "componentType": 5126, "count": len(v), "type": "VEC3",
