@@ -168,8 +168,9 @@ class Config:
                                "best), against stipple on charts drawn larger than the views "
                                "resolve them (docs/DESIGN.md); 0 = off, the paper's")
     # Off by default: on a chart drawn larger than the views resolve it (bob's head) Adam's
-    # steps, blurred over the footprint, leave it near its grey start; scaled by the footprint
-    # it takes the painting's colours, but the close-ups measure further from the painting
+    # steps, blurred over the footprint, leave it near its colour-matched start; with each
+    # step scaled by the footprint it takes the painting's colours, but the close-ups measure
+    # further from the painting
     # (precompute.rare_texel_blurs, docs/DESIGN.md "Footprint gain").
     footprint_gain: float = _f(1.0, "scale each texel's step by its footprint (texels per pixel "
                                "side at the view that sees it best), up to this factor, so that "
