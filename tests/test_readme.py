@@ -1,6 +1,7 @@
 """The README stays true: every CLI command in its ```bash blocks parses with the CLI's own
 parser (a renamed or removed flag fails here), and every relative link or image it names
-exists in the repository. The commands are parsed, not run: their files need not exist."""
+exists in the repository. The commands are parsed, not run: their files need not exist. The
+other documents' links exist too, and every picture in docs/images is named by one of them."""
 
 from __future__ import annotations
 
@@ -85,3 +86,25 @@ def test_bogus_flag_is_caught():
     # The check above relies on the parser refusing an unknown flag with InputError.
     with pytest.raises(InputError):
         build_parser().parse_args(["run", "scenes/spot/spot.xml", "--no-such-flag"])
+
+
+DOCS = sorted([README, ROOT / "benchmarks" / "README.md", *(ROOT / "docs").rglob("*.md")])
+
+
+def test_doc_links_exist():
+    """Every relative link or image of the docs (README, docs/, docs/notes/) names a file that
+    exists, relative to the document."""
+    missing = sorted(f"{doc.relative_to(ROOT)}: {p}" for doc in DOCS
+                     for p in relative_links(doc.read_text(encoding="utf-8"))
+                     if not (doc.parent / p).exists())
+    assert not missing, missing
+
+
+def test_every_doc_picture_is_shown():
+    """Every picture in docs/images is named by some document: none is left behind when the
+    text that showed it goes."""
+    text = "\n".join(doc.read_text(encoding="utf-8") for doc in DOCS)
+    pictures = sorted(p.name for p in (ROOT / "docs" / "images").iterdir())
+    assert pictures, "no pictures found"
+    orphans = [name for name in pictures if name not in text]
+    assert not orphans, orphans
