@@ -30,7 +30,7 @@ from scipy import ndimage
 from ..cache import PathLike, atomic_write_bytes, atomic_write_text
 from ..errors import InputError
 from ..scene.imageio import resize_image, save_image, to_uint8
-from ..scene.mesh import MeshData
+from ..scene.mesh import MeshData, welded_normals
 
 if TYPE_CHECKING:
     import trimesh
@@ -233,6 +233,21 @@ _GLTF_FILTER = {"bilinear": 9729, "nearest": 9728}  # LINEAR, NEAREST
 _GLTF_WRAP = {"repeat": 10497, "mirror": 33648, "clamp": 33071}  # REPEAT, MIRRORED_, CLAMP_TO_EDGE
 
 
+def _sampler(filter_type: str, wrap_mode: str) -> dict:
+    """The glTF sampler of the scene bitmap's ``filter_type``/``wrap_mode``."""
+    f, w = _GLTF_FILTER[filter_type], _GLTF_WRAP[wrap_mode]
+    return {"magFilter": f, "minFilter": f, "wrapS": w, "wrapT": w}
+
+
+def _glb(gltf: dict, rest: bytes, version: int = 2) -> bytes:
+    """A GLB container: the JSON chunk of ``gltf``, then ``rest`` (the chunks after it, each
+    with its 8-byte header, 4-byte aligned)."""
+    chunk = json.dumps(gltf, separators=(",", ":")).encode()
+    chunk += b" " * (-len(chunk) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
+    head = struct.pack("<4sII", b"glTF", version, 20 + len(chunk) + len(rest))
+    return head + struct.pack("<I4s", len(chunk), b"JSON") + chunk + rest
+
+
 def glb_with_sampler(data: bytes, filter_type: str = "bilinear",
                      wrap_mode: str = "repeat") -> bytes:
     """A GLB (bytes) whose every texture uses one sampler with the scene bitmap's
@@ -243,31 +258,16 @@ def glb_with_sampler(data: bytes, filter_type: str = "bilinear",
     if magic != b"glTF" or kind != b"JSON":
         raise ValueError("not a GLB with a leading JSON chunk")
     gltf = json.loads(data[20:20 + n])
-    f, w = _GLTF_FILTER[filter_type], _GLTF_WRAP[wrap_mode]
-    gltf["samplers"] = [{"magFilter": f, "minFilter": f, "wrapS": w, "wrapT": w}]
+    gltf["samplers"] = [_sampler(filter_type, wrap_mode)]
     for tex in gltf.get("textures", []):
         tex["sampler"] = 0
-    chunk = json.dumps(gltf, separators=(",", ":")).encode()
-    chunk += b" " * (-len(chunk) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
-    rest = data[20 + n:]
-    head = struct.pack("<4sII", magic, version, 20 + len(chunk) + len(rest))
-    return head + struct.pack("<I4s", len(chunk), b"JSON") + chunk + rest
+    return _glb(gltf, data[20 + n:], version)
 
 
 #: The material of a GLB of our own: the texture as the base colour, as it is (no factor), on
 #: a matte dielectric (glTF's defaults are a metal: metallicFactor 1).
 _MATTE = {"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0,
                                    "roughnessFactor": 1.0}}
-
-
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(N, 3) unit vertex normals: the area-weighted sum of the faces' normals."""
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.maximum(length, 1e-30), [0.0, 0.0, 1.0])
 
 
 def write_glb(
@@ -290,7 +290,7 @@ def write_glb(
         vertices, faces, uvs: as in :func:`write_obj` (OBJ UV convention; the file holds
             ``1 − v``, glTF's).
         texture: (H, W, 3) float in [0, 1] or uint8.
-        normals: optional (N, 3) per-vertex normals (otherwise area-weighted face normals).
+        normals: optional (N, 3) per-vertex normals (otherwise :func:`welded_normals`).
         filter_type, wrap_mode: the scene bitmap's lookup, written as the glTF sampler.
 
     Returns:
@@ -302,7 +302,7 @@ def write_glb(
     p = Path(path)
     if p.suffix.lower() != ".glb":
         raise InputError(f"GLB output '{p}' must end in .glb; got suffix '{p.suffix}'")
-    n = _vertex_normals(v, f) if n is None else n / np.maximum(
+    n = welded_normals(v, f) if n is None else n / np.maximum(
         np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     png = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(to_uint8(tex))).save(png, format="PNG")
@@ -321,7 +321,6 @@ def write_glb(
             "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
            {"bufferView": 2, "componentType": 5126, "count": len(v), "type": "VEC3"},
            {"bufferView": 3, "componentType": 5126, "count": len(v), "type": "VEC2"}]
-    fl, wr = _GLTF_FILTER[filter_type], _GLTF_WRAP[wrap_mode]
     gltf = {"asset": {"version": "2.0", "generator": "sb_mitsuba"}, "scene": 0,
             "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": p.stem}],
             "meshes": [{"name": p.stem, "primitives": [{
@@ -330,14 +329,9 @@ def write_glb(
             "materials": [dict(_MATTE, name=p.stem)],
             "textures": [{"source": 0, "sampler": 0}],
             "images": [{"bufferView": 4, "mimeType": "image/png"}],
-            "samplers": [{"magFilter": fl, "minFilter": fl, "wrapS": wr, "wrapT": wr}],
+            "samplers": [_sampler(filter_type, wrap_mode)],
             "accessors": acc, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
-    chunk = json.dumps(gltf, separators=(",", ":")).encode()
-    chunk += b" " * (-len(chunk) % 4)  # the JSON chunk padded with spaces
-    total = 12 + 8 + len(chunk) + 8 + len(blob)
-    data = (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(chunk), b"JSON")
-            + chunk + struct.pack("<I4s", len(blob), b"BIN\0") + blob)
-    return atomic_write_bytes(p, data)
+    return atomic_write_bytes(p, _glb(gltf, struct.pack("<I4s", len(blob), b"BIN\0") + blob))
 
 
 def write_gltf_like(
