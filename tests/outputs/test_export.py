@@ -91,6 +91,13 @@ def _glb_attribute(path: Path, name: str = "TEXCOORD_0", width: int = 2) -> np.n
     return np.frombuffer(blob, np.float32, acc["count"] * width, start).reshape(-1, width)
 
 
+def _gltf_json(path: Path) -> dict:
+    """The JSON chunk of a GLB."""
+    data = path.read_bytes()
+    (n,) = struct.unpack_from("<I", data, 12)
+    return json.loads(data[20 : 20 + n])
+
+
 def _glb_texcoords(path: Path) -> np.ndarray:
     """TEXCOORD_0 of the first primitive, parsed straight from the GLB container."""
     return _glb_attribute(path)
@@ -166,19 +173,13 @@ def test_glb_roundtrip_uv_orientation(tmp_path):
     np.testing.assert_allclose(_sample(_material_image(m), np.asarray(m.visual.uv)), EXPECTED)
 
 
-def _glb_json(path: Path) -> dict:
-    data = path.read_bytes()
-    n = struct.unpack_from("<I", data, 12)[0]
-    return json.loads(data[20:20 + n])
-
-
 def test_glb_material_is_the_texture_on_a_matte_surface(tmp_path):
     """The base colour is the texture as it is (no factor: glTF multiplies by it) on a
     dielectric (glTF's default metallicFactor is 1, a metal); the normals are unit length, and
     without normals given they are the faces'."""
     v, f, uv, n = _quad_mesh()
     p = write_glb(tmp_path / "m.glb", v, f, uv, _quadrant_texture(), normals=3 * n)
-    (mat,) = _glb_json(p)["materials"]
+    (mat,) = _gltf_json(p)["materials"]
     pbr = mat["pbrMetallicRoughness"]
     assert pbr.get("baseColorFactor", [1, 1, 1, 1]) == [1, 1, 1, 1]
     assert pbr["metallicFactor"] == 0 and pbr["baseColorTexture"] == {"index": 0}
@@ -287,12 +288,6 @@ def _two_node_glb(path: Path) -> tuple[np.ndarray, np.ndarray]:
     scene.add_geometry(other, node_name="plain_node", geom_name="plain")
     path.write_bytes(scene.export(file_type="glb"))
     return parent, child
-
-
-def _gltf_json(path: Path) -> dict:
-    data = path.read_bytes()
-    (n,) = struct.unpack_from("<I", data, 12)
-    return json.loads(data[20 : 20 + n])
 
 
 def test_glb_in_gives_its_own_scene_out(tmp_path):
