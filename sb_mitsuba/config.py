@@ -126,6 +126,9 @@ class Config:
                             "AVX512-BF16) and on CUDA GPUs that have it, fp32 elsewhere "
                             "(docs/PERFORMANCE.md)", ("auto", "fp32", "bf16"))
     style_size: int = _f(512, "style images are downscaled so the long side is at most this")
+    style_upscale: bool = _f(False, "also enlarge a style image whose long side is below "
+                             "style_size to it (bilinear): with a render_size above the "
+                             "preset's, the strokes keep their size on the object")
     # --- guidance ------------------------------------------------------------------------
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
@@ -190,12 +193,19 @@ class Config:
     content_weight: float = _f(1.0, "content-loss weight (gram and wu2019 only)")
     direction_weight: float = _f(1.0, "directional-loss weight (wu2019 only)")
     # Departure from the paper: wu2019's orientation term added to stylebrush's directional
-    # NNFM (objectives.direction_term), on the render pooled 2×2 (objectives.ORIENT_POOL). The
+    # NNFM (objectives.direction_term), on the render pooled 2×2 (orient_block). The
     # restricted search alone lets a weakly oriented match stand; without the term the held-out
     # alignment on spot × The Great Wave is 17.7° against 10.0° (docs/DESIGN.md §7 optim).
     orient_weight: float = _f(0.3, "stylebrush only: weight of an orientation term (the "
-                              "structure tensor of the render, pooled 2x2, against the guide's "
-                              "angle sets); 0 = off, the paper's")
+                              "structure tensor of the render, on orient_block blocks, "
+                              "against the guide's angle sets); 0 = off, the paper's")
+    # On the pixels themselves the term drew a fine hatching along the guide: spot × The Great
+    # Wave's periodicity was 3.6× the painting's, 1.7× on 2×2 blocks, at the same held-out
+    # alignment (+0.3°) (docs/notes/2026-12-24-periodicity-causes.md).
+    orient_block: int = _f(2, "stylebrush only: the orientation term reads the render's luma "
+                           "averaged over blocks of this many pixels a side")
+    orient_sigma: float = _f(0.0, "stylebrush only: the orientation term's structure-tensor "
+                             "sigma in rendered pixels; 0 = feature_downsample")
     init: str = _f("content", "initial texture", ("content", "random"))
     color_match: bool = _f(True, "match texture colours to the style before optimizing")
     seed: int = _f(0, "random seed (views, random init)")
@@ -245,7 +255,7 @@ class Config:
             bad("style_rotation_step", f"an integer >= 1 that divides 180/tau = {self.n_sets}")
         for name in ("n_views", "style_etf_radius", "contour_etf_radius", "feature_downsample",
                      "style_size", "scales", "views_per_iter", "preview_spp",
-                     "preview_size", "checkpoint_every", "touchup_scales"):
+                     "preview_size", "checkpoint_every", "touchup_scales", "orient_block"):
             if getattr(self, name) < 1:
                 bad(name, "an integer >= 1")
         for name in ("iterations", "style_etf_iterations", "contour_etf_iterations",
@@ -282,7 +292,7 @@ class Config:
         if not 0 <= self.view_weight_cos < 1:
             bad("view_weight_cos", "a cosine in [0, 1) (0 = off)")
         for name in ("tv_weight", "seam_weight", "content_weight", "direction_weight",
-                     "orient_weight", "grad_sigma"):
+                     "orient_weight", "grad_sigma", "orient_sigma"):
             if getattr(self, name) < 0:
                 bad(name, "a weight >= 0")
         if not self.footprint_blur >= 0:
@@ -376,6 +386,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         "checkpoint_every": 2,
     },
 }
+
+# `preview` with the texture supervised at its own density: the views at 608² see spot's 1024²
+# texture at about one texel per pixel side (preview's 256²: 2.4), the painting magnified as
+# much (bilinear, above its own size), the orientation term's blocks and σ and the step blur
+# widened to match; the input texture's own size (bob's 2048², not 1024²). Closer to the
+# painting up close, about 4× preview's time (docs/notes/2026-12-24-detail-preset.md).
+PRESETS["detail"] = {**PRESETS["preview"], "texture_size": 0, "render_size": 608,
+                     "style_size": 912,
+                     "style_upscale": True, "step_sigma": 1.1, "orient_block": 8,
+                     "orient_sigma": 19.0}
+
 
 
 def scale_factors(scales: int) -> list[float]:

@@ -134,7 +134,7 @@ def _write_outputs(out: Path, scene: SceneInput, styles: list, cfg: Config, resu
     loss_plot(result.history, out / "loss.png")
     contact_sheet(scene, before, tex, out / "views.png")
     closeup_sheet(scene, tex, [s.image for s in styles], result.views, cfg.style_size, out,
-                  masks=[s.mask for s in styles])
+                  masks=[s.mask for s in styles], upscale=cfg.style_upscale)
     if not no_previews:
         lit_previews(scene, {"before": scene.texture, "after": tex}, out, cfg)
 

@@ -12,6 +12,8 @@ from . import runner
 
 PRESETS = [("preview", "Preview", "CPU-friendly: minutes on a laptop (default)"),
            ("tiny", "Tiny", "Seconds: a quick check that everything works"),
+           ("detail", "Detail", "Sharper up close: the texture supervised at about one texel "
+            "per pixel, about 4x Preview's time"),
            ("paper", "Paper", "The paper's settings: 2048² texture, slow without a GPU")]
 METHODS = [("stylebrush", "Style Brush", "Directional NNFM: strokes follow the guidance lines"),
            ("nnfm", "NNFM", "Undirected NNFM: no guidance needed")]

@@ -441,7 +441,7 @@ def evaluate_run(run_dir: str | Path, n_views: int = 16, *, train_views: int = 8
     frags_d = train_fragments(TEXEL_DENSITY_VIEWS)
     quality = texture_quality(scene.mesh, written, [st["image"] for st in styles], frags_d,
                               cfg.style_size, [st["mask"] for st in styles],
-                              stride=cfg.feature_downsample)
+                              stride=cfg.feature_downsample, upscale=cfg.style_upscale)
     groups = heldout_view_groups(scene.mesh.vertices, train, n_views,
                                  texel_magnification=quality["texels_per_pixel"])
     near = np.concatenate([g.nearest_train_deg for g in groups if g.repeats is None])

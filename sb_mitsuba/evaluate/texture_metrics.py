@@ -40,7 +40,8 @@ from ..flow.orientation import orientation_field
 from ..render.footprint import pixel_texel_density, texels_per_pixel  # noqa: F401  (re-exported)
 from ..scene.charts import chart_texels
 from ..scene.color import to_gray
-from ..scene.imageio import resize_image
+from ..scene.imageio import resize_image, scaled_size
+from ..style.style import seen_side
 
 #: Chart texels within this many texels of a chart border are left out of the statistics.
 CHART_EROSION = 2
@@ -274,18 +275,17 @@ def alignment_report(texture: np.ndarray, mask: np.ndarray, guide_angle: np.ndar
 # --- one call for eval and the benchmarks ------------------------------------------------------
 
 
-def style_as_seen(style: np.ndarray, style_size: int) -> np.ndarray:
-    """The style image (H, W, 3) as the finest scale's loss sees it: long side ≤ style_size."""
+def style_as_seen(style: np.ndarray, style_size: int, upscale: bool = False) -> np.ndarray:
+    """The style image (H, W, 3) as the finest scale's loss sees it: long side ≤ style_size
+    (= style_size with ``upscale``, Config.style_upscale; style.seen_side)."""
 
-    h, w = style.shape[:2]
-    f = min(1.0, style_size / max(h, w))
-    return resize_image(np.asarray(style, np.float32),
-                        (max(1, round(h * f)), max(1, round(w * f))))
+    side = seen_side(max(style.shape[:2]), style_size, upscale)
+    return resize_image(np.asarray(style, np.float32), scaled_size(style.shape[:2], side))
 
 
 def texture_quality(mesh, texture: np.ndarray, styles: list[np.ndarray], frags,
                     style_size: int, style_masks: list[np.ndarray | None] | None = None,
-                    stride: int = 4) -> dict:
+                    stride: int = 4, upscale: bool = False) -> dict:
     """Texel-noise figures of a result ``texture`` (H, W, 3) as written, over its chart texels,
     against each style magnified as much as its strokes are on the texture (the magnification
     from ``frags``, the run's training views), over its style-image mask where it has one
@@ -303,7 +303,7 @@ def texture_quality(mesh, texture: np.ndarray, styles: list[np.ndarray], frags,
     f = min(1.0, 1.0 / m)  # the texture's texels per rendered pixel after the downsampling
     small = (max(1, round(shape[0] * f)), max(1, round(shape[1] * f)))
     style_masks = style_masks or [None] * len(styles)
-    seen = [style_as_seen(s, style_size) for s in styles]
+    seen = [style_as_seen(s, style_size, upscale) for s in styles]
     smallest = min(*small, *(round(min(x.shape[:2]) * m * f) for x in seen))
     band = {"min_period": 3.0, "max_period": 3.0 * stride,
             "tile": 64 if smallest >= 2 * 64 else 32}  # one tile size for result and paintings

@@ -43,12 +43,6 @@ from ..style.loss import (
 )
 from .precompute import ScaleData
 
-#: stylebrush's orientation term reads the render's luma averaged over 2×2 pixel blocks. On
-#: the pixels themselves the term drew a fine hatching along the guide: spot × The Great Wave's
-#: periodicity was 3.6× the painting's, 1.7× with the blocks, at the same held-out alignment
-#: (+0.3°) for weight 0.3 (docs/notes/2026-12-24-periodicity-causes.md).
-ORIENT_POOL = 2
-
 
 def direction_term(img: torch.Tensor, mask: torch.Tensor, sets: torch.Tensor,
                    centres: torch.Tensor, sigma: float, pool: int = 1) -> torch.Tensor:
@@ -163,7 +157,8 @@ class Objective:
         loss = style + cfg.tv_weight * tv
         if cfg.orient_weight > 0 and cfg.method == "stylebrush":
             orient = direction_term(img, mask, data.sets[view][win].long().to(img.device),
-                                    self.centres, float(d), ORIENT_POOL)
+                                    self.centres, float(cfg.orient_sigma or d),
+                                    cfg.orient_block)
             terms["orient"] = float(orient.detach())
             loss = loss + cfg.orient_weight * orient
         terms["total"] = float(loss.detach())

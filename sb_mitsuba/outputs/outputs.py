@@ -138,12 +138,13 @@ def closeup_views(vertices: np.ndarray, train: Views) -> tuple[Views, float]:
 
 def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarray],
                   train: Views, style_size: int, out: Path, n: int = 2,
-                  masks: list[np.ndarray | None] | None = None) -> Path:
+                  masks: list[np.ndarray | None] | None = None, upscale: bool = False) -> Path:
     """``out/closeup.png``: what an artist sees close to the surface, beside the painting at the
     same scale (issue 11, item 6). Left: the ``n`` best-covered cameras of the held-out
     ``close-up 3x`` group (3× the training magnification, rolled up vectors, none a training
     camera), unlit, at CLOSEUP_FILM × the training resolution; right: the centre of each style
-    image (H, W, 3) as the loss sees it (``style_size``), magnified by the same 3 × 2 = 6 and
+    image (H, W, 3) as the loss sees it (``style_size``; enlarged to it with ``upscale``,
+    Config.style_upscale), magnified by the same 3 × 2 = 6 and
     resampled as the render resamples the texture (bilinear), since the loss matches one style
     pixel to one training pixel; for a partial style (``masks``,
     (H, W) bool or None per style) a crop inside its mask, the part the loss imitates."""
@@ -157,7 +158,7 @@ def closeup_sheet(scene: SceneInput, texture: np.ndarray, styles: list[np.ndarra
     tiles = list(frags.render(texture, 1.0, best, **scene.sampling).numpy())
     side = max(1, math.ceil(res / mag))
     for style, smask in zip(styles, masks or [None] * len(styles), strict=True):
-        img = style_as_seen(style, style_size)
+        img = style_as_seen(style, style_size, upscale)
         h, w = img.shape[:2]
         seen = None if smask is None else resize_image(smask.astype(np.float32), (h, w)) > 0.5
         y, x = crop_origin((h, w), side, seen)

@@ -86,15 +86,23 @@ def textured_part(image: np.ndarray, min_std: float, radius: int = SHAPE_RADIUS)
 
 def style_shape(shape: tuple[int, int], cfg: Config, factor: float) -> tuple[int, int]:
     """(h, w) of a style image of ``shape`` at scale ``factor``: long side
-    ``max(16, min(long side, style_size) · factor)``, aspect ratio kept.
+    ``max(16, min(long side, style_size) · factor)``, aspect ratio kept (``style_size · factor``
+    with ``style_upscale``).
 
     The ``style_size`` cap applies to the finest scale only, so a style smaller than
     ``style_size`` keeps the shared downsampling ratio across scales (paper §3.5) instead of
-    being capped at its own size at the finer scales only. Styles are never upscaled:
-    ``style_size`` is a cap (512 px at the paper's settings; the dictionary's memory grows with
-    the style's area).
+    being capped at its own size at the finer scales only. Unless ``style_upscale``, styles are
+    never upscaled: ``style_size`` is a cap (512 px at the paper's settings; the dictionary's
+    memory grows with the style's area).
     """
-    return scaled_size(shape, max(16, int(round(min(max(shape), cfg.style_size) * factor))))
+    return scaled_size(shape, max(16, int(round(seen_side(max(shape), cfg.style_size,
+                                                          cfg.style_upscale) * factor))))
+
+
+def seen_side(long_side: int, style_size: int, upscale: bool = False) -> int:
+    """The long side (px) of a style image of ``long_side`` px at the finest scale: at most
+    ``style_size``, or exactly it with ``upscale`` (Config.style_upscale)."""
+    return style_size if upscale else min(long_side, style_size)
 
 
 def _textured_part_of(img: np.ndarray, cfg: Config, user_mask: bool = False

@@ -38,18 +38,24 @@ def _stripes(theta: float, size: int) -> torch.Tensor:
     return torch.from_numpy(sine_stripes(size, theta))
 
 
-def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared):
+@pytest.mark.parametrize("block, sigma", [(None, None), (4, 6.0)])
+def test_the_orientation_term_is_the_direction_loss_times_its_weight(prepared, block, sigma):
+    """… on the render's orient_block² blocks with orient_sigma (0: feature_downsample)."""
     from sb_mitsuba.flow.etf import set_angles
-    from sb_mitsuba.optim.objectives import ORIENT_POOL, direction_term, objective_for
+    from sb_mitsuba.optim.objectives import direction_term, objective_for
 
     cfg, data, view = prepared
     r = data.fragments.resolution
     img = _stripes(0.3, r)
+    if block is not None:  # a noisy render: on clean stripes every σ finds the same orientation
+        cfg = cfg.replace(orient_block=block, orient_sigma=sigma)
+        img = (0.5 * img + 0.5 * torch.rand(img.shape, generator=torch.Generator().manual_seed(0)))
     base, t0 = objective_for(cfg.replace(orient_weight=0.0), data)(img, view)
     loss, t1 = objective_for(cfg.replace(orient_weight=0.5), data)(img, view)
     assert "orient" not in t0
     want = direction_term(img, data.fragments.mask(view), data.sets[view].long(),
-                          set_angles(cfg.tau), float(cfg.feature_downsample), ORIENT_POOL)
+                          set_angles(cfg.tau), float(cfg.orient_sigma or cfg.feature_downsample),
+                          cfg.orient_block)
     assert 0.05 < float(want) < 2
     assert t1["orient"] == pytest.approx(float(want), rel=1e-6)
     assert float(loss) == pytest.approx(float(base) + 0.5 * float(want), rel=1e-5)
@@ -87,9 +93,10 @@ def test_the_pooled_orientation_term_is_not_met_by_a_hatching_finer_than_its_blo
 def test_from_noise_the_orientation_term_draws_stripes_no_finer_than_its_blocks():
     """Grey noise stepped down the orientation term alone (60 Adam steps, a constant guide)
     turns into stripes along the guide. On the pixels they came 2.8–4.6 px apart, the hatching
-    of the close-ups; with ORIENT_POOL's blocks they come over 6 px apart."""
+    of the close-ups; with the default blocks (orient_block) they come over 6 px apart."""
+    from sb_mitsuba.config import Config
     from sb_mitsuba.flow.etf import set_angles
-    from sb_mitsuba.optim.objectives import ORIENT_POOL, direction_term
+    from sb_mitsuba.optim.objectives import direction_term
 
     r = 128
     centres = set_angles(5.0)
@@ -111,7 +118,7 @@ def test_from_noise_the_orientation_term_draws_stripes_no_finer_than_its_blocks(
 
     for k in (0, 12):  # guides at 0° and 60°
         assert stripes_apart(k, 1) < 5.0
-        assert stripes_apart(k, ORIENT_POOL) > 6.0
+        assert stripes_apart(k, Config().orient_block) > 6.0
 
 
 def test_the_orientation_terms_gradient_turns_stripes_towards_the_guide(prepared):

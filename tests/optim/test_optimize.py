@@ -267,6 +267,26 @@ def test_style_shape_keeps_the_scale_ratio_for_small_styles():
     assert [style_shape((300, 200), cfg, f)[0] for f in (0.5, 1.0)] == [150, 300]
     assert [style_shape((512, 256), cfg, f)[0] for f in (0.5, 1.0)] == [192, 384]
     assert style_shape((20, 20), cfg, 0.25) == (16, 16)
+    # style_upscale: a style smaller than style_size is enlarged to it, at every scale
+    up = cfg.replace(style_upscale=True)
+    assert [style_shape((300, 200), up, f)[0] for f in (0.5, 1.0)] == [192, 384]
+    assert style_shape((512, 256), up, 1.0) == (384, 192)  # a larger one is still cut down
+
+
+@pytest.mark.parametrize("upscale", [False, True])
+def test_the_noise_reference_is_the_painting_the_loss_saw(upscale):
+    """texture_quality's painting (style_as_seen) has the shape of the finest scale's style
+    image from prepare_style, with and without style_upscale."""
+    from sb_mitsuba.config import make_config
+    from sb_mitsuba.evaluate.texture_metrics import style_as_seen
+    from sb_mitsuba.style.style import Style, prepare_style
+
+    cfg = make_config("preview", style_size=600, style_upscale=upscale)
+    img = np.random.default_rng(0).random((250, 400, 3)).astype(np.float32)
+    _, scaled = prepare_style(Style(img, None, "noise"), cfg)
+    seen = style_as_seen(img, cfg.style_size, cfg.style_upscale)
+    assert seen.shape == scaled[-1][0].shape
+    assert seen.shape[:2] == ((375, 600) if upscale else (250, 400))
 
 
 def test_scene_bitmap_lookup_reaches_the_optimizers_renders(spot, monkeypatch):
