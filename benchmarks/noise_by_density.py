@@ -59,7 +59,8 @@ def report(run: Path, n_views: int) -> None:
                              cache_dir=Path(inv.get("cache") or default_cache_dir()))
     chart = chart_mask(scene.mesh, shape)
     best = best_footprint(frags, shape)
-    seen = style_as_seen(run_styles(run, info)[0].image, cfg.style_size)
+    seen = style_as_seen(run_styles(run, info)[0].image, cfg.style_size,
+                         cfg.style_upscale)
     m = texels_per_pixel(frags, shape)
     ref = magnified_style(seen, m)
     whole = texel_noise(tex, chart) / texel_noise(ref, reference_mask(ref.shape[:2]))

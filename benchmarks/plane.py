@@ -95,7 +95,7 @@ def measure(scene, texture: np.ndarray, style: np.ndarray, cfg, frags, guide_ang
 
         mask &= resize_image(used, texture.shape[:2], nearest=True)
     m = tm.texels_per_pixel(frags, texture.shape[:2])
-    ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size), m)
+    ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size, cfg.style_upscale), m)
     # a partial style (style_min_contrast) is measured against the part it imitates
     part = prepare_style(Style(style), cfg)[0].mask
     ref_texels = tm.reference_mask(ref.shape[:2], part)

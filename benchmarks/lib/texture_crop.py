@@ -60,8 +60,10 @@ def run(a: argparse.Namespace) -> int:
     style = load_image((inv.get("style") or info.get("styles"))[0])
     views = make_views(scene.mesh.vertices, cfg.n_views, cfg.render_size)
     frags = render_fragments(scene.mesh, views, cache_dir=a.cache)
-    q = tm.texture_quality(scene.mesh, tex, [style], frags, cfg.style_size)
-    ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size), q["texels_per_pixel"])
+    q = tm.texture_quality(scene.mesh, tex, [style], frags, cfg.style_size,
+                           upscale=cfg.style_upscale)
+    ref = tm.magnified_style(tm.style_as_seen(style, cfg.style_size, cfg.style_upscale),
+                             q["texels_per_pixel"])
     mask = tm.chart_mask(scene.mesh, tex.shape[:2])
     s = a.size
     y, x = best_window(mask, s)
