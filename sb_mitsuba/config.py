@@ -393,10 +393,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 # widened to match; the input texture's own size (bob's 2048², not 1024²). Closer to the
 # painting up close, about 4× preview's time (docs/notes/2026-12-24-detail-preset.md).
 PRESETS["detail"] = {**PRESETS["preview"], "texture_size": 0, "render_size": 608,
-                     "style_size": 912,
-                     "style_upscale": True, "step_sigma": 1.1, "orient_block": 8,
-                     "orient_sigma": 19.0}
-
+                     "style_size": 912, "style_upscale": True, "step_sigma": 1.1,
+                     "orient_block": 8, "orient_sigma": 19.0}
 
 
 def scale_factors(scales: int) -> list[float]:
