@@ -6,39 +6,37 @@
 ``stylebrush eval`` measures a run with its own views and references: a ``detail`` run's
 held-out views are 608² and its painting 912 px, a ``preview`` run's 256² and 384 px, so their
 figures do not compare. Each RUN_DIR is copied to ``OUT/<its name>`` with the preset's
-``render_size``, ``style_size`` and ``style_upscale`` written into the copy's run.json and
-config.toml, and the copy is evaluated (its run.json gets the metrics; the run itself is left as
-it was). Prints one markdown row per run: held-out DT-guide alignment, SWD relu4_1 / relu5_1,
-texel noise / structure / periodicity ÷ the painting's, and SWD relu4_1 of the close-up groups
-(2×, 3×, 4×, texel 1:1) against the painting magnified as much.
+``render_size``, ``style_size`` and ``style_upscale`` in the copy's run.json config (config.toml
+written from it), and the copy is evaluated (its run.json gets the metrics; the run itself is
+left as it was). Prints one markdown row per run: held-out DT-guide alignment, SWD relu4_1 /
+relu5_1, texel noise / structure / periodicity ÷ the painting's, and SWD relu4_1 of the close-up
+groups (2×, 3×, 4×, texel 1:1) against the painting magnified as much.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
-import re
 import shutil
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 #: The fields that set the held-out views and the painting references.
 KEYS = ("render_size", "style_size", "style_upscale")
 GROUPS = ("close-up 2x", "close-up 3x", "close-up 4x", "texel 1:1")
 
 
-def as_preset(info: dict, toml: str, preset: dict) -> tuple[dict, str]:
-    """A run's run.json ``info`` and config.toml text with the :data:`KEYS` of ``preset`` (a
-    full config as a dict) in place of the run's own; every other field kept."""
-    info = json.loads(json.dumps(info))
+def as_preset(info: dict, preset: dict) -> tuple[dict, str]:
+    """A run's run.json ``info`` with the :data:`KEYS` of ``preset`` (a full config as a dict)
+    in place of the run's own, every other field kept, and that config's config.toml text."""
+    from sb_mitsuba.config import Config
+
+    info = copy.deepcopy(info)
     info["config"].update({k: preset[k] for k in KEYS})
-    for k in KEYS:
-        value = str(preset[k]).lower() if isinstance(preset[k], bool) else str(preset[k])
-        toml, n = re.subn(rf"(?m)^{k} = .*$", f"{k} = {value}", toml)
-        if not n:
-            toml += f"{k} = {value}\n"
-    return info, toml
+    return info, Config(**info["config"]).validate().to_toml()
 
 
 def row(name: str, metrics: dict) -> str:
@@ -57,7 +55,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--preset", default="preview")
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(ROOT))
     from dataclasses import asdict
 
     from sb_mitsuba.config import make_config
@@ -72,8 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         if dst.exists():
             shutil.rmtree(dst)
         shutil.copytree(run, dst)
-        info, toml = as_preset(json.loads((dst / "run.json").read_text()),
-                               (dst / "config.toml").read_text(), preset)
+        info, toml = as_preset(json.loads((dst / "run.json").read_text()), preset)
         (dst / "run.json").write_text(json.dumps(info, indent=1))
         (dst / "config.toml").write_text(toml)
         print(row(run.name, evaluate_run(dst)), flush=True)

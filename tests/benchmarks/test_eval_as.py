@@ -17,9 +17,7 @@ from sb_mitsuba.config import make_config  # noqa: E402
 
 def test_a_detail_run_as_preview_keeps_all_but_the_reference_fields():
     detail = asdict(make_config("detail", seed=3))
-    toml = "".join(f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}\n"
-                   for k, v in detail.items() if not isinstance(v, str))
-    info, new = eval_as.as_preset({"config": dict(detail), "status": "done"}, toml,
+    info, new = eval_as.as_preset({"config": dict(detail), "status": "done"},
                                   asdict(make_config("preview")))
     got = tomllib.loads(new)
     assert (got["render_size"], got["style_size"], got["style_upscale"]) == (256, 384, False)
