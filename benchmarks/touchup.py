@@ -3,7 +3,8 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
 
     python benchmarks/touchup.py --scene scenes/spot/spot.xml \\
         --style scenes/styles/starry_night.jpg --preset preview --out out/touchup \\
-        [--shares 0.002 0.02 0.08] [--reuse] [--no-full] [--touchup-steps F --tag _F]
+        [--shares 0.002 0.02 0.08] [--reuse] [--no-full] [--touchup-steps F] [--touchup-crop P]
+        [--tag _VARIANT]
 
 1. A full ``stylebrush run`` (``OUT/full``), timed.
 2. For each share f: the scene's guide repainted with straight 45° lines inside a square of the
@@ -113,6 +114,8 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="keep finished runs in OUT")
     ap.add_argument("--touchup-steps", type=float, default=None,
                     help="the touch-ups' share of the iterations (default: the config's)")
+    ap.add_argument("--touchup-crop", type=int, default=None,
+                    help="the touch-ups' window parts in pixels (default: the config's)")
     ap.add_argument("--tag", default="", help="suffix of the touch-up folders (variants)")
     ap.add_argument("--no-full", action="store_true",
                     help="skip the full runs with the new guides (no alignment comparison)")
@@ -152,6 +155,7 @@ def main() -> None:
         save_image(gpath, new)
         name = f"touchup_{f:g}{args.tag}"
         steps = [] if args.touchup_steps is None else ["--touchup-steps", str(args.touchup_steps)]
+        steps += [] if args.touchup_crop is None else ["--touchup-crop", str(args.touchup_crop)]
         secs = run(name, [py, "-m", "sb_mitsuba.cli", "touchup", str(out / "full"), "--guide",
                           str(gpath), "--out", str(out / name), "--no-previews", "--force",
                           *steps])

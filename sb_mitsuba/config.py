@@ -217,6 +217,12 @@ class Config:
     touchup_scales: int = _f(1, "a touch-up runs the finest this many scales of the run's")
     touchup_steps: float = _f(0.75, "a touch-up runs this share of the iterations at each "
                               "scale, warm-started from the previous result")
+    # Off by default: on a 16 % region parts of 128 px cut a touch-up's time by a third and
+    # cost 1 degree of alignment (3 seeds), on a 5 % region 2 degrees for a tenth
+    # (docs/notes/2026-12-24-window-parts.md).
+    touchup_crop: int = _f(0, "a touch-up draws each view window wider or taller than this "
+                           "many pixels as a random part of this size around its region, "
+                           "faster and less aligned (0: whole windows)")
     touchup_band: float = _f(0.5, "a touch-up blends its texels into the untouched texture "
                              "across a band this many times the loss's reach wide")
     # --- outputs -------------------------------------------------------------------------
@@ -266,6 +272,8 @@ class Config:
             bad("density_quantile", "a quantile in (0, 1)")
         if not 0 < self.touchup_steps <= 1:
             bad("touchup_steps", "a share of the iterations in (0, 1]")
+        if self.touchup_crop and self.touchup_crop < 64:
+            bad("touchup_crop", "0 (whole windows) or at least 64 pixels (over twice VGG's reach)")
         if self.touchup_band < 0:
             bad("touchup_band", "a width >= 0 (in reaches of the loss)")
         if not 1 <= self.supersample <= 8:

@@ -32,7 +32,7 @@ from ..render.footprint import scale_gradient, view_weights
 from ..render.render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from ..render.seams import seam_loss
 from ..render.variant import choose_variant, torch_device
-from ..render.window import Window, foreground_window, full_window, subpixel_window
+from ..render.window import Window, foreground_window, full_window, relative_window, subpixel_window
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
 from ..scene.views import Views
@@ -89,13 +89,10 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
 
 def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
               objective, windows: dict[int, Window], weights: dict[int, torch.Tensor],
-              focus: torch.Tensor | None = None):
-    """The loss of one view (one term of a step): render the view's window, weight the
-    gradient per pixel, evaluate the objective → (loss, terms).
-
-    ``windows``: each view's crop (window.py); ``weights``: a per-view cache of the pixel
-    weights (footprint.py), filled on a view's first draw; ``focus``: the objective's.
-    """
+              focus: torch.Tensor | None = None, crop: Window | None = None):
+    """One view's (loss, terms): its window's render (window.py), the gradient weighted per
+    pixel (``weights``: a per-view cache; footprint.py), ``crop`` cut out (a part of the
+    window, ``focus`` at its shape; touchup.py), the objective."""
     win = windows[view]
     img = _render(cfg, data, tex, view, step, renderer, win)
     if cfg.view_weight_cos > 0:
@@ -103,6 +100,8 @@ def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: 
             weights[view] = view_weights(data.fragments, view, data.tex_shape,
                                          cfg.view_weight_cos)[win].to(tex.device)
         img = scale_gradient(img, weights[view])
+    if crop is not None:  # cut from the window's render: a new film crop compiles new kernels
+        img, win = img[relative_window(crop, win)], crop
     return objective(img, view, win, jitter_scale(cfg.scale_jitter, cfg.seed, step, view), focus)
 
 
@@ -120,7 +119,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         mesh: the :class:`~sb_mitsuba.scene.mesh.MeshData` (needed for ``renderer="mitsuba"``).
         release: free each finished scale but the last (set it to None in ``scales``).
         limits: a touch-up's :class:`~.touchup.ScaleLimit` per scale: its warm start, views,
-            windows, seam pairs and the texels that may move.
+            windows and their parts, seam pairs and the texels that may move.
         live: ``(N, fn)``: ``fn(scale, texture (H, W, 3) float32)`` every N steps.
     """
     history: list[dict[str, Any]] = list(resume["history"]) if resume else []
@@ -152,10 +151,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
-        # Per view: the crop the loss needs (window.py) and its pixel weights (footprint.py).
-        windows = {v: foreground_window(data.fragments.mask(v), cfg.feature_downsample)
-                   for v in range(len(data.views)) if lim is None or v not in lim.windows}
-        windows.update(lim.windows if lim is not None else {})
+        windows = lim.windows if lim is not None else {  # per view: the crop the loss needs
+            v: foreground_window(data.fragments.mask(v), cfg.feature_downsample)
+            for v in range(len(data.views))}
         seen = np.flatnonzero(data.fragments.mask_bits.any(1))  # views occluders hide: none
         seen = None if len(seen) == len(data.views) else seen
         keep = torch.from_numpy(lim.start(None, cfg.beta)).to(device) if lim else None
@@ -197,8 +195,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             terms_sum: dict[str, float] = {}
             finite = True
             for v in map(int, views):
+                crop, focus = lim.window(v, rng) if lim is not None else (None, None)
                 loss, terms = view_loss(cfg, data, tex, v, it + 1000 * s, renderer, objective,
-                                        windows, weights, lim.focus[v] if lim else None)
+                                        windows, weights, focus, crop)
                 if not torch.isfinite(loss):
                     finite = False
                     break

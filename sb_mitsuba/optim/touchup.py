@@ -18,7 +18,8 @@ result (``stylebrush touchup``).
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
    their contour sets alone are computed for the new guide (in their windows), each view's
-   window is the box of its region pixels plus the loss's reach, only the cells within that
+   window is the box of its region pixels plus the loss's reach (with ``touchup_crop``, one
+   random part of it per draw: :meth:`ScaleLimit.window`), only the cells within that
    reach of a region pixel have a style term (the others have no gradient on the region), the
    seam term keeps the pairs that can reach a region texel, and each scale runs
    ``touchup_steps`` × ``iterations`` steps.
@@ -51,7 +52,7 @@ from ..render.footprint import scale_sizes, texels_per_pixel
 from ..render.fragments import render_fragments
 from ..render.render import sample_nearest
 from ..render.variant import choose_variant, torch_device
-from ..render.window import RECEPTIVE_RADIUS, Window, foreground_window
+from ..render.window import RECEPTIVE_RADIUS, Window, alignment, foreground_window, window_part
 from ..scene.charts import chart_texels
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
@@ -167,10 +168,13 @@ class ScaleLimit:
     that may move (``optimize``'s ``limits``)."""
 
     def __init__(self, data: ScaleData, region: Region, previous: np.ndarray,
-                 picked: tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor]]) -> None:
+                 picked: tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor]],
+                 crop: int = 0, grid: int = 4) -> None:
         self.movable = movable_texels(region, data.tex_shape)[..., None]
         self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
         self.views, self.windows, self.focus = picked
+        self.crop, self.grid = crop, grid
+        self.points = {v: torch.nonzero(f).numpy() for v, f in self.focus.items()}
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
         # original, as a full run does; the rest of the region from the previous result.
@@ -211,6 +215,17 @@ class ScaleLimit:
         h, w = m.shape
         return (slice(max(0, rows[0] - margin), min(h, rows[-1] + 1 + margin)),
                 slice(max(0, cols[0] - margin), min(w, cols[-1] + 1 + margin)))
+
+    def window(self, view: int, rng: np.random.Generator) -> tuple[Window, torch.Tensor]:
+        """This draw's crop of ``view``'s window and its focus (:func:`window_part` around a
+        random focus pixel; the whole window when it fits in ``crop`` pixels a side)."""
+        (ys, xs), focus, points = self.windows[view], self.focus[view], self.points[view]
+        if self.crop <= 0 or max(focus.shape) <= self.crop or not len(points):
+            return self.windows[view], focus
+        (sy, sx), keep = window_part(focus, points[rng.integers(len(points))], self.crop,
+                                     self.grid)
+        return (slice(ys.start + sy.start, ys.start + sy.stop),
+                slice(xs.start + sx.start, xs.start + sx.stop)), keep
 
     def draw(self, rng: np.random.Generator, k: int) -> np.ndarray:
         return rng.choice(self.views, size=min(k, len(self.views)), replace=False)
@@ -306,7 +321,9 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
                                   iterations=max(1, round(cfg.iterations * cfg.touchup_steps)))
     scales, timings, notices = prepare(scene, styles, run_cfg, cache_dir=cache_dir,
                                        callback=callback, device=dev, only_views=only_views)
-    limits = [ScaleLimit(d, plan, previous, picked[s]) for s, d in enumerate(scales)]
+    grid = alignment(cfg.feature_downsample)
+    limits = [ScaleLimit(d, plan, previous, picked[s], cfg.touchup_crop, grid)
+              for s, d in enumerate(scales)]
     timings["precompute"] = time.perf_counter() - t0
     result = optimize(run_cfg, scales, callback=callback, should_stop=should_stop,
                       checkpoint_path=checkpoint_path, resume=resume, device=dev,

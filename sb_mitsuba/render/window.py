@@ -80,6 +80,33 @@ def subpixel_window(win: Window, k: int) -> Window:
     return slice(ys.start * k, ys.stop * k), slice(xs.start * k, xs.stop * k)
 
 
+def window_part(focus: torch.Tensor, centre, side: int, grid: int) -> tuple[Window, torch.Tensor]:
+    """The part of a view's window drawn in one step: at most ``side`` pixels a side (a
+    multiple of ``grid``), its corner on the ``grid``, centred on pixel ``centre`` (y, x) where
+    the window allows. ``focus``: the window's (h, w) bool cells with a style term. Returns the
+    part's slices in the window and its focus: ``focus`` less the cells within VGG's reach
+    (:data:`RECEPTIVE_RADIUS`) of a side of the part that cuts the window, which would read
+    the part's border instead of the render. A pixel is in the focus of the part centred on
+    it (a part's half side is over the reach)."""
+    keep, spans, side = focus.clone(), [], side // grid * grid
+    for axis, (c, n) in enumerate(zip(centre, focus.shape, strict=True)):
+        size = min(side, n)
+        lo = min(max(int(c) - size // 2, 0), n - size) // grid * grid
+        spans.append(slice(lo, lo + size))
+        inside = torch.zeros(n, dtype=torch.bool)
+        inside[lo + (RECEPTIVE_RADIUS if lo > 0 else 0):
+               lo + size - (RECEPTIVE_RADIUS if lo + size < n else 0)] = True
+        keep &= inside[:, None] if axis == 0 else inside[None, :]
+    return (spans[0], spans[1]), keep[spans[0], spans[1]]
+
+
+def relative_window(win: Window, outer: Window) -> Window:
+    """``win`` (inside ``outer``) in the coordinates of ``outer``'s crop."""
+    (ys, xs), (oy, ox) = win, outer
+    return (slice(ys.start - oy.start, ys.stop - oy.start),
+            slice(xs.start - ox.start, xs.stop - ox.start))
+
+
 def window_fraction(win: Window, shape: tuple[int, int]) -> float:
     """Share of the image's pixels inside ``win`` (0–1)."""
     ys, xs = win

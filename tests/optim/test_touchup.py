@@ -129,12 +129,14 @@ def finished_run(tmp_path_factory):
     return out
 
 
-def test_only_the_region_moves(finished_run, tmp_path, spot):
+def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
     """The API: every texel of the optimized texture outside the region stays its start value
     (the previous result at that scale): remove ScaleLimit.keep and this fails. A touch-up runs
-    the finest ``touchup_scales`` scales of the run's, so both end at the same (finest) shape."""
+    the finest ``touchup_scales`` scales of the run's, so both end at the same (finest) shape;
+    with ``touchup_crop`` it draws parts of the windows wider than the crop."""
     import dataclasses
 
+    from sb_mitsuba.optim import touchup as tu_module
     from sb_mitsuba.optim.touchup import touchup
     from sb_mitsuba.style.style import load_style
 
@@ -142,9 +144,18 @@ def test_only_the_region_moves(finished_run, tmp_path, spot):
     previous = load_image(finished_run / "texture.png")
     old_guide = load_image(finished_run / "guide.png", mode="gray")
     scene = dataclasses.replace(spot, guide=new_guide)
+    parts, window = [], tu_module.ScaleLimit.window
+
+    def spy(self, view, rng):
+        out = window(self, view, rng)
+        parts.append(out[0] != self.windows[view])
+        return out
+
+    monkeypatch.setattr(tu_module.ScaleLimit, "window", spy)
     shapes = []
-    for scales in (1, 2):
-        cfg = make_config("tiny", iterations=4, touchup_steps=1.0, touchup_scales=scales)
+    for scales, crop in ((1, 0), (2, 0), (1, 64)):
+        cfg = make_config("tiny", iterations=4, touchup_steps=1.0, touchup_scales=scales,
+                          touchup_crop=crop)
         tu = touchup(scene, [load_style(STYLE)], previous, cfg, old_guide=old_guide,
                      cache_dir=finished_run.parent / "cache")
         assert [h["scale"] for h in tu.result.history] == [s for s in range(scales)
@@ -157,7 +168,9 @@ def test_only_the_region_moves(finished_run, tmp_path, spot):
         assert np.array_equal(tex[frozen], start[frozen])
         assert not np.allclose(tex[~frozen], start[~frozen], atol=1e-3)  # the region did move
         assert 0 < tu.region.share < 0.9 and tu.views
-    assert shapes[0] == shapes[1]
+        assert any(parts) == bool(crop)
+        parts.clear()
+    assert shapes[0] == shapes[1] == shapes[2]
 
 
 def test_cli_touchup_writes_a_run_outside_the_region_unchanged(finished_run, tmp_path):

@@ -17,6 +17,7 @@ from sb_mitsuba.render.window import (
     alignment,
     foreground_window,
     full_window,
+    window_part,
 )
 from sb_mitsuba.scene.imageio import load_image
 from sb_mitsuba.style.style import Style
@@ -95,3 +96,62 @@ def test_a_margin_below_vggs_reach_changes_the_loss(scale):
         diffs.append(abs(full[1]["style"] - cut[1]["style"]))
     assert diffs and max(diffs) > 1e-4
     assert RECEPTIVE_RADIUS >= 20
+
+
+def test_a_window_part_keeps_the_cells_that_read_only_the_part():
+    """window_part: inside the window, on the grid, at most the side; every focus pixel is in
+    the focus of the part centred on it; no kept cell lies within VGG's reach of a side that
+    cuts the window."""
+    focus = torch.zeros(192, 256, dtype=torch.bool)
+    focus[10:150, 30:250] = True
+    for y, x in torch.nonzero(focus)[::97].tolist():
+        (sy, sx), keep = window_part(focus, (y, x), 128, 4)
+        assert keep.shape == (sy.stop - sy.start, sx.stop - sx.start) == (128, 128)
+        assert sy.start % 4 == 0 and sx.start % 4 == 0 and sy.stop <= 192 and sx.stop <= 256
+        assert keep[y - sy.start, x - sx.start]
+        assert not (keep & ~focus[sy, sx]).any()
+        for sl, n, axis in ((sy, 192, 0), (sx, 256, 1)):
+            rows = torch.nonzero(keep.any(1 - axis)).flatten()
+            if sl.start > 0:
+                assert rows.min() >= RECEPTIVE_RADIUS
+            if sl.stop < n:
+                assert rows.max() < sl.stop - sl.start - RECEPTIVE_RADIUS
+    (sy, sx), keep = window_part(focus[:100, :120], (50, 60), 128, 4)  # it fits: all of it
+    assert (sy, sx) == (slice(0, 100), slice(0, 120)) and torch.equal(keep, focus[:100, :120])
+
+
+def test_a_window_parts_style_term_is_the_windows_on_the_same_cells(scale):
+    """The style term of a part (window_part) equals the whole window's on the part's cells:
+    they read the same pixels. With no margin at the part's cut sides it does not."""
+    import sb_mitsuba.render.window as window
+
+    cfg, data = scale
+    objective = objective_for(cfg, data)
+    tex = torch.tensor(np.asarray(data.original, np.float32))
+    checked, cut = 0, []
+    for v in range(len(data.views)):
+        mask = data.fragments.mask(v)
+        win = foreground_window(mask, cfg.feature_downsample)
+        h, w = win[0].stop - win[0].start, win[1].stop - win[1].start
+        if max(h, w) <= 96:
+            continue
+        img = render_from_fragments(tex, data.fragments.uv(v)[win], mask[win], BACKGROUND)
+        focus = torch.ones(h, w, dtype=torch.bool)
+        for r in (RECEPTIVE_RADIUS, 0):
+            window.RECEPTIVE_RADIUS = r
+            try:
+                (sy, sx), keep = window_part(focus, (h // 2, w // 2), 96, 4)
+            finally:
+                window.RECEPTIVE_RADIUS = RECEPTIVE_RADIUS
+            whole = torch.zeros(h, w, dtype=torch.bool)
+            whole[sy, sx] = keep
+            part = (slice(win[0].start + sy.start, win[0].start + sy.stop),
+                    slice(win[1].start + sx.start, win[1].start + sx.stop))
+            a = objective(img, v, win, focus=whole)[1]["style"]
+            b = objective(img[sy, sx], v, part, focus=keep)[1]["style"]
+            if r:
+                assert b == pytest.approx(a, rel=1e-5, abs=1e-7), v
+                checked += 1
+            else:
+                cut.append(abs(a - b))
+    assert checked >= 2 and max(cut) > 1e-4
