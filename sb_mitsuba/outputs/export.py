@@ -388,9 +388,10 @@ def export_mesh(
         out_dir: output folder (created if needed).
         stem: base file name, without suffix or spaces.
         mesh: a :class:`~sb_mitsuba.scene.mesh.MeshData` (a run's mesh: no trimesh import,
-            ~0.5 s, unless it has no normals), or a ``trimesh.Trimesh`` with per-vertex UVs in
-            ``mesh.visual.uv`` (OBJ convention). Its vertex normals (as stored, or computed by
-            trimesh) are written too.
+            ~0.5 s), or a ``trimesh.Trimesh`` with per-vertex UVs in ``mesh.visual.uv`` (OBJ
+            convention). Its vertex normals are written too: as stored, or for a MeshData
+            without them :func:`welded_normals` (smooth across UV seams), for a Trimesh
+            trimesh's.
         texture: (H, W, 3) float in [0, 1] or uint8, already padded.
         filter_type, wrap_mode: the scene bitmap's lookup, kept in the GLB's sampler (OBJ/MTL
             has no portable way to say it).
@@ -404,7 +405,7 @@ def export_mesh(
     if isinstance(mesh, MeshData):
         uv = None if mesh.uvs is None else mesh.obj_uvs()
         normals = mesh.normals if mesh.normals is not None or uv is None else \
-            mesh.to_trimesh().vertex_normals
+            welded_normals(mesh.vertices, mesh.faces)
     else:
         uv = getattr(getattr(mesh, "visual", None), "uv", None)
         normals = mesh.vertex_normals

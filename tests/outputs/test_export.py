@@ -211,6 +211,30 @@ def test_export_of_a_run_mesh_needs_no_trimesh(tmp_path, spot):
     assert r.stdout.strip() == "False" and (tmp_path / "c" / "s.glb").is_file()
 
 
+def test_a_run_mesh_without_normals_is_exported_smooth_across_its_uv_seams(tmp_path):
+    """A MeshData without normals gets welded_normals: the two copies of a vertex split at a
+    UV seam get one normal (trimesh's per-copy normals differ there)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, json, numpy as np\n"
+            "from sb_mitsuba.scene.mesh import MeshData\n"
+            "from sb_mitsuba.outputs.export import export_mesh\n"
+            # a fold along x = 1: vertices 1 and 2 are split into 4 and 5 (another UV chart)
+            "v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [2, 0, 1], [1, 0, 0], [1, 1, 0]],"
+            " np.float32)\n"
+            "uv = np.array([[0, 0], [.4, 0], [.4, .4], [1, 0], [.6, 0], [.6, .4]], np.float32)\n"
+            "m = MeshData(v, np.array([[0, 1, 2], [4, 3, 5]]), uv, None)\n"
+            f"out = export_mesh({str(tmp_path)!r}, 's', m, np.zeros((4, 4, 3)))\n"
+            "print(json.dumps('trimesh' in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    n = _glb_attribute(tmp_path / "s.glb", "NORMAL", 3)
+    np.testing.assert_allclose(n[1], n[4], atol=1e-6)
+    np.testing.assert_allclose(n[2], n[5], atol=1e-6)
+    assert abs(float(n[0] @ n[3])) < 0.99  # the two faces do fold
+    assert r.stdout.strip() == "false"
+
+
 def test_export_mesh_writes_both(tmp_path):
     rng = np.random.default_rng(3)
     box = trimesh.creation.box()
