@@ -217,12 +217,11 @@ class Config:
     touchup_scales: int = _f(1, "a touch-up runs the finest this many scales of the run's")
     touchup_steps: float = _f(0.75, "a touch-up runs this share of the iterations at each "
                               "scale, warm-started from the previous result")
-    # Off by default: on a 16 % region parts of 128 px cut a touch-up's time by a third and
-    # cost 1 degree of alignment (3 seeds), on a 5 % region 2 degrees for a tenth
-    # (docs/notes/2026-12-24-window-parts.md).
-    touchup_crop: int = _f(0, "a touch-up draws each view window wider or taller than this "
-                           "many pixels as a random part of this size around its region, "
-                           "faster and less aligned (0: whole windows)")
+    # Departure from drawing whole windows: on regions of 16 % and 21 % of the chart, parts
+    # were 30-35 % faster at the same alignment (touchup.PARTS_MIN_SHARE says where and why).
+    touchup_crop: int = _f(128, "a touch-up of a region covering at least 10 % of the chart "
+                           "draws each view window wider or taller than this many pixels as "
+                           "a random part of this size around the region (0: whole windows)")
     touchup_band: float = _f(0.5, "a touch-up blends its texels into the untouched texture "
                              "across a band this many times the loss's reach wide")
     # --- outputs -------------------------------------------------------------------------

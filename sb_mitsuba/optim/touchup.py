@@ -18,8 +18,9 @@ result (``stylebrush touchup``).
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
    their contour sets alone are computed for the new guide (in their windows), each view's
-   window is the box of its region pixels plus the loss's reach (with ``touchup_crop``, one
-   random part of it per draw: :meth:`ScaleLimit.window`), only the cells within that
+   window is the box of its region pixels plus the loss's reach (on a region of at least
+   ``PARTS_MIN_SHARE`` of the chart, one random ``touchup_crop``-sided part of it per draw:
+   :meth:`ScaleLimit.window`), only the cells within that
    reach of a region pixel have a style term (the others have no gradient on the region), the
    seam term keeps the pairs that can reach a region texel, and each scale runs
    ``touchup_steps`` × ``iterations`` steps.
@@ -73,6 +74,11 @@ MIN_VIEW_SHARE = 0.1
 MAX_VIEWS = 64
 #: A region covering at least this share of the chart is a full run, not a touch-up.
 FULL_RUN_SHARE = 0.9
+#: Only a region covering at least this share of the chart draws parts of its windows
+#: (``touchup_crop``). On 16 % and 21 % regions parts of 128 px were 30–35 % faster than whole
+#: windows, and over 3 seeds each 1.0° behind and 0.9° ahead of them. On a 5 % region they were
+#: 8–16 % faster but 2.3° behind over 5 seeds (docs/notes/2026-12-24-window-parts.md).
+PARTS_MIN_SHARE = 0.1
 
 
 class NothingToDo(InputError):
@@ -321,8 +327,8 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
                                   iterations=max(1, round(cfg.iterations * cfg.touchup_steps)))
     scales, timings, notices = prepare(scene, styles, run_cfg, cache_dir=cache_dir,
                                        callback=callback, device=dev, only_views=only_views)
-    grid = alignment(cfg.feature_downsample)
-    limits = [ScaleLimit(d, plan, previous, picked[s], cfg.touchup_crop, grid)
+    crop = cfg.touchup_crop if plan.share >= PARTS_MIN_SHARE else 0
+    limits = [ScaleLimit(d, plan, previous, picked[s], crop, alignment(cfg.feature_downsample))
               for s, d in enumerate(scales)]
     timings["precompute"] = time.perf_counter() - t0
     result = optimize(run_cfg, scales, callback=callback, should_stop=should_stop,

@@ -133,7 +133,8 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
     """The API: every texel of the optimized texture outside the region stays its start value
     (the previous result at that scale): remove ScaleLimit.keep and this fails. A touch-up runs
     the finest ``touchup_scales`` scales of the run's, so both end at the same (finest) shape;
-    with ``touchup_crop`` it draws parts of the windows wider than the crop."""
+    with ``touchup_crop``, on a region of at least PARTS_MIN_SHARE, it draws parts of the
+    windows wider than the crop."""
     import dataclasses
 
     from sb_mitsuba.optim import touchup as tu_module
@@ -153,7 +154,8 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
 
     monkeypatch.setattr(tu_module.ScaleLimit, "window", spy)
     shapes = []
-    for scales, crop in ((1, 0), (2, 0), (1, 64)):
+    for scales, crop, least in ((1, 0, 0.0), (2, 0, 0.0), (1, 64, 0.0), (1, 64, 1.0)):
+        monkeypatch.setattr(tu_module, "PARTS_MIN_SHARE", least)  # parts only from this share
         cfg = make_config("tiny", iterations=4, touchup_steps=1.0, touchup_scales=scales,
                           touchup_crop=crop)
         tu = touchup(scene, [load_style(STYLE)], previous, cfg, old_guide=old_guide,
@@ -168,9 +170,9 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
         assert np.array_equal(tex[frozen], start[frozen])
         assert not np.allclose(tex[~frozen], start[~frozen], atol=1e-3)  # the region did move
         assert 0 < tu.region.share < 0.9 and tu.views
-        assert any(parts) == bool(crop)
+        assert any(parts) == (crop > 0 and tu.region.share >= least)
         parts.clear()
-    assert shapes[0] == shapes[1] == shapes[2]
+    assert len(set(shapes)) == 1
 
 
 def test_cli_touchup_writes_a_run_outside_the_region_unchanged(finished_run, tmp_path):
