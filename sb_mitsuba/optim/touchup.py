@@ -75,7 +75,7 @@ MAX_VIEWS = 64
 #: A region covering at least this share of the chart is a full run, not a touch-up.
 FULL_RUN_SHARE = 0.9
 #: Only a region covering at least this share of the chart draws parts of its windows
-#: (``touchup_crop``). On 16 % and 21 % regions parts of 128 px were 30–35 % faster than whole
+#: (``touchup_crop``). On 16 % and 21 % regions parts of 128 px were 26–35 % faster than whole
 #: windows, and over 3 seeds each 1.0° behind and 0.9° ahead of them. On a 5 % region they were
 #: 8–16 % faster but 2.3° behind over 5 seeds (docs/notes/2026-12-24-window-parts.md).
 PARTS_MIN_SHARE = 0.1
