@@ -218,7 +218,8 @@ class Config:
     touchup_steps: float = _f(0.75, "a touch-up runs this share of the iterations at each "
                               "scale, warm-started from the previous result")
     # Departure from drawing whole windows: on regions of 16 % and 21 % of the chart, parts
-    # were 26-35 % faster at the same alignment (touchup.PARTS_MIN_SHARE says where and why).
+    # were 26-35 % faster, aligned within the seeds' spread of whole windows
+    # (touchup.PARTS_MIN_SHARE says where and why).
     touchup_crop: int = _f(128, "a touch-up of a region covering at least 10 % of the chart "
                            "draws each view window wider or taller than this many pixels as "
                            "a random part of this size around the region (0: whole windows)")
