@@ -180,7 +180,9 @@ class ScaleLimit:
         self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
         self.views, self.windows, self.focus = picked
         self.crop, self.grid = crop, grid
-        self.points = {v: torch.nonzero(f).numpy() for v, f in self.focus.items()}
+        # each window's focus pixels, the parts' centres (only where windows are cut)
+        self.points = {v: torch.nonzero(f).numpy() for v, f in self.focus.items()
+                       if crop > 0 and max(f.shape) > crop}
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
         # original, as a full run does; the rest of the region from the previous result.
@@ -225,8 +227,9 @@ class ScaleLimit:
     def window(self, view: int, rng: np.random.Generator) -> tuple[Window, torch.Tensor]:
         """This draw's crop of ``view``'s window and its focus (:func:`window_part` around a
         random focus pixel; the whole window when it fits in ``crop`` pixels a side)."""
-        (ys, xs), focus, points = self.windows[view], self.focus[view], self.points[view]
-        if self.crop <= 0 or max(focus.shape) <= self.crop or not len(points):
+        (ys, xs), focus = self.windows[view], self.focus[view]
+        points = self.points.get(view)
+        if points is None or not len(points):
             return self.windows[view], focus
         (sy, sx), keep = window_part(focus, points[rng.integers(len(points))], self.crop,
                                      self.grid)
