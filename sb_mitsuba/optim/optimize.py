@@ -90,19 +90,20 @@ def _render(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: in
 def view_loss(cfg: Config, data: ScaleData, tex: torch.Tensor, view: int, step: int, renderer,
               objective, windows: dict[int, Window], weights: dict[int, torch.Tensor],
               focus: torch.Tensor | None = None, crop: Window | None = None):
-    """One view's (loss, terms): its window's render (window.py), the gradient weighted per
-    pixel (``weights``: a per-view cache; footprint.py), ``crop`` cut out (a part of the
-    window, ``focus`` at its shape; touchup.py), the objective."""
+    """One view's (loss, terms): the render of its window (window.py) or of ``crop``, a part
+    of the window (``focus`` at its shape; touchup.py), the gradient weighted per pixel
+    (``weights``: a per-view cache of the windows'; footprint.py), the objective."""
     win = windows[view]
-    img = _render(cfg, data, tex, view, step, renderer, win)
+    part = win if crop is None else crop
+    img = _render(cfg, data, tex, view, step, renderer, part)
     if cfg.view_weight_cos > 0:
         if view not in weights:
             weights[view] = view_weights(data.fragments, view, data.tex_shape,
                                          cfg.view_weight_cos)[win].to(tex.device)
-        img = scale_gradient(img, weights[view])
-    if crop is not None:  # cut from the window's render: a new film crop compiles new kernels
-        img, win = img[relative_window(crop, win)], crop
-    return objective(img, view, win, jitter_scale(cfg.scale_jitter, cfg.seed, step, view), focus)
+        w = weights[view] if crop is None else weights[view][relative_window(crop, win)]
+        img = scale_gradient(img, w)
+    return objective(img, view, part, jitter_scale(cfg.scale_jitter, cfg.seed, step, view),
+                     focus)
 
 
 def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None = None,

@@ -21,6 +21,8 @@ it must not choose views or compute losses.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -49,6 +51,24 @@ def look_at(origin: np.ndarray, target: np.ndarray, up: np.ndarray):
     return mi.ScalarTransform4f().look_at(origin=[float(x) for x in origin],
                                           target=[float(x) for x in target],
                                           up=[float(x) for x in up])
+
+
+def window_camera(fov: float, res: int, window) -> tuple[float, float, float]:
+    """(x fov in degrees, principal point offset x, y) of a camera whose film of the window's
+    size sees exactly the pixels ``window`` ``((y0, y1), (x0, x1))`` of a ``res``² view with
+    horizontal field of view ``fov`` (degrees): the pixel size is the view's, and the
+    principal point offset (Mitsuba: in units of the film's size) moves the film's centre to
+    the window's."""
+    (y0, y1), (x0, x1) = window
+    h, w = y1 - y0, x1 - x0
+    half = math.tan(math.radians(fov) / 2) * w / res
+    return (math.degrees(2 * math.atan(half)), (x0 + w / 2 - res / 2) / w,
+            (y0 + h / 2 - res / 2) / h)
+
+
+def _size(window) -> tuple[int, int]:
+    (y0, y1), (x0, x1) = window
+    return y1 - y0, x1 - x0
 
 
 def mitsuba_mesh(mesh: MeshData, bsdf=None, name: str = "mesh"):
@@ -106,13 +126,9 @@ class TextureRenderer:
         bsdf = mi.load_dict({"type": "diffuse", "reflectance": _bitmap(
             tex, filter_type=filter_type, wrap_mode=wrap_mode)})
 
-        def sensor(sampler, view=0, window=None):
+        def sensor(sampler, view=0):
             film = {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
                     "pixel_format": "rgb", "sample_border": False}
-            if window is not None:  # render only the crop (rows, cols) the loss reads
-                (y0, y1), (x0, x1) = window
-                film.update(crop_offset_x=x0, crop_offset_y=y0, crop_width=x1 - x0,
-                            crop_height=y1 - y0)
             return {"type": "perspective", "fov": views.fov, "fov_axis": "x",
                     "to_world": look_at(views.origins[view], views.center, views.ups[view]),
                     "film": film, "sampler": sampler}
@@ -150,10 +166,11 @@ class TextureRenderer:
 
     def ad_sensor(self, i: int, centered: bool = False, window=None, grid: int = 0):
         """The sensor of the differentiable render posed at view ``i``; ``window`` ``(rows,
-        cols)`` slices (window.py) crops its film to those pixels; ``grid`` k > 0: a
-        stratified, non-jittered k×k sampler (the sub-cell centres ``(a + 0.5) / k``).
-        One sensor per sampler kind, re-posed by each call: render with it (and run the
-        backward pass) before the next call."""
+        cols)`` slices (window.py): a film of the window's size whose pixels are those of the
+        view's (:func:`window_camera`); ``grid`` k > 0: a stratified, non-jittered k×k
+        sampler (the sub-cell centres ``(a + 0.5) / k``). One sensor per sampler kind,
+        re-posed by each call: render with it (and run the backward pass) before the next
+        call."""
         res = self.views.resolution
         win = ((0, res), (0, res)) if window is None else \
             tuple((int(s.start), int(s.stop)) for s in window)
@@ -164,16 +181,22 @@ class TextureRenderer:
                        if grid else
                        {"type": "stratified", "sample_count": 1, "jitter": False} if centered
                        else {"type": "independent", "sample_count": 4})
-            sensor = mi.load_dict(self._sensor_dict(sampler, i, win))
-            self._ad_sensors[kind] = [sensor, mi.traverse(sensor), (i, win)]
+            sensor = mi.load_dict(self._sensor_dict(sampler, i))
+            self._ad_sensors[kind] = [sensor, mi.traverse(sensor), None]
         entry = self._ad_sensors[kind]
         sensor, params, posed = entry
         if posed != (i, win):
             (y0, y1), (x0, x1) = win
             params["to_world"] = look_at(self.views.origins[i], self.views.center,
                                          self.views.ups[i])
-            params["film.crop_offset"] = mi.ScalarPoint2u(x0, y0)
-            params["film.crop_size"] = mi.ScalarVector2u(x1 - x0, y1 - y0)
+            if posed is None or _size(posed[1]) != _size(win):  # a literal: new kernels
+                params["film.size"] = mi.ScalarVector2u(x1 - x0, y1 - y0)
+            fov, ppx, ppy = window_camera(self.views.fov, res, win)
+            # Opaque values: moving a window of the same size compiles no kernel (a film crop
+            # offset is a literal of the kernels, and a touch-up draws a new part each step).
+            params["x_fov"] = mi.Float(fov)
+            params["principal_point_offset_x"] = mi.Float(ppx)
+            params["principal_point_offset_y"] = mi.Float(ppy)
             params.update()
             entry[2] = (i, win)
         return sensor
@@ -209,7 +232,7 @@ class TextureRenderer:
                 gradient of the returned noisy image. The centred render has no randomness:
                 there it is the exact gradient of the returned image.
             window: ``(rows, cols)`` slices of the view (window.py) to render, or ``None`` for
-                the whole view. Only those pixels are sampled (the film's crop); a centred
+                the whole view. Only those pixels are sampled (:func:`window_camera`); a centred
                 render of a window equals the window of the whole centred render.
             grid: k > 0 renders k×k samples per pixel at the sub-cell centres (stratified,
                 not jittered; ``spp`` is ignored): no randomness either, the reference of

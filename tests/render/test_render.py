@@ -73,8 +73,9 @@ def test_one_sensor_reposed_for_every_view_renders_each_view_as_a_fresh_renderer
 
 
 def test_windowed_mitsuba_render_is_the_window_of_the_whole_view(setup):
-    """The loop renders only the loss's window (the film's crop): centred, it equals that window
-    of the whole render, and its gradient reaches the same texels with the same values."""
+    """The loop renders only the loss's window (a film of its size, ``window_camera``): centred,
+    it equals that window of the whole render, and its gradient reaches the same texels with
+    the same values."""
     tex, views, renderer, frags = setup
     view = 1
     win = ys, xs = slice(8, 40), slice(4, 44)  # not square, off the corner, through the object
@@ -97,6 +98,33 @@ def test_windowed_mitsuba_render_is_the_window_of_the_whole_view(setup):
     # the same texels, the same values up to float rounding (gradients up to ~2 here)
     assert torch.equal(grads[0] != 0, grads[1] != 0)
     assert torch.allclose(grads[0], grads[1], rtol=1e-5, atol=1e-4)
+
+
+def test_a_window_moved_in_its_view_compiles_no_kernel(setup):
+    """A touch-up renders another part of a window at each step: a window of the same size at
+    another place reuses the kernels of the forward and backward pass (its place is an opaque
+    camera value, not a literal of the kernels as a film crop's offset is)."""
+    import drjit as dr
+
+    tex, views, renderer, frags = setup
+    t = torch.tensor(tex, requires_grad=True)
+
+    def render(y, x):
+        rgb, _ = renderer.render_mitsuba(t, 1, spp=4, seed=3,
+                                         window=(slice(y, y + 24), slice(x, x + 20)))
+        rgb.sum().backward()
+
+    render(4, 6)  # this size's kernels: compiled, or loaded from Dr.Jit's cache
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # returns and clears the history
+        for y, x in [(10, 20), (0, 0), (24, 28)]:
+            render(y, x)
+        launched = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert launched and all(k["cache_hit"] for k in launched), \
+        [k["cache_hit"] for k in launched]
 
 
 def test_samples_per_pixel_cover_the_footprint():
