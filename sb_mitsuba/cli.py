@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
+import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -285,5 +287,20 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def console() -> NoReturn:
+    """The ``stylebrush`` command: :func:`main`, then the process ends without tearing the
+    interpreter down. That teardown (torch's modules, mostly) cost 0.5–1 s after every command,
+    and every file is written, closed and renamed into place before :func:`main` returns. With
+    Ray loaded (``batch``) the exit is the normal one: Ray's exit handlers stop its local
+    cluster."""
+    rc = main()
+    if "ray" in sys.modules:
+        sys.exit(rc)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

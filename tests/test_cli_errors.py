@@ -452,6 +452,21 @@ def test_debug_shows_the_traceback(assets, tmp_path):
     assert not out.exists()
 
 
+def test_the_command_skips_teardown_but_keeps_its_output_and_status(tmp_path):
+    """``stylebrush`` (:func:`sb_mitsuba.cli.console`) ends the process without the
+    interpreter's teardown: its exit status is main's, and what it printed to a pipe (block
+    buffered) arrives; an exit handler, which a normal exit would run, does not run."""
+    code = ("import atexit, sys; from sb_mitsuba.cli import console; "
+            "atexit.register(lambda: print('teardown ran')); "
+            f"sys.argv = ['stylebrush', 'eval', {str(tmp_path / 'none')!r}]; "
+            "print('buffered', end=''); console()")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path)
+    assert p.returncode == 2, p.stderr
+    assert p.stdout == "buffered"
+    assert "is not a finished run folder" in p.stderr and "Traceback" not in p.stderr
+
+
 # ------------------------------------------------------------------------------------------
 # The output folder
 # ------------------------------------------------------------------------------------------
