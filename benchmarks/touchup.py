@@ -3,8 +3,8 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
 
     python benchmarks/touchup.py --scene scenes/spot/spot.xml \\
         --style scenes/styles/starry_night.jpg --preset preview --out out/touchup \\
-        [--shares 0.002 0.02 0.08] [--reuse] [--no-full] [--touchup-steps F] [--touchup-crop P]
-        [--tag _VARIANT]
+        [--shares 0.002 0.02 0.08] [--seeds 0 1 2] [--reuse] [--no-full] [--touchup-steps F]
+        [--touchup-crop P] [--tag _VARIANT]
 
 1. A full ``stylebrush run`` (``OUT/full``), timed.
 2. For each share f: the scene's guide repainted with straight 45° lines inside a square of the
@@ -13,6 +13,8 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
    the process; and (unless ``--no-full``) a full run from scratch with that guide. "Warm": the
    fragments and style dictionaries are cached; the edited guide's contour sets are not (they
    are deleted before each timed process, as a real edit's would be new).
+   With ``--seeds``, each touch-up and full rerun is made once per seed (``--seed S``; folders
+   ``_sS`` for S ≠ 0): a seed moves the alignment by 2–7°, so compare means over seeds.
 3. Per touch-up: wall seconds beside the full rerun's (both warm-cache processes), the
    region's share of the chart (run.json), alignment to the new guide on the suite's 16
    held-out views counted only where they see the changed texels (``stylebrush eval``'s
@@ -20,7 +22,8 @@ docs/PERFORMANCE.md "Touch-ups", README's before/after picture)
    texture's mean squared gradient in the blend band over the previous texture's there (1 =
    the band adds no edge) and over the touch-up's inside the region.
 
-Prints a markdown table and writes it to ``OUT/touchup.md``, with ``OUT/touchup.png``: crops of
+Prints a markdown table (means over the seeds, and the alignments' standard deviation over
+them) and writes it to ``OUT/touchup.md``, with ``OUT/touchup.png``: crops of
 the new guide, the previous result, the touch-up, the full rerun and the region, around the
 largest edit.
 """
@@ -102,6 +105,17 @@ def held_out_alignment(run_dir: Path, region: np.ndarray) -> float:
     return float(m["heldout"].get("align_mean_deg", float("nan")))
 
 
+def seed_means(runs: list[dict]) -> dict:
+    """One table row from the per-seed rows of a share: the mean of every number, and the
+    standard deviation over the seeds of each alignment (``align_*_sd``; 0 for one seed)."""
+    row = {k: float(np.mean([r[k] for r in runs])) for k in runs[0] if k != "seed"}
+    for k in ("align_touchup", "align_full"):
+        if k in row:
+            row[f"{k}_sd"] = float(np.std([r[k] for r in runs], ddof=1)) if len(runs) > 1 \
+                else 0.0
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="scenes/spot/spot.xml")
@@ -111,6 +125,8 @@ def main() -> None:
     ap.add_argument("--shares", type=float, nargs="+", default=[0.002, 0.02, 0.08],
                     help="shares of the chart whose guide lines are turned (the region, grown "
                          "by the loss's reach, is larger: run.json says how much)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0],
+                    help="the touch-ups' and full reruns' seeds (the table shows means)")
     ap.add_argument("--reuse", action="store_true", help="keep finished runs in OUT")
     ap.add_argument("--touchup-steps", type=float, default=None,
                     help="the touch-ups' share of the iterations (default: the config's)")
@@ -153,36 +169,45 @@ def main() -> None:
         new, box = edited_guide(guide, chart, f)
         gpath = out / f"guide_{f:g}.png"
         save_image(gpath, new)
-        name = f"touchup_{f:g}{args.tag}"
-        steps = [] if args.touchup_steps is None else ["--touchup-steps", str(args.touchup_steps)]
-        steps += [] if args.touchup_crop is None else ["--touchup-crop", str(args.touchup_crop)]
-        secs = run(name, [py, "-m", "sb_mitsuba.cli", "touchup", str(out / "full"), "--guide",
-                          str(gpath), "--out", str(out / name), "--no-previews", "--force",
-                          *steps])
-        if not (out / name / "run.json").is_file():  # the edit changed no contour field
-            print(f"share {f:g}: nothing to do (see {out / f'{name}.log'})", flush=True)
+        opts = [] if args.touchup_steps is None else ["--touchup-steps", str(args.touchup_steps)]
+        opts += [] if args.touchup_crop is None else ["--touchup-crop", str(args.touchup_crop)]
+        runs = []
+        for seed in args.seeds:
+            tail = "" if seed == 0 else f"_s{seed}"
+            name = f"touchup_{f:g}{args.tag}{tail}"
+            secs = run(name, [py, "-m", "sb_mitsuba.cli", "touchup", str(out / "full"),
+                              "--guide", str(gpath), "--out", str(out / name), "--no-previews",
+                              "--force", "--seed", str(seed), *opts])
+            if not (out / name / "run.json").is_file():  # the edit changed no contour field
+                print(f"share {f:g}: nothing to do (see {out / f'{name}.log'})", flush=True)
+                break
+            info = json.loads((out / name / "run.json").read_text())
+            region = load_image(out / name / "region.png", mode="gray")
+            changed = region >= 0.99
+            tex = load_image(out / name / "texture.png")
+            band_prev, band_inside = border_ratios(tex, load_image(out / "full" / "texture.png"),
+                                                   region, chart)
+            r = {"share": f, "seed": seed, "region": info["region"]["share"], "seconds": secs,
+                 "of_full": secs / full_s, "band_vs_before": band_prev,
+                 "band_vs_inside": band_inside,
+                 "align_touchup": held_out_alignment(out / name, changed)}
+            if not args.no_full:
+                fname = f"full_{f:g}{tail}"
+                r["full_seconds"] = run(fname, [*base, "--guide", str(gpath), "--seed",
+                                                str(seed), "--out", str(out / fname)])
+                r["align_full"] = held_out_alignment(out / fname, changed)
+            runs.append(r)
+            print(json.dumps(r), flush=True)
+        if not runs:
             continue
-        info = json.loads((out / name / "run.json").read_text())
-        region = load_image(out / name / "region.png", mode="gray")
-        changed = region >= 0.99
-        tex = load_image(out / name / "texture.png")
-        band_prev, band_inside = border_ratios(tex, load_image(out / "full" / "texture.png"),
-                                               region, chart)
-        row = {"share": f, "region": info["region"]["share"], "seconds": secs,
-               "of_full": secs / full_s, "band_vs_before": band_prev,
-               "band_vs_inside": band_inside,
-               "align_touchup": held_out_alignment(out / name, changed)}
-        if not args.no_full:
-            fname = f"full_{f:g}"
-            row["full_seconds"] = run(fname, [*base, "--guide", str(gpath), "--out",
-                                              str(out / fname)])
-            row["align_full"] = held_out_alignment(out / fname, changed)
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-        if f == max(args.shares):  # the largest edit makes the picture
-            figure(out, new, box, name, None if args.no_full else f"full_{f:g}")
+        rows.append(seed_means(runs))
+        if f == max(args.shares):  # the largest edit makes the picture (the first seed's)
+            first = f"{args.tag}{'' if args.seeds[0] == 0 else f'_s{args.seeds[0]}'}"
+            figure(out, new, box, f"touchup_{f:g}{first}",
+                   None if args.no_full else f"full_{f:g}{first[len(args.tag):]}")
     lines = [f"Full run: {full_s:.1f} s ({args.preset}, {Path(args.scene).name} × "
-             f"{Path(args.style).name}).", "",
+             f"{Path(args.style).name}). Seeds {' '.join(map(str, args.seeds))}: means over "
+             "them (± the alignments' standard deviation).", "",
              "| edited | region | touch-up s | full rerun s | ratio | band ÷ before | "
              "band ÷ inside | align touch-up ° | align full rerun ° |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -191,8 +216,9 @@ def main() -> None:
         rerun = r.get("full_seconds", nan)
         lines.append(f"| {r['share']:.1%} | {r['region']:.1%} | {r['seconds']:.1f} | "
                      f"{rerun:.1f} | {r['seconds'] / rerun:.2f} | {r['band_vs_before']:.2f} | "
-                     f"{r['band_vs_inside']:.2f} | {r['align_touchup']:.1f} | "
-                     f"{r.get('align_full', nan):.1f} |")
+                     f"{r['band_vs_inside']:.2f} | {r['align_touchup']:.1f} "
+                     f"± {r['align_touchup_sd']:.1f} | {r.get('align_full', nan):.1f} "
+                     f"± {r.get('align_full_sd', nan):.1f} |")
     text = "\n".join(lines)
     (out / f"touchup{args.tag}.md").write_text(text + "\n")
     print(text)
