@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sb_mitsuba  # noqa: F401  (first: it sets OMP_WAIT_POLICY before torch loads)
+import sb_mitsuba  # noqa: F401  (first: it sets OpenMP's spin before torch loads)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"
