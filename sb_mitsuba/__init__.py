@@ -21,7 +21,7 @@ __version__ = "0.1.0"
 # Dr.Jit's own thread pool, which renders in the loop between torch's kernels: the Mitsuba step
 # 1.38 s spinning, 0.94 s passive (benchmarks/speed.py, preview, 2-core AVX2 CPU). Workers that
 # never spin (OMP_WAIT_POLICY=PASSIVE) sleep and wake between every two small kernels: the
-# contour fields took 2.4-2.6 s of a touch-up, 1.2-1.4 s with a short spin, and a preview run
+# contour fields took 2.4-2.8 s of a touch-up, 1.2-2.2 s with a short spin, and a preview run
 # 63.7-66.7 s against 61.7-62.2 s (docs/notes/2026-12-25-part-render.md). So a short spin
 # (GOMP_SPINCOUNT, in busy-wait iterations). A wait policy or spin count the user set is kept.
 if "OMP_WAIT_POLICY" not in os.environ:
