@@ -164,6 +164,7 @@ def main() -> None:
     guide = scene.guide
     chart = chart_texels(scene.mesh, guide.shape)
     full_s = run("full", [*base, "--out", str(out / "full")])
+    previous = load_image(out / "full" / "texture.png")
     rows = []
     for f in args.shares:
         new, box = edited_guide(guide, chart, f)
@@ -171,7 +172,7 @@ def main() -> None:
         save_image(gpath, new)
         opts = [] if args.touchup_steps is None else ["--touchup-steps", str(args.touchup_steps)]
         opts += [] if args.touchup_crop is None else ["--touchup-crop", str(args.touchup_crop)]
-        runs = []
+        runs, pictured = [], None  # the first seed's touch-up and rerun make the picture
         for seed in args.seeds:
             tail = "" if seed == 0 else f"_s{seed}"
             name = f"touchup_{f:g}{args.tag}{tail}"
@@ -185,26 +186,24 @@ def main() -> None:
             region = load_image(out / name / "region.png", mode="gray")
             changed = region >= 0.99
             tex = load_image(out / name / "texture.png")
-            band_prev, band_inside = border_ratios(tex, load_image(out / "full" / "texture.png"),
-                                                   region, chart)
+            band_prev, band_inside = border_ratios(tex, previous, region, chart)
             r = {"share": f, "seed": seed, "region": info["region"]["share"], "seconds": secs,
                  "of_full": secs / full_s, "band_vs_before": band_prev,
                  "band_vs_inside": band_inside,
                  "align_touchup": held_out_alignment(out / name, changed)}
-            if not args.no_full:
-                fname = f"full_{f:g}{tail}"
+            fname = None if args.no_full else f"full_{f:g}{tail}"
+            if fname is not None:
                 r["full_seconds"] = run(fname, [*base, "--guide", str(gpath), "--seed",
                                                 str(seed), "--out", str(out / fname)])
                 r["align_full"] = held_out_alignment(out / fname, changed)
             runs.append(r)
+            pictured = pictured or (name, fname)
             print(json.dumps(r), flush=True)
         if not runs:
             continue
         rows.append(seed_means(runs))
-        if f == max(args.shares):  # the largest edit makes the picture (the first seed's)
-            first = f"{args.tag}{'' if args.seeds[0] == 0 else f'_s{args.seeds[0]}'}"
-            figure(out, new, box, f"touchup_{f:g}{first}",
-                   None if args.no_full else f"full_{f:g}{first[len(args.tag):]}")
+        if f == max(args.shares):  # the largest edit makes the picture
+            figure(out, new, box, *pictured)
     lines = [f"Full run: {full_s:.1f} s ({args.preset}, {Path(args.scene).name} × "
              f"{Path(args.style).name}). Seeds {' '.join(map(str, args.seeds))}: means over "
              "them (± the alignments' standard deviation).", "",
