@@ -53,7 +53,14 @@ from ..render.footprint import scale_sizes, texels_per_pixel
 from ..render.fragments import render_fragments
 from ..render.render import sample_nearest
 from ..render.variant import choose_variant, torch_device
-from ..render.window import RECEPTIVE_RADIUS, Window, alignment, foreground_window, window_part
+from ..render.window import (
+    RECEPTIVE_RADIUS,
+    Window,
+    absolute_window,
+    alignment,
+    foreground_window,
+    window_part,
+)
 from ..scene.charts import chart_texels
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
@@ -227,14 +234,12 @@ class ScaleLimit:
     def window(self, view: int, rng: np.random.Generator) -> tuple[Window, torch.Tensor]:
         """This draw's crop of ``view``'s window and its focus (:func:`window_part` around a
         random focus pixel; the whole window when it fits in ``crop`` pixels a side)."""
-        (ys, xs), focus = self.windows[view], self.focus[view]
+        win, focus = self.windows[view], self.focus[view]
         points = self.points.get(view)
         if points is None or not len(points):
-            return self.windows[view], focus
-        (sy, sx), keep = window_part(focus, points[rng.integers(len(points))], self.crop,
-                                     self.grid)
-        return (slice(ys.start + sy.start, ys.start + sy.stop),
-                slice(xs.start + sx.start, xs.start + sx.stop)), keep
+            return win, focus
+        part, keep = window_part(focus, points[rng.integers(len(points))], self.crop, self.grid)
+        return absolute_window(part, win), keep
 
     def draw(self, rng: np.random.Generator, k: int) -> np.ndarray:
         return rng.choice(self.views, size=min(k, len(self.views)), replace=False)

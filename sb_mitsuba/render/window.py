@@ -107,6 +107,14 @@ def relative_window(win: Window, outer: Window) -> Window:
             slice(xs.start - ox.start, xs.stop - ox.start))
 
 
+def absolute_window(part: Window, outer: Window) -> Window:
+    """``part``, given in the coordinates of ``outer``'s crop, in the view's (the inverse of
+    :func:`relative_window`)."""
+    (ys, xs), (oy, ox) = part, outer
+    return (slice(oy.start + ys.start, oy.start + ys.stop),
+            slice(ox.start + xs.start, ox.start + xs.stop))
+
+
 def window_fraction(win: Window, shape: tuple[int, int]) -> float:
     """Share of the image's pixels inside ``win`` (0–1)."""
     ys, xs = win

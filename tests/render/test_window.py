@@ -14,9 +14,11 @@ from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
 from sb_mitsuba.render.window import (
     RECEPTIVE_RADIUS,
     SIZE_BUCKET,
+    absolute_window,
     alignment,
     foreground_window,
     full_window,
+    relative_window,
     window_part,
 )
 from sb_mitsuba.scene.imageio import load_image
@@ -118,6 +120,18 @@ def test_a_window_part_keeps_the_cells_that_read_only_the_part():
                 assert rows.max() < sl.stop - sl.start - RECEPTIVE_RADIUS
     (sy, sx), keep = window_part(focus[:100, :120], (50, 60), 128, 4)  # it fits: all of it
     assert (sy, sx) == (slice(0, 100), slice(0, 120)) and torch.equal(keep, focus[:100, :120])
+
+
+def test_a_part_in_the_view_and_in_its_window_are_the_same_pixels():
+    """absolute_window and relative_window undo each other, and the view's pixels of a part
+    are the window's pixels of it."""
+    view = torch.arange(200 * 180).view(200, 180)
+    outer = (slice(30, 190), slice(12, 170))
+    part = (slice(8, 136), slice(20, 148))
+    inside = absolute_window(part, outer)
+    assert inside == (slice(38, 166), slice(32, 160))
+    assert relative_window(inside, outer) == part
+    assert torch.equal(view[inside], view[outer][part])
 
 
 def test_a_window_parts_style_term_is_the_windows_on_the_same_cells(scale):
