@@ -218,11 +218,11 @@ class Config:
     touchup_steps: float = _f(0.75, "a touch-up runs this share of the iterations at each "
                               "scale, warm-started from the previous result")
     # Departure from drawing whole windows: on regions of 16 % and 21 % of the chart, parts
-    # were 26-35 % faster, aligned within the seeds' spread of whole windows
-    # (touchup.PARTS_MIN_SHARE says where and why).
-    touchup_crop: int = _f(128, "a touch-up of a region covering at least 10 % of the chart "
-                           "draws each view window wider or taller than this many pixels as "
-                           "a random part of this size around the region (0: whole windows)")
+    # were 26-35 % faster; centred on the changed texels, as well aligned as whole windows on
+    # a 5 % region and 1.0-1.5 degrees from a full rerun (docs/notes/2026-12-25-part-centres.md).
+    touchup_crop: int = _f(128, "a touch-up draws each view window wider or taller than this "
+                           "many pixels as a part of this size around a random pixel that "
+                           "sees a changed texel (0: whole windows)")
     touchup_band: float = _f(0.5, "a touch-up blends its texels into the untouched texture "
                              "across a band this many times the loss's reach wide")
     # --- outputs -------------------------------------------------------------------------

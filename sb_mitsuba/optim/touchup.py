@@ -18,10 +18,10 @@ result (``stylebrush touchup``).
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
    most are drawn (a view with under ``MIN_VIEW_SHARE`` of the best one's region pixels never),
    their contour sets alone are computed for the new guide (in their windows), each view's
-   window is the box of its region pixels plus the loss's reach (on a region of at least
-   ``PARTS_MIN_SHARE`` of the chart, one random ``touchup_crop``-sided part of it per draw:
-   :meth:`ScaleLimit.window`), only the cells within that
-   reach of a region pixel have a style term (the others have no gradient on the region), the
+   window is the box of its region pixels plus the loss's reach (a window wider or taller than
+   ``touchup_crop`` is drawn as one ``touchup_crop``-sided part of it per draw, centred on a
+   random pixel that sees a changed texel: :meth:`ScaleLimit.window`), only the cells within
+   that reach of a region pixel have a style term (the others have no gradient on the region), the
    seam term keeps the pairs that can reach a region texel, and each scale runs
    ``touchup_steps`` × ``iterations`` steps.
 4. The caller composes the output (:func:`compose`): the new texture inside the region, blended
@@ -81,11 +81,6 @@ MIN_VIEW_SHARE = 0.1
 MAX_VIEWS = 64
 #: A region covering at least this share of the chart is a full run, not a touch-up.
 FULL_RUN_SHARE = 0.9
-#: Only a region covering at least this share of the chart draws parts of its windows
-#: (``touchup_crop``). On 16 % and 21 % regions parts of 128 px were 26–35 % faster than whole
-#: windows, and over 3 seeds each 1.0° behind and 0.9° ahead of them. On a 5 % region they were
-#: 8–16 % faster but 2.3° behind over 5 seeds (docs/notes/2026-12-24-window-parts.md).
-PARTS_MIN_SHARE = 0.1
 
 
 class NothingToDo(InputError):
@@ -143,14 +138,18 @@ def plan_region(changed: np.ndarray, chart: np.ndarray, reach: float, band: floa
     return Region(changed, w, share, reach)
 
 
-def region_views(frags, movable: torch.Tensor, downsample: int,
-                 wrap_mode: str) -> tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor]]:
+Picked = tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor], dict[int, torch.Tensor]]
+
+
+def region_views(frags, movable: torch.Tensor, changed: torch.Tensor, downsample: int,
+                 wrap_mode: str) -> Picked:
     """The views of ``frags`` that see the ``movable`` texels ((H, W) bool at a scale's
     texture shape) most — at most ``MAX_VIEWS``, each with at least ``MIN_VIEW_SHARE`` of the
     best view's region pixels, sorted — each one's window (the box of its region pixels plus
-    the loss's reach) and its focus: the window's (h, w) bool pixels within the loss's reach
-    of a region pixel, the only cells whose style term has a gradient on the region."""
-    counts, hits = [], {}
+    the loss's reach), its focus: the window's (h, w) bool pixels within the loss's reach
+    of a region pixel, the only cells whose style term has a gradient on the region, and its
+    centres: the focus pixels that see a ``changed`` texel ((H, W) bool, inside ``movable``)."""
+    counts, hits, seen = [], {}, {}
     for v in range(len(frags)):
         m = frags.mask(v)
         hit = sample_nearest(movable.to(torch.int64), frags.uv(v), m, fill=0,
@@ -158,17 +157,20 @@ def region_views(frags, movable: torch.Tensor, downsample: int,
         counts.append(int(hit.sum()))
         if counts[-1]:
             hits[v] = hit
+            seen[v] = sample_nearest(changed.to(torch.int64), frags.uv(v), m, fill=0,
+                                     wrap_mode=wrap_mode).bool() & m
     counts = np.asarray(counts)
     best = counts.max() if len(counts) else 0
     order = np.argsort(-counts, kind="stable")[:MAX_VIEWS]
     views = np.sort(order[counts[order] >= max(1, MIN_VIEW_SHARE * best)])
-    windows, focus = {}, {}
+    windows, focus, centres = {}, {}, {}
     for v in map(int, views):  # only the views drawn: the distance transforms cost
         windows[v] = ys, xs = foreground_window(hits[v], downsample)
         # every region pixel lies in the window, so the distances inside it are the view's
         near = distance_transform_edt(~hits[v][ys, xs].numpy()) <= RECEPTIVE_RADIUS
         focus[v] = torch.from_numpy(near)
-    return views, windows, focus
+        centres[v] = focus[v] & seen[v][ys, xs]
+    return views, windows, focus, centres
 
 
 def movable_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:
@@ -176,24 +178,35 @@ def movable_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:
     return torch.from_numpy(resize_image(region.weight, shape) > 0)
 
 
+def changed_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:
+    """(H, W) bool: the texels of a scale's texture ``shape`` whose guide changed."""
+    return torch.from_numpy(resize_image(region.changed.astype(np.float32), shape) > 0)
+
+
 class ScaleLimit:
     """One scale of a touch-up: the views to draw, their windows, the warm start and the texels
     that may move (``optimize``'s ``limits``)."""
 
     def __init__(self, data: ScaleData, region: Region, previous: np.ndarray,
-                 picked: tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor]],
-                 crop: int = 0, grid: int = 4) -> None:
+                 picked: Picked, crop: int = 0, grid: int = 4) -> None:
         self.movable = movable_texels(region, data.tex_shape)[..., None]
         self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
-        self.views, self.windows, self.focus = picked
+        self.views, self.windows, self.focus, centres = picked
         self.crop, self.grid = crop, grid
-        # each window's focus pixels, the parts' centres (only where windows are cut)
-        self.points = {v: torch.nonzero(f).numpy() for v, f in self.focus.items()
-                       if crop > 0 and max(f.shape) > crop}
+        # The parts' centres, only where windows are cut: the pixels that see a changed texel
+        # (a view that sees none: its focus pixels). Those texels start afresh (below) and have
+        # the most to learn; centred on any focus pixel, parts on a 21 % region were 3.6° less
+        # aligned than a full rerun over 8 seeds, centred on them 1.0°
+        # (docs/notes/2026-12-25-part-centres.md).
+        self.points = {}
+        for v, f in self.focus.items():
+            if crop > 0 and max(f.shape) > crop:
+                c = centres.get(v)
+                self.points[v] = torch.nonzero(c if c is not None and c.any() else f).numpy()
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
         # original, as a full run does; the rest of the region from the previous result.
-        fresh = resize_image(region.changed.astype(np.float32), data.tex_shape) > 0
+        fresh = changed_texels(region, data.tex_shape).numpy()
         self.fresh = fresh[..., None] & self.movable.numpy()
         self.original = np.asarray(data.original, np.float32)
         # The seam term's pairs that can move a region texel (a bilinear lookup's taps lie
@@ -233,7 +246,7 @@ class ScaleLimit:
 
     def window(self, view: int, rng: np.random.Generator) -> tuple[Window, torch.Tensor]:
         """This draw's crop of ``view``'s window and its focus (:func:`window_part` around a
-        random focus pixel; the whole window when it fits in ``crop`` pixels a side)."""
+        random one of its centres; the whole window when it fits in ``crop`` pixels a side)."""
         win, focus = self.windows[view], self.focus[view]
         points = self.points.get(view)
         if points is None or not len(points):
@@ -323,10 +336,11 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
     if plan.share >= FULL_RUN_SHARE:
         raise InputError(f"the change reaches {plan.share:.0%} of the chart: that is a full "
                          "run; run `stylebrush run` with the new guide instead")
-    picked: dict[int, tuple] = {}
+    picked: dict[int, Picked] = {}
 
     def only_views(s: int, frags, tex_shape: tuple[int, int]) -> dict[int, Window]:
-        picked[s] = region_views(frags, movable_texels(plan, tex_shape), cfg.feature_downsample,
+        picked[s] = region_views(frags, movable_texels(plan, tex_shape),
+                                 changed_texels(plan, tex_shape), cfg.feature_downsample,
                                  scene.wrap_mode)
         return picked[s][1]
 
@@ -335,8 +349,8 @@ def touchup(scene: SceneInput, styles: list[Style], previous: np.ndarray,
                                   iterations=max(1, round(cfg.iterations * cfg.touchup_steps)))
     scales, timings, notices = prepare(scene, styles, run_cfg, cache_dir=cache_dir,
                                        callback=callback, device=dev, only_views=only_views)
-    crop = cfg.touchup_crop if plan.share >= PARTS_MIN_SHARE else 0
-    limits = [ScaleLimit(d, plan, previous, picked[s], crop, alignment(cfg.feature_downsample))
+    limits = [ScaleLimit(d, plan, previous, picked[s], cfg.touchup_crop,
+                         alignment(cfg.feature_downsample))
               for s, d in enumerate(scales)]
     timings["precompute"] = time.perf_counter() - t0
     result = optimize(run_cfg, scales, callback=callback, should_stop=should_stop,

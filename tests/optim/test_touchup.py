@@ -78,7 +78,7 @@ def test_a_touchups_seam_pairs_give_the_whole_terms_gradient_on_its_region(spot,
     data = SimpleNamespace(tex_shape=shape, original=rng.random((*shape, 3)), seams=seams,
                            sampling={"wrap_mode": "repeat"})
     lim = ScaleLimit(data, region, rng.random((*shape, 3)).astype(np.float32),
-                     (np.zeros(0, np.int64), {}, {}))
+                     (np.zeros(0, np.int64), {}, {}, {}))
     assert 0 < len(lim.seams[0]) < 0.2 * len(seams[0])
     tex = torch.rand(*shape, 3, requires_grad=True)
     seam_loss(tex, *seams).backward()
@@ -133,8 +133,7 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
     """The API: every texel of the optimized texture outside the region stays its start value
     (the previous result at that scale): remove ScaleLimit.keep and this fails. A touch-up runs
     the finest ``touchup_scales`` scales of the run's, so both end at the same (finest) shape;
-    with ``touchup_crop``, on a region of at least PARTS_MIN_SHARE, it draws parts of the
-    windows wider than the crop."""
+    with ``touchup_crop`` it draws parts of the windows wider than the crop."""
     import dataclasses
 
     from sb_mitsuba.optim import touchup as tu_module
@@ -154,8 +153,7 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
 
     monkeypatch.setattr(tu_module.ScaleLimit, "window", spy)
     shapes = []
-    for scales, crop, least in ((1, 0, 0.0), (2, 0, 0.0), (1, 64, 0.0), (1, 64, 1.0)):
-        monkeypatch.setattr(tu_module, "PARTS_MIN_SHARE", least)  # parts only from this share
+    for scales, crop in ((1, 0), (2, 0), (1, 64)):
         cfg = make_config("tiny", iterations=4, touchup_steps=1.0, touchup_scales=scales,
                           touchup_crop=crop)
         tu = touchup(scene, [load_style(STYLE)], previous, cfg, old_guide=old_guide,
@@ -170,7 +168,7 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
         assert np.array_equal(tex[frozen], start[frozen])
         assert not np.allclose(tex[~frozen], start[~frozen], atol=1e-3)  # the region did move
         assert 0 < tu.region.share < 0.9 and tu.views
-        assert any(parts) == (crop > 0 and tu.region.share >= least)
+        assert any(parts) == (crop > 0)
         parts.clear()
     assert len(set(shapes)) == 1
 
@@ -274,7 +272,7 @@ def test_each_views_focus_is_the_reach_of_its_region_pixels(spot, tmp_path):
     box = np.zeros_like(chart)
     box[cy - 12:cy + 12, cx - 12:cx + 12] = True
     movable = torch.from_numpy(box & chart)
-    views, windows, focus = region_views(frags, movable, 4, spot.wrap_mode)
+    views, windows, focus, _ = region_views(frags, movable, movable, 4, spot.wrap_mode)
     assert len(views) and set(windows) == set(focus) == {int(v) for v in views}
     beyond = 0
     for v in map(int, views):
@@ -288,3 +286,50 @@ def test_each_views_focus_is_the_reach_of_its_region_pixels(spot, tmp_path):
         assert f[dist <= RECEPTIVE_RADIUS].all() and not f[dist > RECEPTIVE_RADIUS].any()
         beyond += int((dist > RECEPTIVE_RADIUS).sum())
     assert beyond > 0  # the windows hold pixels beyond the reach: the focus drops cells
+
+
+def test_a_cut_windows_parts_are_centred_where_the_guide_changed(spot, tmp_path):
+    """A window wider than the crop is drawn as parts centred on pixels that see a changed
+    texel: every part's focus holds such a pixel, though the window's focus holds many that
+    see none (centred on any focus pixel, most parts miss the changed corner)."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from sb_mitsuba.optim.touchup import Region, ScaleLimit, region_views
+    from sb_mitsuba.render.fragments import render_fragments
+    from sb_mitsuba.render.render import sample_nearest
+    from sb_mitsuba.scene.charts import chart_texels
+    from sb_mitsuba.scene.views import make_views
+
+    shape = (256, 256)
+    frags = render_fragments(spot.mesh, make_views(spot.mesh.vertices, 8, 256),
+                             cache_dir=tmp_path)
+    chart = chart_texels(spot.mesh, shape)
+    ys, xs = np.nonzero(chart)
+    cy, cx = int(ys.mean()), int(xs.mean())
+    box = np.zeros(shape, bool)
+    box[cy - 40:cy + 40, cx - 40:cx + 40] = True
+    changed = np.zeros(shape, bool)
+    changed[cy - 40:cy - 30, cx - 40:cx - 30] = True
+    changed &= chart
+    region = Region(changed, (box & chart).astype(np.float32), 0.2, 8.0)
+    picked = region_views(frags, torch.from_numpy(box & chart), torch.from_numpy(changed), 4,
+                          spot.wrap_mode)
+    data = SimpleNamespace(tex_shape=shape, original=np.zeros((*shape, 3), np.float32),
+                           seams=None, sampling={"wrap_mode": spot.wrap_mode})
+    lim = ScaleLimit(data, region, np.zeros((*shape, 3), np.float32), picked, crop=64)
+    rng = np.random.default_rng(0)
+    cut = 0
+    for v in lim.points:
+        sees = sample_nearest(torch.from_numpy(changed).to(torch.int64), frags.uv(v),
+                              frags.mask(v), fill=0, wrap_mode=spot.wrap_mode).bool()
+        if not sees.any():
+            continue
+        cut += 1
+        (wy, wx), focus = lim.windows[v], lim.focus[v]
+        assert (focus & ~sees[wy, wx]).sum() > 4 * (focus & sees[wy, wx]).sum()
+        for _ in range(20):
+            (py, px), keep = lim.window(v, rng)
+            assert (keep & sees[py, px]).any()
+    assert cut  # some window was cut and saw the change
