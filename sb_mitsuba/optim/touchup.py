@@ -138,6 +138,7 @@ def plan_region(changed: np.ndarray, chart: np.ndarray, reach: float, band: floa
     return Region(changed, w, share, reach)
 
 
+#: :func:`region_views`' answer: the views drawn and, per view, its window, focus and centres.
 Picked = tuple[np.ndarray, dict[int, Window], dict[int, torch.Tensor], dict[int, torch.Tensor]]
 
 
