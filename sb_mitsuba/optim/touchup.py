@@ -81,6 +81,10 @@ MIN_VIEW_SHARE = 0.1
 MAX_VIEWS = 64
 #: A region covering at least this share of the chart is a full run, not a touch-up.
 FULL_RUN_SHARE = 0.9
+#: The start mixes from the colour-matched original (changed texels) to the previous result
+#: across this share of the loss's reach: the hard switch left a step at the changed texels'
+#: edge where few views look; over 8 seeds on a 21 % region alignment moved by 0.15°.
+FRESH_RAMP = 0.25
 
 
 class NothingToDo(InputError):
@@ -184,6 +188,16 @@ def changed_texels(region: Region, shape: tuple[int, int]) -> torch.Tensor:
     return torch.from_numpy(resize_image(region.changed.astype(np.float32), shape) > 0)
 
 
+def fresh_weight(changed: np.ndarray, ramp: float) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: 1 on the ``changed`` texels ((H, W) bool), falling smoothly
+    to 0 at ``ramp`` texels from them (a hard 0/1 for ``ramp`` <= 0): how much of a touch-up's
+    start is the colour-matched original rather than the previous result."""
+    if ramp <= 0 or not changed.any():
+        return changed.astype(np.float32)
+    w = np.clip(1.0 - distance_transform_edt(~changed) / ramp, 0.0, 1.0)
+    return (0.5 - 0.5 * np.cos(np.pi * w)).astype(np.float32)
+
+
 class ScaleLimit:
     """One scale of a touch-up: the views to draw, their windows, the warm start and the texels
     that may move (``optimize``'s ``limits``)."""
@@ -206,9 +220,12 @@ class ScaleLimit:
                 self.points[v] = torch.nonzero(c if c is not None and c.any() else f).numpy()
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
-        # original, as a full run does; the rest of the region from the previous result.
-        fresh = changed_texels(region, data.tex_shape).numpy()
-        self.fresh = fresh[..., None] & self.movable.numpy()
+        # original, as a full run does; the rest of the region from the previous result,
+        # mixed across FRESH_RAMP × the reach outside them (a hard switch stayed as a step
+        # where few views look; docs/notes/2026-12-25-part-centres.md).
+        self.fresh = fresh_weight(changed_texels(region, data.tex_shape).numpy(),
+                                  FRESH_RAMP * region.reach * data.tex_shape[0]
+                                  / region.changed.shape[0])[..., None] * self.movable.numpy()
         self.original = np.asarray(data.original, np.float32)
         # The seam term's pairs that can move a region texel (a bilinear lookup's taps lie
         # within a texel of its nearest one) and their share of all pairs: the term is a mean,
@@ -228,7 +245,7 @@ class ScaleLimit:
         """The start: the previous result (the colour-matched original where the guide
         changed), blended where the region is with the coarser scale's result ``up`` (at this
         scale's shape) as a full run blends: (1 − β)·up + β·start."""
-        base = np.where(self.fresh, self.original, self.previous)
+        base = self.fresh * self.original + (1 - self.fresh) * self.previous
         if up is None:
             return base.astype(np.float32)
         blend = (1 - beta) * up + beta * base

@@ -333,3 +333,29 @@ def test_a_cut_windows_parts_are_centred_where_the_guide_changed(spot, tmp_path)
             (py, px), keep = lim.window(v, rng)
             assert (keep & sees[py, px]).any()
     assert cut  # some window was cut and saw the change
+
+
+def test_the_start_mixes_into_the_previous_result_without_a_step(rng):
+    """A touch-up starts from the colour-matched original on the changed texels and from the
+    previous result elsewhere in the region, mixed smoothly across the changed texels' edge
+    (a hard switch left a visible step where few views look); outside the region it is the
+    previous result exactly."""
+    from types import SimpleNamespace
+
+    from sb_mitsuba.optim.touchup import ScaleLimit
+
+    shape = (96, 96)
+    changed = np.zeros(shape, bool)
+    changed[40:56, 40:56] = True
+    region = plan_region(changed, np.ones(shape, bool), 16.0, 0.5)
+    data = SimpleNamespace(tex_shape=shape, original=np.zeros((*shape, 3), np.float32),
+                           seams=None, sampling={"wrap_mode": "repeat"})
+    previous = 0.5 + 0.5 * rng.random((*shape, 3)).astype(np.float32)
+    lim = ScaleLimit(data, region, previous, (np.zeros(0, np.int64), {}, {}, {}))
+    start = lim.start(None, 0.25)
+    assert np.array_equal(start[changed], np.zeros_like(start[changed]))
+    outside = region.weight == 0
+    assert np.array_equal(start[outside], previous[outside])
+    share = 1 - start[..., 0] / previous[..., 0]  # how much of the start is the original
+    assert share.max() == 1 and np.abs(np.diff(share, axis=1)).max() < 0.4
+    assert ((share > 0.05) & (share < 0.95)).sum() > changed.sum() // 4  # a band, not a line
