@@ -12,7 +12,8 @@ result (``stylebrush touchup``).
    run's pyramid (default 1: the finest alone, with more steps, was better aligned at the same
    cost than both scales, config.py). Every scale starts from the previous result resized to
    it, except the texels whose guide changed, which start from the colour-matched original as
-   in a full run (their old strokes otherwise held: see :data:`MAX_VIEWS`); a coarser scale's
+   in a full run (their old strokes otherwise held: see :data:`MAX_VIEWS`), mixed into the
+   previous result across :data:`FRESH_RAMP` × the reach around them; a coarser scale's
    result is blended in with β as a full run does. After each Adam step every texel outside
    region + band is put back (:class:`ScaleLimit`), so nothing outside them can drift.
 3. **Compute only where the region is**: only the ``MAX_VIEWS`` views that see the region
@@ -243,8 +244,9 @@ class ScaleLimit:
 
     def start(self, up: np.ndarray | None, beta: float) -> np.ndarray:
         """The start: the previous result (the colour-matched original where the guide
-        changed), blended where the region is with the coarser scale's result ``up`` (at this
-        scale's shape) as a full run blends: (1 − β)·up + β·start."""
+        changed, mixed across the ramp of :func:`fresh_weight`), blended where the region is
+        with the coarser scale's result ``up`` (at this scale's shape) as a full run blends:
+        (1 − β)·up + β·start."""
         base = self.fresh * self.original + (1 - self.fresh) * self.previous
         if up is None:
             return base.astype(np.float32)
