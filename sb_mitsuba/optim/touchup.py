@@ -130,15 +130,19 @@ class Region:
         return self.weight > 0
 
 
+def falloff(mask: np.ndarray, reach: float, width: float) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: 1 within ``reach`` texels of ``mask`` ((H, W) bool, not
+    empty), falling to 0 across ``width`` texels more as a cosine (smooth at both ends)."""
+    w = np.clip(1.0 - (distance_transform_edt(~mask) - reach) / width, 0.0, 1.0)
+    return (0.5 - 0.5 * np.cos(np.pi * w)).astype(np.float32)
+
+
 def plan_region(changed: np.ndarray, chart: np.ndarray, reach: float, band: float) -> Region:
     """:class:`Region` of ``changed`` (H, W) bool, grown by ``reach`` texels and blended across
     ``band`` × reach more; ``chart`` (H, W) bool: the texels inside the UV triangles."""
     if not changed.any():
         return Region(changed, np.zeros(changed.shape, np.float32), 0.0, reach)
-    dist = distance_transform_edt(~changed)
-    width = max(1.0, band * reach)
-    w = np.clip(1.0 - (dist - reach) / width, 0.0, 1.0)
-    w = (0.5 - 0.5 * np.cos(np.pi * w)).astype(np.float32)  # smooth at both ends of the band
+    w = falloff(changed, reach, max(1.0, band * reach))
     share = float((w > 0)[chart].mean()) if chart.any() else 0.0
     return Region(changed, w, share, reach)
 
@@ -155,7 +159,7 @@ def region_views(frags, movable: torch.Tensor, changed: torch.Tensor, downsample
     the loss's reach), its focus: the window's (h, w) bool pixels within the loss's reach
     of a region pixel, the only cells whose style term has a gradient on the region, and its
     centres: the focus pixels that see a ``changed`` texel ((H, W) bool, inside ``movable``)."""
-    counts, hits, seen = [], {}, {}
+    counts, hits = [], {}
     for v in range(len(frags)):
         m = frags.mask(v)
         hit = sample_nearest(movable.to(torch.int64), frags.uv(v), m, fill=0,
@@ -163,8 +167,6 @@ def region_views(frags, movable: torch.Tensor, changed: torch.Tensor, downsample
         counts.append(int(hit.sum()))
         if counts[-1]:
             hits[v] = hit
-            seen[v] = sample_nearest(changed.to(torch.int64), frags.uv(v), m, fill=0,
-                                     wrap_mode=wrap_mode).bool() & m
     counts = np.asarray(counts)
     best = counts.max() if len(counts) else 0
     order = np.argsort(-counts, kind="stable")[:MAX_VIEWS]
@@ -175,7 +177,9 @@ def region_views(frags, movable: torch.Tensor, changed: torch.Tensor, downsample
         # every region pixel lies in the window, so the distances inside it are the view's
         near = distance_transform_edt(~hits[v][ys, xs].numpy()) <= RECEPTIVE_RADIUS
         focus[v] = torch.from_numpy(near)
-        centres[v] = focus[v] & seen[v][ys, xs]
+        seen = sample_nearest(changed.to(torch.int64), frags.uv(v), frags.mask(v), fill=0,
+                              wrap_mode=wrap_mode).bool()
+        centres[v] = focus[v] & seen[ys, xs]
     return views, windows, focus, centres
 
 
@@ -195,8 +199,7 @@ def fresh_weight(changed: np.ndarray, ramp: float) -> np.ndarray:
     start is the colour-matched original rather than the previous result."""
     if ramp <= 0 or not changed.any():
         return changed.astype(np.float32)
-    w = np.clip(1.0 - distance_transform_edt(~changed) / ramp, 0.0, 1.0)
-    return (0.5 - 0.5 * np.cos(np.pi * w)).astype(np.float32)
+    return falloff(changed, 0.0, ramp)
 
 
 class ScaleLimit:
@@ -217,8 +220,7 @@ class ScaleLimit:
         self.points = {}
         for v, f in self.focus.items():
             if crop > 0 and max(f.shape) > crop:
-                c = centres.get(v)
-                self.points[v] = torch.nonzero(c if c is not None and c.any() else f).numpy()
+                self.points[v] = torch.nonzero(centres[v] if centres[v].any() else f).numpy()
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
         # original, as a full run does; the rest of the region from the previous result,
