@@ -82,35 +82,83 @@ def machine() -> dict[str, Any]:
     return info
 
 
-def loss_plot(history: list[dict[str, Any]], path: Path) -> None:
-    """Loss curves (style term and total) per step, one colour per scale."""
-    # Local: matplotlib costs ~0.5 s to import. Its object API, not pyplot: no global state.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+#: The loss plot's colour per scale (matplotlib's first four of "tab10").
+SCALE_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))
 
-    fig = Figure(figsize=(6, 3.2), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    if history:
-        scales = sorted({h["scale"] for h in history})
-        step = 0
-        for s in scales:
-            hs = [h for h in history if h["scale"] == s]
-            x = np.arange(step, step + len(hs))
-            y = np.array([h.get("style", h.get("total", np.nan)) for h in hs])
-            ax.plot(x, y, lw=0.6, alpha=0.35, color=f"C{s}")
-            k = max(1, len(y) // 25)
-            if len(y) >= k:
-                sm = np.convolve(y, np.ones(k) / k, mode="valid")
-                ax.plot(x[k - 1:], sm, lw=1.5, color=f"C{s}", label=f"scale {s + 1}")
-            step += len(hs)
-        ax.legend()
-    ax.set_xlabel("step")
-    ax.set_ylabel("style loss")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
+
+def axis_ticks(lo: float, hi: float, most: int = 6) -> np.ndarray:
+    """Round tick values in [lo, hi]: multiples of 1, 2 or 5 × 10^k, at most ``most`` of them."""
+    span = max(hi - lo, 1e-12)
+    for k in range(int(math.floor(math.log10(span / most))), int(math.ceil(math.log10(span))) + 2):
+        for m in (1, 2, 5):
+            step = m * 10.0 ** k
+            ticks = np.arange(math.ceil(lo / step), math.floor(hi / step) + 1) * step
+            if len(ticks) <= most:
+                return ticks
+    return np.array([lo, hi])
+
+
+def loss_plot(history: list[dict[str, Any]], path: Path, size: tuple[int, int] = (600, 320)
+              ) -> None:
+    """``loss.png``: the style loss (else the total) per step, one colour per scale, each
+    scale's raw values faint and their moving average over 1/25 of its steps bold; ``size``
+    (width, height) in pixels. Drawn with Pillow, not matplotlib, whose import alone costs
+    ~0.5 s a process."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    width, height = size
+    left, right, top, bottom = 60, 14, 12, 40
+    img = Image.new("RGB", size, "white")
+    draw = ImageDraw.Draw(img)
+    font = ImageFont.load_default(size=12)
+    curves, step = [], 0
+    for s in sorted({h["scale"] for h in history}):
+        y = np.array([h.get("style", h.get("total", np.nan)) for h in history if h["scale"] == s],
+                     np.float64)
+        curves.append((s, np.arange(step, step + len(y)), y))
+        step += len(y)
+    values = np.concatenate([c[2] for c in curves]) if curves else np.zeros(0)
+    values = values[np.isfinite(values)]
+    y0, y1 = (float(values.min()), float(values.max())) if values.size else (0.0, 1.0)
+    pad = 0.05 * (y1 - y0) if y1 > y0 else max(abs(y0), 1.0) * 0.05
+    y0, y1, x1 = y0 - pad, y1 + pad, max(step - 1, 1)
+
+    def xy(x: np.ndarray, y: np.ndarray) -> list[tuple[float, float]]:
+        px = left + 4 + x / x1 * (width - left - right - 8)
+        py = top + (y1 - y) / (y1 - y0) * (height - top - bottom)
+        return list(zip(px.tolist(), py.tolist(), strict=True))
+
+    grid, ink = (225, 225, 225), (40, 40, 40)
+    for t in axis_ticks(y0, y1):
+        (_, ty), = xy(np.zeros(1), np.array([t]))
+        draw.line([(left, ty), (width - right, ty)], fill=grid)
+        draw.text((left - 5, ty), f"{t:.6g}", fill=ink, font=font, anchor="rm")
+    for t in axis_ticks(0, x1):
+        (tx, _), = xy(np.array([t]), np.zeros(1))
+        draw.line([(tx, top), (tx, height - bottom)], fill=grid)
+        draw.text((tx, height - bottom + 4), f"{t:.0f}", fill=ink, font=font, anchor="mt")
+    draw.text(((left + width - right) / 2, height - 4), "step", fill=ink, font=font, anchor="md")
+    label = Image.new("RGB", (90, 16), "white")
+    ImageDraw.Draw(label).text((45, 8), "style loss", fill=ink, font=font, anchor="mm")
+    img.paste(label.rotate(90, expand=True), (2, (top + height - bottom) // 2 - 45))
+    for s, x, y in curves:
+        colour = SCALE_COLOURS[s % len(SCALE_COLOURS)]
+        faint = tuple(int(255 - 0.35 * (255 - c)) for c in colour)
+        k = max(1, len(y) // 25)
+        smooth = np.convolve(y, np.ones(k) / k, mode="valid") if len(y) >= k else y[:0]
+        for xs, ys, fill, w in ((x, y, faint, 1), (x[k - 1:], smooth, colour, 2)):
+            ok = np.isfinite(ys)  # a non-finite value breaks the line
+            for run in np.split(np.arange(len(ys)), np.flatnonzero(np.diff(ok)) + 1):
+                if len(run) > 1 and ok[run[0]]:
+                    draw.line(xy(xs[run], ys[run]), fill=fill, width=w)
+    draw.rectangle([left, top, width - right, height - bottom], outline=ink)  # over the lines
+    for i, (s, _, _) in enumerate(curves):  # the legend, top right
+        ly = top + 10 + 16 * i
+        draw.line([(width - right - 86, ly), (width - right - 66, ly)],
+                  fill=SCALE_COLOURS[s % len(SCALE_COLOURS)], width=2)
+        draw.text((width - right - 60, ly), f"scale {s + 1}", fill=ink, font=font, anchor="lm")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        img.save(tmp, format="PNG")
 
 
 def contact_sheet(scene: SceneInput, before: np.ndarray, after: np.ndarray, path: Path,

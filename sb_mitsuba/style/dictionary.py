@@ -159,7 +159,7 @@ class StyleDictionary:
         :meth:`search_basis` instead (an approximate search, re-ranked exactly: loss.py).
 
         Cached per (device, dtype, dims): the nearest-neighbour search reuses it every
-        iteration.
+        iteration. The same pass caches :meth:`centred_norms`.
         """
         dims = self.search_dims(dims)
         key = (str(torch.device(device)), dtype, dims)
@@ -167,24 +167,29 @@ class StyleDictionary:
             basis = self.search_basis(dims, device) if dims else None
             out = torch.empty(self.features.shape[0], dims or self.features.shape[1],
                               dtype=dtype, device=device)
-            mean = self.mean.to(device)
-            step = _BLOCK  # convert in blocks: no full float32 copy of the dictionary
-            for i in range(0, self.features.shape[0], step):
-                x = F.normalize(self.features[i: i + step].to(device).float() - mean, dim=1)
-                out[i: i + step] = (x if basis is None else x @ basis).to(dtype)
+            norms = []
+            for i, centred in self._centred_blocks(device):
+                n = centred.norm(dim=1)
+                x = centred / n.clamp_min(1e-12)[:, None]  # = F.normalize
+                out[i: i + len(x)] = (x if basis is None else x @ basis).to(dtype)
+                norms.append(n)
             self._cache[key] = out
+            self._cache.setdefault(("norms", str(torch.device(device))), torch.cat(norms))
         return self._cache[key]
 
     def centred_norms(self, device: torch.device | str) -> torch.Tensor:
         """(N,) float32 ‖feature − mean‖ on ``device``, cached (the search's re-scoring)."""
         key = ("norms", str(torch.device(device)))
         if key not in self._cache:
-            mean = self.mean.to(device)
-            step = _BLOCK
-            self._cache[key] = torch.cat([
-                (self.features[i: i + step].to(device).float() - mean).norm(dim=1)
-                for i in range(0, self.features.shape[0], step)])
+            self._cache[key] = torch.cat([c.norm(dim=1) for _, c in self._centred_blocks(device)])
         return self._cache[key]
+
+    def _centred_blocks(self, device: torch.device | str):
+        """(row, (n, C) float32 features − mean) on ``device``, in blocks of ``_BLOCK`` rows:
+        no float32 copy of the whole dictionary."""
+        mean = self.mean.to(device)
+        for i in range(0, self.features.shape[0], _BLOCK):
+            yield i, self.features[i: i + _BLOCK].to(device).float() - mean
 
     def drop_search_cache(self) -> None:
         """Free the cached search keys and norms (a finished scale's: ~the dictionary's size)."""

@@ -121,18 +121,43 @@ def test_loss_plot_leaves_no_partial_file(tmp_path, monkeypatch):
     path = tmp_path / "loss.png"
     outputs.loss_plot([{"scale": 0, "iteration": 0, "style": 1.0, "total": 1.0}], path)
     before = path.read_bytes()
-    import matplotlib.figure
+    from PIL import Image
 
-    def broken(self, fname, **kw):
-        with open(fname, "wb") as f:
+    def broken(self, fp, format=None, **kw):
+        with open(fp, "wb") as f:
             f.write(b"\x89PNG partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", broken)
+    monkeypatch.setattr(Image.Image, "save", broken)
     with pytest.raises(OSError, match="disk full"):
         outputs.loss_plot([{"scale": 0, "iteration": 0, "style": 2.0, "total": 2.0}], path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["loss.png"]
+
+
+def test_loss_plot_draws_each_scale_where_its_loss_is(tmp_path):
+    """Scale 1's curve (blue) falls from the top left; scale 2's (orange) follows it on the
+    right, rising: each scale's colour lies in its own steps' columns, at its loss's height."""
+    from PIL import Image
+
+    falls, rises = np.linspace(4.0, 1.0, 100), np.linspace(1.0, 2.5, 100)
+    history = ([{"scale": 0, "iteration": i, "style": y} for i, y in enumerate(falls)]
+               + [{"scale": 1, "iteration": i, "style": y} for i, y in enumerate(rises)])
+    path = tmp_path / "loss.png"
+    outputs.loss_plot(history, path, size=(600, 320))
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    assert img.shape == (320, 600, 3)
+    for colour, cols, first_high in ((outputs.SCALE_COLOURS[0], slice(58, 325), True),
+                                     (outputs.SCALE_COLOURS[1], slice(320, 590), False)):
+        hit = (np.abs(img - np.array(colour)).sum(2) < 30)[40:, :]  # below the legend
+        ys, xs = np.nonzero(hit)
+        inside = (xs >= cols.start) & (xs < cols.stop)
+        assert inside.mean() > 0.95, "the curve lies in its own scale's steps"
+        left = ys[xs < (cols.start + cols.stop) // 2].mean()
+        right = ys[xs >= (cols.start + cols.stop) // 2].mean()
+        assert (left < right) == first_high, "rows grow downwards: a falling loss goes down"
+    assert len(outputs.axis_ticks(0.0, 1.0)) <= 6
+    np.testing.assert_allclose(outputs.axis_ticks(0.93, 4.07), [1, 2, 3, 4])
 
 
 def test_the_closeup_sheet_shows_texture_and_painting_at_one_scale(spot, tmp_path):
