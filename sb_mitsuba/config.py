@@ -351,15 +351,15 @@ class Config:
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's settings (2048² texture, 250 views at 512²), at 2 × 250 steps and lr 0.03.
     "paper": {},
-    # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 130 steps a scale
-    # at 1.5× the rate and every other rotation of the style reach the held-out quality of
-    # 2 × 200 steps in about 60 % of the time (docs/PERFORMANCE.md "Time to quality").
+    # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 100 steps a scale at
+    # twice the paper's rate and every other rotation of the style reach the held-out quality of
+    # 2 × 200 steps at 0.01 in half the steps (docs/PERFORMANCE.md "Time to quality").
     "preview": {
         "n_views": 64,
         "render_size": 256,
         "texture_size": 1024,
-        "iterations": 130,
-        "lr": 0.015,
+        "iterations": 100,
+        "lr": 0.02,
         "style_rotation_step": 2,
         "style_size": 384,
         "feature_downsample": 4,
