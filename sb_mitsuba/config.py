@@ -399,10 +399,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 # texture at about one texel per pixel side (preview's 256²: 2.4), the painting magnified as
 # much (bilinear, above its own size), the orientation term's blocks and σ and the step blur
 # widened to match; the input texture's own size (bob's 2048², not 1024²). Closer to the
-# painting up close, about 4× preview's time (docs/notes/2026-12-24-detail-preset.md).
+# painting up close, 4× the time of a 130-step preview (docs/notes/2026-12-24-detail-preset.md).
 PRESETS["detail"] = {**PRESETS["preview"], "texture_size": 0, "render_size": 608,
                      "style_size": 912, "style_upscale": True, "step_sigma": 1.1,
-                     "orient_block": 8, "orient_sigma": 19.0}
+                     "orient_block": 8, "orient_sigma": 19.0,
+                     "iterations": 130, "lr": 0.015}  # the schedule it was measured with
 
 
 def scale_factors(scales: int) -> list[float]:
