@@ -77,7 +77,6 @@ FORMAT_VERSION = 4
 #: ``texture_metrics`` look at a result (σ = 2 rendered pixels = 2 style pixels).
 STROKE_SIGMA = 2.0
 
-
 #: Rows converted at a time when deriving search keys (8192 × 1152 float32 = 36 MiB of
 #: temporaries; 65536 rows made a 600 MiB spike on the first step).
 _BLOCK = 8192
@@ -158,9 +157,8 @@ class StyleDictionary:
         with ``dims`` (:meth:`search_dims`), their (N, dims) coordinates on
         :meth:`search_basis` instead (an approximate search, re-ranked exactly: loss.py).
 
-        Cached per (device, dtype, dims): the nearest-neighbour search reuses it every
-        iteration. The same pass caches :meth:`centred_norms`.
-        """
+        Cached per (device, dtype, dims), for the search of every iteration, with
+        :meth:`centred_norms` from the same pass."""
         dims = self.search_dims(dims)
         key = (str(torch.device(device)), dtype, dims)
         if key not in self._cache:
@@ -168,11 +166,10 @@ class StyleDictionary:
             out = torch.empty(self.features.shape[0], dims or self.features.shape[1],
                               dtype=dtype, device=device)
             norms = []
-            for i, centred in self._centred_blocks(device):
-                n = centred.norm(dim=1)
-                x = centred / n.clamp_min(1e-12)[:, None]  # = F.normalize
+            for i, c in self._centred_blocks(device):
+                norms.append(c.norm(dim=1))
+                x = c / norms[-1].clamp_min(1e-12)[:, None]  # = F.normalize
                 out[i: i + len(x)] = (x if basis is None else x @ basis).to(dtype)
-                norms.append(n)
             self._cache[key] = out
             self._cache.setdefault(("norms", str(torch.device(device))), torch.cat(norms))
         return self._cache[key]
@@ -185,8 +182,7 @@ class StyleDictionary:
         return self._cache[key]
 
     def _centred_blocks(self, device: torch.device | str):
-        """(row, (n, C) float32 features − mean) on ``device``, in blocks of ``_BLOCK`` rows:
-        no float32 copy of the whole dictionary."""
+        """(row, (n, C) float32 features − mean) in ``_BLOCK``-row blocks: no float32 copy."""
         mean = self.mean.to(device)
         for i in range(0, self.features.shape[0], _BLOCK):
             yield i, self.features[i: i + _BLOCK].to(device).float() - mean
