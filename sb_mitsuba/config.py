@@ -133,10 +133,10 @@ class Config:
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
-    # Departure: the paper runs 1000 steps a scale at 0.01. A quarter of the steps at 3× the
-    # rate reach its held-out alignment with a lower style distance; the 2× close-ups are
-    # further from the painting (docs/PERFORMANCE.md "250 steps a scale").
-    lr: float = _f(0.03, "Adam learning rate (the paper's: 0.01)")
+    # Departure: the paper runs 1000 steps a scale at 0.01. 150 steps at 4× the rate come
+    # within 0.2° of its held-out alignment with a lower style distance, in 8 minutes on 2 AVX2
+    # cores; the 2× close-ups are further from the painting (docs/PERFORMANCE.md "Steps a scale").
+    lr: float = _f(0.04, "Adam learning rate (the paper's: 0.01)")
     # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
     # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
     # like lr·√steps (texel noise 1.98x the painting's at --preset preview, 1.41x with this
@@ -181,7 +181,7 @@ class Config:
                                "1 = off, the paper's")
     optimizer: str = _f("adam", "adam on the texels, or adam on a Laplacian pyramid of the "
                         "texture (pyramid)", ("adam", "pyramid"))
-    iterations: int = _f(250, "Adam iterations per scale (the paper's: 1000)")
+    iterations: int = _f(150, "Adam iterations per scale (the paper's: 1000)")
     scales: int = _f(2, "multiscale steps (each halves the resolution of the one after it)")
     beta: float = _f(0.25, "blend weight of the colour-matched original between scales")
     tv_weight: float = _f(2e-5, "weight λ of the total-variation loss")
@@ -196,7 +196,9 @@ class Config:
     # NNFM (objectives.direction_term), on the render pooled 2×2 (orient_block). The
     # restricted search alone lets a weakly oriented match stand; without the term the held-out
     # alignment on spot × The Great Wave is 17.7° against 10.0° (docs/DESIGN.md §7 optim).
-    orient_weight: float = _f(0.3, "stylebrush only: weight of an orientation term (the "
+    # 0.45 at the paper's settings: with 150 steps a scale 0.3 left spot × The Starry Night
+    # 0.3° less aligned than the paper's 1000 (docs/PERFORMANCE.md "Steps a scale").
+    orient_weight: float = _f(0.45, "stylebrush only: weight of an orientation term (the "
                               "structure tensor of the render, on orient_block blocks, "
                               "against the guide's angle sets); 0 = off, the paper's")
     # On the pixels themselves the term drew a fine hatching along the guide: spot × The Great
@@ -349,12 +351,14 @@ class Config:
 
 #: Named overrides of the paper's defaults.
 PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's settings (2048² texture, 250 views at 512²), at 2 × 250 steps and lr 0.03.
+    # The paper's settings (2048² texture, 250 views at 512²), at 2 × 150 steps and lr 0.04,
+    # with the orientation term at 0.45.
     "paper": {},
     # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 100 steps a scale at
     # twice the paper's rate and every other rotation of the style reach the held-out quality of
     # 2 × 200 steps at 0.01 in half the steps (docs/PERFORMANCE.md "Time to quality").
     "preview": {
+        "orient_weight": 0.3,
         "n_views": 64,
         "render_size": 256,
         "texture_size": 1024,

@@ -13,9 +13,8 @@ def test_defaults_are_the_papers():
     assert c.supersample == 1  # one fragment per pixel, the paper's
     # departures, each documented (docs/DESIGN.md): the automatic step blur; tiny pins none
     assert (c.step_sigma, c.grad_sigma, make_config("tiny").step_sigma) == (-1, 0, 0)
-    # a quarter of the paper's 1000 steps at 3× its rate 0.01 (the golden hashes' tiny keeps
-    # 0.01)
-    assert (c.lr, c.iterations, make_config("tiny").lr) == (0.03, 250, 0.01)
+    # 150 of the paper's 1000 steps at 4× its rate 0.01 (the golden hashes' tiny keeps 0.01)
+    assert (c.lr, c.iterations, make_config("tiny").lr) == (0.04, 150, 0.01)
 
 
 @pytest.mark.parametrize("kw", [{"tau": 7}, {"iterations": -1}, {"lr": 0}, {"beta": 2},
