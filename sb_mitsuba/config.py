@@ -133,9 +133,10 @@ class Config:
     contour_etf_radius: int = _f(5, "ETF kernel radius for the screen-space contour field")
     contour_etf_iterations: int = _f(5, "ETF iterations for the screen-space contour field")
     # --- optimization --------------------------------------------------------------------
-    # Departure: the paper runs 1000 steps a scale at 0.01. 150 steps at 4× the rate come
-    # within 0.2° of its held-out alignment with a lower style distance, in 8 minutes on 2 AVX2
-    # cores; the 2× close-ups are further from the painting (docs/PERFORMANCE.md "Steps a scale").
+    # Departure: the paper runs 1000 steps a scale at 0.01. 150 steps at 4× the rate, with the
+    # orientation term at 0.45, reach its held-out alignment with a lower style distance in 7.5
+    # minutes cold on 2 AVX2 cores; the 2× close-ups are further from the painting
+    # (docs/PERFORMANCE.md "Steps a scale").
     lr: float = _f(0.04, "Adam learning rate (the paper's: 0.01)")
     # Departure from the paper's constant rate: texel-scale patterns that one bilinear tap per
     # pixel barely shows the loss random-walk under Adam's normalised steps, so the speckle grows
