@@ -65,6 +65,9 @@ class Config:
                           "costs k^2 the fragment memory and lookups (docs/DESIGN.md); "
                           "1 = one tap at the pixel centre (renderer=fragments only)")
     views_per_iter: int = _f(1, "views rendered per optimization step")
+    view_crop: int = _f(0, "draw each view window wider or taller than this many pixels as a "
+                        "part of this size around a random pixel of the object (0: whole "
+                        "windows)")
     texture_size: int = _f(2048, "texture resolution optimized at the finest scale; 0 = input's")
     texel_density: bool = _f(True, "optimize at the texel density the views resolve (at most "
                              "texture_size; about one texel per rendered pixel), then upsample "
@@ -275,6 +278,8 @@ class Config:
             bad("density_quantile", "a quantile in (0, 1)")
         if not 0 < self.touchup_steps <= 1:
             bad("touchup_steps", "a share of the iterations in (0, 1]")
+        if self.view_crop and self.view_crop < 64:
+            bad("view_crop", "0 (whole windows) or at least 64 pixels (over twice VGG's reach)")
         if self.touchup_crop and self.touchup_crop < 64:
             bad("touchup_crop", "0 (whole windows) or at least 64 pixels (over twice VGG's reach)")
         if self.touchup_band < 0:

@@ -32,7 +32,7 @@ from ..render.footprint import scale_gradient, view_weights
 from ..render.render import BACKGROUND, TextureRenderer, render_from_fragments, render_supersampled
 from ..render.seams import seam_loss
 from ..render.variant import choose_variant, torch_device
-from ..render.window import Window, foreground_window, full_window, relative_window, subpixel_window
+from ..render.window import ViewParts, Window, full_window, relative_window, subpixel_window
 from ..scene.imageio import resize_image
 from ..scene.scene import SceneInput
 from ..scene.views import Views
@@ -152,9 +152,9 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
-        windows = lim.windows if lim is not None else {  # per view: the crop the loss needs
-            v: foreground_window(data.fragments.mask(v), cfg.feature_downsample)
-            for v in range(len(data.views))}
+        parts = lim or ViewParts.build(data.fragments.mask, len(data.views), cfg.view_crop,
+                                       cfg.feature_downsample)  # per view: the crop the loss needs
+        windows = parts.windows
         seen = np.flatnonzero(data.fragments.mask_bits.any(1))  # views occluders hide: none
         seen = None if len(seen) == len(data.views) else seen
         keep = torch.from_numpy(lim.start(None, cfg.beta)).to(device) if lim else None
@@ -196,7 +196,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             terms_sum: dict[str, float] = {}
             finite = True
             for v in map(int, views):
-                crop, focus = lim.window(v, rng) if lim is not None else (None, None)
+                crop, focus = parts.window(v, rng)
                 loss, terms = view_loss(cfg, data, tex, v, it + 1000 * s, renderer, objective,
                                         windows, weights, focus, crop)
                 if not torch.isfinite(loss):

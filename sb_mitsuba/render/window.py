@@ -119,3 +119,41 @@ def window_fraction(win: Window, shape: tuple[int, int]) -> float:
     """Share of the image's pixels inside ``win`` (0–1)."""
     ys, xs = win
     return (ys.stop - ys.start) * (xs.stop - xs.start) / float(shape[0] * shape[1])
+
+
+class ViewParts:
+    """A full run's windows and their parts (config ``view_crop``): each draw of a window wider
+    or taller than ``side`` pixels is a ``side``-sided part of it (:func:`window_part`),
+    centred on a random pixel of the object in it; smaller windows, and every window when
+    ``side`` is 0, are drawn whole. :meth:`window` gives ``optimize`` what a touch-up's
+    ``ScaleLimit.window`` does.
+
+    windows: per view its window in the view; masks: per view the (h, w) bool coverage of that
+    window; grid: the parts' corners and sides snap to it (:func:`alignment`).
+    """
+
+    def __init__(self, windows: dict[int, Window], masks: dict[int, torch.Tensor], side: int,
+                 grid: int) -> None:
+        self.windows, self.side, self.grid = windows, side, grid
+        self.points = {v: torch.nonzero(m).numpy() for v, m in masks.items()
+                       if side and max(m.shape) > side and bool(m.any())}
+
+    @classmethod
+    def build(cls, mask, n_views: int, side: int, downsample: int) -> ViewParts:
+        """Each view's :func:`foreground_window` (``mask(view)``: its (H, W) bool coverage) and
+        its parts of ``side`` pixels (0: whole windows)."""
+        windows = {v: foreground_window(mask(v), downsample) for v in range(n_views)}
+        masks = {v: mask(v)[w] for v, w in windows.items()} if side else {}
+        return cls(windows, masks, side, alignment(downsample))
+
+    def window(self, view: int, rng) -> tuple[Window | None, torch.Tensor | None]:
+        """(this draw's part of ``view``'s window in the view's coordinates, its (h, w) bool
+        focus), or (None, None): the whole window."""
+        points = self.points.get(view)
+        if points is None:
+            return None, None
+        win = self.windows[view]
+        focus = torch.ones(win[0].stop - win[0].start, win[1].stop - win[1].start,
+                           dtype=torch.bool)
+        part, keep = window_part(focus, points[rng.integers(len(points))], self.side, self.grid)
+        return absolute_window(part, win), keep

@@ -392,3 +392,21 @@ def test_automatic_step_blur_follows_the_paintings_noise(spot, monkeypatch):
     # and blurring it changes the result
     plain = stylize(spot, styles, tiny.replace(step_sigma=0.0))
     assert np.abs(res.texture - plain.texture).max() > 1e-3
+
+
+def test_view_crop_draws_parts_of_the_windows(spot, monkeypatch):
+    """``view_crop``: every render the loss sees is at most that many pixels a side, and the
+    parts differ from draw to draw; 0 draws the whole windows."""
+    from sb_mitsuba.optim import optimize as opt_mod
+
+    sides = []
+    real = opt_mod._render
+    monkeypatch.setattr(opt_mod, "_render", lambda *a, **k: sides.append(
+        (out := real(*a, **k)).shape[:2]) or out)
+    cfg = make_config("tiny", iterations=6, scales=1, render_size=192)
+    scales, _, _ = prepare(spot, [Style(load_image(STYLE))], cfg)
+    opt_mod.optimize(cfg, scales)
+    assert max(max(s) for s in sides) > 64
+    sides.clear()
+    opt_mod.optimize(cfg.replace(view_crop=64), scales)
+    assert len(sides) == 6 and max(max(s) for s in sides) <= 64

@@ -14,6 +14,7 @@ from sb_mitsuba.render.render import BACKGROUND, render_from_fragments
 from sb_mitsuba.render.window import (
     RECEPTIVE_RADIUS,
     SIZE_BUCKET,
+    ViewParts,
     absolute_window,
     alignment,
     foreground_window,
@@ -169,3 +170,30 @@ def test_a_window_parts_style_term_is_the_windows_on_the_same_cells(scale):
             else:
                 cut.append(abs(a - b))
     assert checked >= 2 and max(cut) > 1e-4
+
+
+def test_view_parts_cut_large_windows_around_the_object_and_leave_small_ones_whole():
+    """ViewParts: with side 0 every window is drawn whole; with a side, a window larger than it
+    is drawn as a part of at most that side, on the grid, inside the window, centred on a pixel
+    of the object (which is in the part's focus); a window that fits is drawn whole."""
+    masks = [torch.zeros(256, 256, dtype=torch.bool) for _ in range(2)]
+    masks[0][40:220, 30:200] = True  # a window of ~230 px: cut
+    masks[1][100:140, 100:150] = True  # ~100 px: whole
+    whole = ViewParts.build(lambda v: masks[v], 2, 0, 4)
+    assert [whole.window(v, np.random.default_rng(0)) for v in (0, 1)] == [(None, None)] * 2
+    assert whole.windows == {v: foreground_window(masks[v], 4) for v in (0, 1)}
+    parts = ViewParts.build(lambda v: masks[v], 2, 128, 4)
+    assert parts.windows == whole.windows and parts.window(1, np.random.default_rng(0)) == (
+        None, None)
+    rng, win = np.random.default_rng(3), parts.windows[0]
+    centres = set()
+    for _ in range(20):
+        (sy, sx), keep = parts.window(0, rng)
+        assert sy.stop - sy.start <= 128 and sx.stop - sx.start <= 128
+        assert keep.shape == (sy.stop - sy.start, sx.stop - sx.start)
+        assert sy.start % 4 == 0 and sx.start % 4 == 0
+        assert win[0].start <= sy.start and sy.stop <= win[0].stop
+        assert win[1].start <= sx.start and sx.stop <= win[1].stop
+        assert (keep & masks[0][sy, sx]).any()  # the object is in the part's focus
+        centres.add((sy.start, sx.start))
+    assert len(centres) > 5  # the parts move from draw to draw
