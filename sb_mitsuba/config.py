@@ -103,7 +103,10 @@ class Config:
                                    "style-image mask is given, else the whole painting; 0 = "
                                    "whole painting (the paper); see "
                                    "docs/DESIGN.md")
-    style_rotation_step: int = _f(1, "the style is rotated in steps of this many τ for the "
+    # Departure from the paper (every rotation): every other rotation gave the same held-out
+    # alignment and style distance at preview and at paper, with half the dictionary to build
+    # and search (docs/DESIGN.md "Rotations").
+    style_rotation_step: int = _f(2, "the style is rotated in steps of this many τ for the "
                                   "dictionary (1 = every angle set, the paper's); 2 builds it "
                                   "in half the time, each set holding the features of half the "
                                   "style's pixels (docs/DESIGN.md)")
@@ -358,11 +361,11 @@ class Config:
 #: Named overrides of the paper's defaults.
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's settings (2048² texture, 250 views at 512²), at 2 × 150 steps and lr 0.04,
-    # with the orientation term at 0.45.
+    # with the orientation term at 0.45 and every other rotation of the style.
     "paper": {},
     # CPU-friendly: the bundled demo finishes in minutes on a 2-core laptop. 100 steps a scale at
-    # twice the paper's rate and every other rotation of the style reach the held-out quality of
-    # 2 × 200 steps at 0.01 in half the steps (docs/PERFORMANCE.md "Time to quality").
+    # twice the paper's rate reach the held-out quality of 2 × 200 steps at 0.01 in half the
+    # steps (docs/PERFORMANCE.md "Time to quality").
     "preview": {
         "orient_weight": 0.3,
         "n_views": 64,
@@ -370,7 +373,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         "texture_size": 1024,
         "iterations": 100,
         "lr": 0.02,
-        "style_rotation_step": 2,
         "style_size": 384,
         "feature_downsample": 4,
         "preview_spp": 32,
@@ -387,6 +389,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "confident_views": 0.0,  # (as step_sigma)
         "footprint_blur": 0.0,  # (as step_sigma)
         "scale_jitter": 0.0,  # (as step_sigma)
+        "style_rotation_step": 1,  # (as step_sigma)
         "n_views": 8,
         "render_size": 96,
         "texture_size": 128,

@@ -15,6 +15,8 @@ def test_defaults_are_the_papers():
     assert (c.step_sigma, c.grad_sigma, make_config("tiny").step_sigma) == (-1, 0, 0)
     # 150 of the paper's 1000 steps at 4× its rate 0.01 (the golden hashes' tiny keeps 0.01)
     assert (c.lr, c.iterations, make_config("tiny").lr) == (0.04, 150, 0.01)
+    # every other rotation of the style (the paper: every one; tiny keeps every one)
+    assert (c.style_rotation_step, make_config("tiny").style_rotation_step) == (2, 1)
 
 
 @pytest.mark.parametrize("kw", [{"tau": 7}, {"iterations": -1}, {"lr": 0}, {"beta": 2},
