@@ -120,7 +120,7 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
         mesh: the :class:`~sb_mitsuba.scene.mesh.MeshData` (needed for ``renderer="mitsuba"``).
         release: free each finished scale but the last (set it to None in ``scales``).
         limits: a touch-up's :class:`~.touchup.ScaleLimit` per scale: its warm start, views,
-            windows and their parts, seam pairs and the texels that may move.
+            windows and their parts (``parts``), seam pairs and the texels that may move.
         live: ``(N, fn)``: ``fn(scale, texture (H, W, 3) float32)`` every N steps.
     """
     history: list[dict[str, Any]] = list(resume["history"]) if resume else []
@@ -152,8 +152,8 @@ def optimize(cfg: Config, scales: list[ScaleData], *, callback: Callback | None 
             tex = torch.tensor(np.asarray(init, np.float32), device=device, requires_grad=True)
             start_it = 0
         opt = make_optimizer(cfg.optimizer, tex, cfg.lr)
-        parts = lim or ViewParts.build(data.fragments.mask, len(data.views), cfg.view_crop,
-                                       cfg.feature_downsample)  # per view: the crop the loss needs
+        parts = lim.parts if lim is not None else ViewParts.build(  # the crops the loss needs
+            data.fragments.mask, len(data.views), cfg.view_crop, cfg.feature_downsample)
         windows = parts.windows
         seen = np.flatnonzero(data.fragments.mask_bits.any(1))  # views occluders hide: none
         seen = None if len(seen) == len(data.views) else seen

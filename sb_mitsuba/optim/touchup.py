@@ -21,9 +21,9 @@ result (``stylebrush touchup``).
    their contour sets alone are computed for the new guide (in their windows), each view's
    window is the box of its region pixels plus the loss's reach (a window wider or taller than
    ``touchup_crop`` is drawn as one ``touchup_crop``-sided part of it per draw, centred on a
-   random pixel that sees a changed texel: :meth:`ScaleLimit.window`), only the cells within
-   that reach of a region pixel have a style term (the others have no gradient on the region), the
-   seam term keeps the pairs that can reach a region texel, and each scale runs
+   random pixel that sees a changed texel: ``ScaleLimit.parts``, a ``window.ViewParts``), only
+   the cells within that reach of a region pixel have a style term (the others have no gradient
+   on the region), the seam term keeps the pairs that can reach a region texel, and each scale runs
    ``touchup_steps`` × ``iterations`` steps.
 4. The caller composes the output (:func:`compose`): the new texture inside the region, blended
    across the band (a smooth ramp of the distance), the previous texture — bit for bit —
@@ -56,11 +56,10 @@ from ..render.render import sample_nearest
 from ..render.variant import choose_variant, torch_device
 from ..render.window import (
     RECEPTIVE_RADIUS,
+    ViewParts,
     Window,
-    absolute_window,
     alignment,
     foreground_window,
-    window_part,
 )
 from ..scene.charts import chart_texels
 from ..scene.imageio import resize_image
@@ -211,16 +210,14 @@ class ScaleLimit:
         self.movable = movable_texels(region, data.tex_shape)[..., None]
         self.previous = resize_image(previous, data.tex_shape).astype(np.float32)
         self.views, self.windows, self.focus, centres = picked
-        self.crop, self.grid = crop, grid
         # The parts' centres, only where windows are cut: the pixels that see a changed texel
         # (a view that sees none: its focus pixels). Those texels start afresh (below) and have
         # the most to learn; centred on any focus pixel, parts on a 21 % region were 3.6° less
         # aligned than a full rerun over 8 seeds, centred on them 1.0°
         # (docs/notes/2026-12-25-part-centres.md).
-        self.points = {}
-        for v, f in self.focus.items():
-            if crop > 0 and max(f.shape) > crop:
-                self.points[v] = torch.nonzero(centres[v] if centres[v].any() else f).numpy()
+        points = {v: torch.nonzero(centres[v] if centres[v].any() else f).numpy()
+                  for v, f in self.focus.items() if crop > 0 and max(f.shape) > crop}
+        self.parts = ViewParts(self.windows, points, crop, grid, self.focus)
         # Where the guide changed, the previous strokes run the old way and the warm start held
         # them (29° against 18° with all views): those texels start from the colour-matched
         # original, as a full run does; the rest of the region from the previous result,
@@ -265,16 +262,6 @@ class ScaleLimit:
         h, w = m.shape
         return (slice(max(0, rows[0] - margin), min(h, rows[-1] + 1 + margin)),
                 slice(max(0, cols[0] - margin), min(w, cols[-1] + 1 + margin)))
-
-    def window(self, view: int, rng: np.random.Generator) -> tuple[Window, torch.Tensor]:
-        """This draw's crop of ``view``'s window and its focus (:func:`window_part` around a
-        random one of its centres; the whole window when it fits in ``crop`` pixels a side)."""
-        win, focus = self.windows[view], self.focus[view]
-        points = self.points.get(view)
-        if points is None or not len(points):
-            return win, focus
-        part, keep = window_part(focus, points[rng.integers(len(points))], self.crop, self.grid)
-        return absolute_window(part, win), keep
 
     def draw(self, rng: np.random.Generator, k: int) -> np.ndarray:
         return rng.choice(self.views, size=min(k, len(self.views)), replace=False)

@@ -122,38 +122,45 @@ def window_fraction(win: Window, shape: tuple[int, int]) -> float:
 
 
 class ViewParts:
-    """A full run's windows and their parts (config ``view_crop``): each draw of a window wider
-    or taller than ``side`` pixels is a ``side``-sided part of it (:func:`window_part`),
-    centred on a random pixel of the object in it; smaller windows, and every window when
-    ``side`` is 0, are drawn whole. :meth:`window` gives ``optimize`` what a touch-up's
-    ``ScaleLimit.window`` does.
+    """The windows a run draws and their parts: each draw of a window with centres in
+    ``points`` is a ``side``-sided part of it (:func:`window_part`) centred on a random one of
+    them; the other windows are drawn whole. A full run's (:meth:`build`, config ``view_crop``)
+    centres on the object's pixels; a touch-up's (``touchup.ScaleLimit``) on the pixels that
+    see a changed texel, and its cells with a style term are ``focus``.
 
-    windows: per view its window in the view; masks: per view the (h, w) bool coverage of that
-    window; grid: the parts' corners and sides snap to it (:func:`alignment`).
+    windows: per view its window in the view; points: per view the (n, 2) int (y, x) centres
+    in the window's coordinates; grid: the parts' corners and sides snap to it
+    (:func:`alignment`); focus: per view the window's (h, w) bool pixels whose cells have a
+    style term (default: all).
     """
 
-    def __init__(self, windows: dict[int, Window], masks: dict[int, torch.Tensor], side: int,
-                 grid: int) -> None:
-        self.windows, self.side, self.grid = windows, side, grid
-        self.points = {v: torch.nonzero(m).numpy() for v, m in masks.items()
-                       if side and max(m.shape) > side and bool(m.any())}
+    def __init__(self, windows: dict[int, Window], points: dict, side: int, grid: int,
+                 focus: dict[int, torch.Tensor] | None = None) -> None:
+        self.windows, self.points, self.side, self.grid = windows, points, side, grid
+        self.focus = focus or {}
 
     @classmethod
     def build(cls, mask, n_views: int, side: int, downsample: int) -> ViewParts:
-        """Each view's :func:`foreground_window` (``mask(view)``: its (H, W) bool coverage) and
-        its parts of ``side`` pixels (0: whole windows)."""
+        """Each view's :func:`foreground_window` (``mask(view)``: its (H, W) bool coverage),
+        cut into parts of ``side`` pixels around the object's pixels where it is larger (0:
+        whole windows)."""
         windows = {v: foreground_window(mask(v), downsample) for v in range(n_views)}
-        masks = {v: mask(v)[w] for v, w in windows.items()} if side else {}
-        return cls(windows, masks, side, alignment(downsample))
+        points = {}
+        for v, w in windows.items() if side else ():
+            m = mask(v)[w]
+            if max(m.shape) > side and bool(m.any()):
+                points[v] = torch.nonzero(m).numpy()
+        return cls(windows, points, side, alignment(downsample))
 
     def window(self, view: int, rng) -> tuple[Window | None, torch.Tensor | None]:
-        """(this draw's part of ``view``'s window in the view's coordinates, its (h, w) bool
-        focus), or (None, None): the whole window."""
-        points = self.points.get(view)
-        if points is None:
-            return None, None
+        """(this draw's part of ``view``'s window in the view's coordinates or None for the
+        whole window, the (h, w) bool focus of what is drawn or None for all of it)."""
+        focus, points = self.focus.get(view), self.points.get(view)
+        if points is None or not len(points):
+            return None, focus
         win = self.windows[view]
-        focus = torch.ones(win[0].stop - win[0].start, win[1].stop - win[1].start,
-                           dtype=torch.bool)
+        if focus is None:
+            focus = torch.ones(win[0].stop - win[0].start, win[1].stop - win[1].start,
+                               dtype=torch.bool)
         part, keep = window_part(focus, points[rng.integers(len(points))], self.side, self.grid)
         return absolute_window(part, win), keep

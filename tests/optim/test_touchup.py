@@ -136,22 +136,22 @@ def test_only_the_region_moves(finished_run, tmp_path, spot, monkeypatch):
     with ``touchup_crop`` it draws parts of the windows wider than the crop."""
     import dataclasses
 
-    from sb_mitsuba.optim import touchup as tu_module
     from sb_mitsuba.optim.touchup import touchup
+    from sb_mitsuba.render.window import ViewParts
     from sb_mitsuba.style.style import load_style
 
     new_guide = edited_guide(tmp_path / "g.png")
     previous = load_image(finished_run / "texture.png")
     old_guide = load_image(finished_run / "guide.png", mode="gray")
     scene = dataclasses.replace(spot, guide=new_guide)
-    parts, window = [], tu_module.ScaleLimit.window
+    parts, window = [], ViewParts.window
 
     def spy(self, view, rng):
         out = window(self, view, rng)
-        parts.append(out[0] != self.windows[view])
+        parts.append(out[0] is not None)  # a part of the window, not all of it
         return out
 
-    monkeypatch.setattr(tu_module.ScaleLimit, "window", spy)
+    monkeypatch.setattr(ViewParts, "window", spy)
     shapes = []
     for scales, crop in ((1, 0), (2, 0), (1, 64)):
         cfg = make_config("tiny", iterations=4, touchup_steps=1.0, touchup_scales=scales,
@@ -321,7 +321,7 @@ def test_a_cut_windows_parts_are_centred_where_the_guide_changed(spot, tmp_path)
     lim = ScaleLimit(data, region, np.zeros((*shape, 3), np.float32), picked, crop=64)
     rng = np.random.default_rng(0)
     cut = 0
-    for v in lim.points:
+    for v in lim.parts.points:
         sees = sample_nearest(torch.from_numpy(changed).to(torch.int64), frags.uv(v),
                               frags.mask(v), fill=0, wrap_mode=spot.wrap_mode).bool()
         if not sees.any():
@@ -330,7 +330,7 @@ def test_a_cut_windows_parts_are_centred_where_the_guide_changed(spot, tmp_path)
         (wy, wx), focus = lim.windows[v], lim.focus[v]
         assert (focus & ~sees[wy, wx]).sum() > 4 * (focus & sees[wy, wx]).sum()
         for _ in range(20):
-            (py, px), keep = lim.window(v, rng)
+            (py, px), keep = lim.parts.window(v, rng)
             assert (keep & sees[py, px]).any()
     assert cut  # some window was cut and saw the change
 
