@@ -281,10 +281,9 @@ class Config:
             bad("density_quantile", "a quantile in (0, 1)")
         if not 0 < self.touchup_steps <= 1:
             bad("touchup_steps", "a share of the iterations in (0, 1]")
-        if self.view_crop and self.view_crop < 64:
-            bad("view_crop", "0 (whole windows) or at least 64 pixels (over twice VGG's reach)")
-        if self.touchup_crop and self.touchup_crop < 64:
-            bad("touchup_crop", "0 (whole windows) or at least 64 pixels (over twice VGG's reach)")
+        for name in ("view_crop", "touchup_crop"):
+            if getattr(self, name) and getattr(self, name) < 64:
+                bad(name, "0 (whole windows) or at least 64 pixels (over twice VGG's reach)")
         if self.touchup_band < 0:
             bad("touchup_band", "a width >= 0 (in reaches of the loss)")
         if not 1 <= self.supersample <= 8:

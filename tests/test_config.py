@@ -23,7 +23,7 @@ def test_defaults_are_the_papers():
                                 {"method": "magic"}, {"n_views": 0}, {"supersample": 0},
                                 {"supersample": 9}, {"grad_sigma": -1},
                                 {"step_sigma": -0.5}, {"scale_jitter": -0.1},
-                                {"scale_jitter": 0.9}, {"touchup_crop": 32},
+                                {"scale_jitter": 0.9}, {"touchup_crop": 32}, {"view_crop": 32},
                                 {"supersample": 2, "renderer": "mitsuba"}])
 def test_out_of_range_is_refused_with_the_field_name(kw):
     with pytest.raises(InputError, match=next(iter(kw))):
