@@ -1,7 +1,7 @@
 """Evaluate finished runs on another preset's held-out views and paintings, like for like
 (docs/notes/2026-12-24-detail-preset.md).
 
-    python benchmarks/eval_as.py RUN_DIR ... --out OUT [--preset preview]
+    python benchmarks/eval_as.py RUN_DIR ... --out OUT [--preset preview] [--painting P.png]
 
 ``stylebrush eval`` measures a run with its own views and references: a ``detail`` run's
 held-out views are 608² and its painting 912 px, a ``preview`` run's 256² and 384 px, so their
@@ -10,7 +10,9 @@ figures do not compare. Each RUN_DIR is copied to ``OUT/<its name>`` with the pr
 written from it), and the copy is evaluated (its run.json gets the metrics; the run itself is
 left as it was). Prints one markdown row per run: held-out DT-guide alignment, SWD relu4_1 /
 relu5_1, texel noise / structure / periodicity ÷ the painting's, and SWD relu4_1 of the close-up
-groups (2×, 3×, 4×, texel 1:1) against the painting magnified as much.
+groups (2×, 3×, 4×, texel 1:1) against the painting magnified as much. ``--painting`` measures
+every run against that one painting instead of its own style (runs made from one painting at two
+resolutions, against the larger).
 """
 
 from __future__ import annotations
@@ -39,6 +41,18 @@ def as_preset(info: dict, preset: dict) -> tuple[dict, str]:
     return info, Config(**info["config"]).validate().to_toml()
 
 
+def with_painting(info: dict, painting: str) -> dict:
+    """A one-style run's run.json ``info`` with ``painting`` (a path) as its style image, the
+    style every metric compares with; every other field kept."""
+    info = copy.deepcopy(info)
+    inv = info.setdefault("invocation", {})
+    if len(inv.get("style") or info.get("styles") or []) != 1:
+        raise SystemExit("--painting: expected runs made with one style")
+    inv["style"] = [painting]
+    info["styles"] = [painting]
+    return info
+
+
 def row(name: str, metrics: dict) -> str:
     """The markdown row of one evaluated run's metrics (run.json's ``metrics``)."""
     h, t = metrics["heldout"], metrics["texture"]
@@ -54,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--preset", default="preview")
+    ap.add_argument("--painting", type=Path,
+                    help="compare every run with this painting, not its own style")
     args = ap.parse_args(argv)
     from dataclasses import asdict
 
@@ -70,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(dst)
         shutil.copytree(run, dst)
         info, toml = as_preset(json.loads((dst / "run.json").read_text()), preset)
+        if args.painting:
+            info = with_painting(info, str(args.painting.resolve()))
         (dst / "run.json").write_text(json.dumps(info, indent=1))
         (dst / "config.toml").write_text(toml)
         print(row(run.name, evaluate_run(dst)), flush=True)

@@ -5,7 +5,7 @@ Each subcommand writes one image (or prints one table) that a doc shows; its bod
 (``figures.py SUBCOMMAND --help``):
 
     python benchmarks/figures.py crops A/texture.png B/texture.png --box X0 Y0 X1 Y1 \\
-        --out docs/images/NAME.png [--zoom 1]
+        --out docs/images/NAME.png [--zoom 1] [--own-pixels]
         the same 100 % crop of several images side by side (README/DESIGN's crop figures:
         docs/images/rarely_seen.png, ablate_crops.png, …); was compare_crops.py
     python benchmarks/figures.py texture-crop RUN --out docs/images/texture_crop.png [--size 160]

@@ -7,6 +7,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+import pytest
 import tomllib
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
@@ -27,3 +28,13 @@ def test_a_detail_run_as_preview_keeps_all_but_the_reference_fields():
         assert got[k] == detail[k] and info["config"][k] == detail[k]
     assert info["status"] == "done"
     assert detail["render_size"] == 608  # the input itself is not changed
+
+
+def test_another_painting_replaces_the_style_of_a_one_style_run_only():
+    info = {"invocation": {"style": ["a_512.png"], "cache": "c"}, "styles": ["a_512.png"]}
+    got = eval_as.with_painting(info, "/p/a_2048.png")
+    assert got["invocation"] == {"style": ["/p/a_2048.png"], "cache": "c"}
+    assert got["styles"] == ["/p/a_2048.png"]
+    assert info["invocation"]["style"] == ["a_512.png"]  # the input itself is not changed
+    with pytest.raises(SystemExit):
+        eval_as.with_painting({"invocation": {"style": ["a.png", "b.png"]}}, "/p/c.png")
