@@ -161,7 +161,8 @@ class Config:
     step_sigma: float = _f(-1.0, "blur each Adam step of the texture by a Gaussian of this many "
                            "texels, against texel speckle (docs/DESIGN.md); -1 = auto, per "
                            "scale from the style image's own texel noise (0 for a painting as "
-                           "noisy as the speckle, about 0.9 for the smoothest bundled one); "
+                           "noisy as the speckle, about 0.9 for the smoothest bundled one), at "
+                           "least 0.62 x its enlargement where style_upscale enlarges it; "
                            "0 = off, the paper's")
     # Departure from the paper (whose texels take Adam's steps as they are): a texel that few
     # views reach takes, in proportion, its neighbourhood's mean step (pyramid.step_confidence,
@@ -409,11 +410,12 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 # `preview` with the texture supervised at its own density: the views at 608² see spot's 1024²
 # texture at about one texel per pixel side (preview's 256²: 2.4), the painting magnified as
-# much (bilinear, above its own size), the orientation term's blocks and σ and the step blur
-# widened to match; the input texture's own size (bob's 2048², not 1024²). Closer to the
-# painting up close, 4× the time of a 130-step preview (docs/notes/2026-12-24-detail-preset.md).
+# much (bilinear, above its own size), the orientation term's blocks and σ widened to match
+# and the step blur of an enlarged painting (pyramid.ENLARGED_STEP); the input texture's own size
+# (bob's 2048², not 1024²). Closer to the painting up close, 4× the time of a 130-step preview
+# (docs/notes/2026-12-24-detail-preset.md, docs/notes/2026-12-25-hires-painting.md).
 PRESETS["detail"] = {**PRESETS["preview"], "texture_size": 0, "render_size": 608,
-                     "style_size": 912, "style_upscale": True, "step_sigma": 1.1,
+                     "style_size": 912, "style_upscale": True,
                      "orient_block": 8, "orient_sigma": 19.0,
                      "iterations": 130, "lr": 0.015}  # the schedule it was measured with
 

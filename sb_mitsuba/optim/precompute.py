@@ -211,14 +211,19 @@ def rare_texel_blurs(cfg: Config, mesh, frags: Fragments, counts: np.ndarray,
     return confidence, step_mask, sigma_map, gain
 
 
-def step_blur(cfg: Config, style_images: list, style_masks: list) -> float:
+def step_blur(cfg: Config, style_images: list, style_masks: list,
+              own_sides: list[int] | None = None) -> float:
     """The step blur σ (texels) of one scale: ``Config.step_sigma``, or (−1) the largest
     :func:`pyramid.auto_step_sigma` of the scale's style images (H, W, 3) float32 [0, 1], each
-    measured over its partial-style mask (H, W) bool or None: the smoothest style sets it."""
+    measured over its partial-style mask (H, W) bool or None: the smoothest style sets it.
+    ``own_sides``: each image's long side as given (px); an image larger at this scale was
+    enlarged, and takes at least the blur of its enlargement. None: none was."""
     if cfg.step_sigma >= 0:
         return float(cfg.step_sigma)
-    return max(auto_step_sigma(max(texel_noise(img, mask), 1e-6))
-               for img, mask in zip(style_images, style_masks, strict=True))
+    sides = own_sides or [max(img.shape[:2]) for img in style_images]
+    return max(auto_step_sigma(max(texel_noise(img, mask), 1e-6),
+                               enlarged=max(img.shape[:2]) / side)
+               for img, mask, side in zip(style_images, style_masks, sides, strict=True))
 
 
 def _half(progress: Callable[[int, int], None] | None,
@@ -363,7 +368,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 content = match_colors_regions(content, used, reg,
                                                [p for p in pix for _ in range(n)])
         done(f"color{tag}", t0)
-        sigma = step_blur(cfg, style_images, style_masks)
+        sigma = step_blur(cfg, style_images, style_masks,
+                          [max(st.image.shape[:2]) for st, _ in prepared])
         confidence, step_mask, sigma_map, gain = rare_texel_blurs(cfg, scene.mesh, frags,
                                                                   counts, tex_shape, sigma)
         spp = loop_spp(cfg.spp, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp
@@ -376,7 +382,8 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                              sigma_map=sigma_map, step_gain=gain,
                              seams=seam_points(scene.mesh, tex_shape, cfg.seam_weight)))
     if cfg.step_sigma < 0:
-        notices.append("step blur (step_sigma = -1, auto from the style's texel noise): σ = "
+        notices.append("step blur (step_sigma = -1, auto from the style's texel noise and "
+                       "enlargement): σ = "
                        + " / ".join(f"{d.step_sigma:.2f}" for d in out)
                        + " texels at scale " + " / ".join(str(i + 1) for i in range(len(out))))
     return out, timings, notices

@@ -347,11 +347,23 @@ SPECKLE_NOISE = 0.038
 STEP_DAMPING = 1.8
 
 
-def auto_step_sigma(style_noise: float, target: float = 1.0) -> float:
+#: The least step blur (texels) per unit of a style image's enlargement: a painting enlarged
+#: u× above its own size (``style_upscale``) has no detail finer than about u of its pixels,
+#: while its texel noise, low from the bilinear ramps, asks for too little blur (The Starry
+#: Night at 912 px from 512: 0.72 texels, texel noise 1.67× the painting's, against 0.88× at
+#: 1.1). Fitted so that ``detail``'s 512 px paintings, enlarged 912/512×, keep the 1.1 texels
+#: measured for it (docs/notes/2026-12-24-detail-preset.md); a painting given at 912 px or more
+#: is not enlarged and takes the rule alone (docs/notes/2026-12-25-hires-painting.md).
+ENLARGED_STEP = 1.1 * 512 / 912
+
+
+def auto_step_sigma(style_noise: float, target: float = 1.0, enlarged: float = 1.0) -> float:
     """The step blur σ (texels, ≥ 0) that brings the optimizer's speckle down to ``target`` ×
     the style image's own texel noise ``style_noise`` (mean |I − median3×3 I| of the image at
     the scale's style size, RGB in [0, 1]): √(ln(SPECKLE_NOISE / (target·noise)) /
-    STEP_DAMPING), 0 when the painting is already as noisy as the speckle.
+    STEP_DAMPING), 0 when the painting is already as noisy as the speckle; at least
+    ``ENLARGED_STEP · enlarged`` when the image was ``enlarged`` (> 1: its size at the scale over
+    its own) above its own size.
 
     A calibrated rule, not a law: the constants were measured at ``--preset preview``;
     longer runs walk further, so the ratio there may stay above ``target``.
@@ -359,7 +371,8 @@ def auto_step_sigma(style_noise: float, target: float = 1.0) -> float:
     if not style_noise > 0:
         raise ValueError(f"style_noise must be > 0, got {style_noise!r}")
     r = SPECKLE_NOISE / (target * style_noise)
-    return math.sqrt(max(0.0, math.log(r)) / STEP_DAMPING)
+    sigma = math.sqrt(max(0.0, math.log(r)) / STEP_DAMPING)
+    return max(sigma, ENLARGED_STEP * enlarged) if enlarged > 1 else sigma
 
 
 def cosine_lr(lr: float, lr_end: float, it: int, iterations: int) -> float:

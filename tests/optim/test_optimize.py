@@ -379,6 +379,12 @@ def test_automatic_step_blur_follows_the_paintings_noise(spot, monkeypatch):
     want = [step_blur(tiny, d.style_images, d.style_masks) for d in scales]
     assert [d.step_sigma for d in scales] == want and min(want) > 0
     assert any("step blur" in n and f"{want[-1]:.2f}" in n for n in notices)
+    # a painting given smaller than it is taken (style_upscale): the finest scale, which
+    # enlarges it 96/48×, blurs at least as that enlargement asks; the coarse one shrinks it
+    small = [Style(load_image("scenes/styles/starry_night.jpg")[::10, ::10])]  # 52 x 32
+    up, _, _ = prepare(spot, small, tiny.replace(style_upscale=True))
+    assert up[-1].step_sigma == pytest.approx(pyramid.ENLARGED_STEP * 96 / 52)
+    assert up[-1].step_sigma > step_blur(tiny, up[-1].style_images, up[-1].style_masks)
     seen = []
     real = pyramid.smooth_gradient  # what pyramid.blur_step calls
     monkeypatch.setattr(pyramid, "smooth_gradient",

@@ -113,6 +113,21 @@ def test_auto_step_sigma_damps_the_speckle_to_its_target():
         auto_step_sigma(0.0)
 
 
+def test_an_enlarged_painting_takes_at_least_the_blur_of_its_enlargement():
+    """A painting enlarged u× above its own size has no detail finer than about u of its
+    pixels: its blur is at least ENLARGED_STEP·u, the rule's own where that is wider; a painting
+    taken at or below its own size gets the rule alone."""
+    from sb_mitsuba.optim.pyramid import ENLARGED_STEP, auto_step_sigma
+
+    noisy, smooth = 0.03, 0.001
+    for u in (0.3, 1.0):
+        assert auto_step_sigma(noisy, enlarged=u) == auto_step_sigma(noisy)
+    assert auto_step_sigma(noisy) < ENLARGED_STEP
+    assert auto_step_sigma(noisy, enlarged=912 / 512) == pytest.approx(1.1)  # detail's 512 px
+    assert auto_step_sigma(noisy, enlarged=3.0) == pytest.approx(3 * ENLARGED_STEP)
+    assert auto_step_sigma(smooth, enlarged=1.2) == auto_step_sigma(smooth) > 1.2 * ENLARGED_STEP
+
+
 def test_step_confidence_is_the_smoothed_view_count_over_its_target():
     from sb_mitsuba.optim.pyramid import step_confidence
 
