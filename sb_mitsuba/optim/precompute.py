@@ -258,6 +258,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
     notices: list[str] = []
     prepared = preflight(scene, styles, cfg, notices=notices)
     styles = [st for st, _ in prepared]
+    own_sides = [max(st.image.shape[:2]) for st in styles]  # as given: step_blur's enlargement
 
     def report(phase):
         if callback is None:
@@ -368,8 +369,7 @@ def prepare(scene: SceneInput, styles: list[Style], cfg: Config, *,
                 content = match_colors_regions(content, used, reg,
                                                [p for p in pix for _ in range(n)])
         done(f"color{tag}", t0)
-        sigma = step_blur(cfg, style_images, style_masks,
-                          [max(st.image.shape[:2]) for st, _ in prepared])
+        sigma = step_blur(cfg, style_images, style_masks, own_sides)
         confidence, step_mask, sigma_map, gain = rare_texel_blurs(cfg, scene.mesh, frags,
                                                                   counts, tex_shape, sigma)
         spp = loop_spp(cfg.spp, frags, tex_shape) if cfg.renderer == "mitsuba" else cfg.spp

@@ -380,7 +380,7 @@ def test_automatic_step_blur_follows_the_paintings_noise(spot, monkeypatch):
     assert [d.step_sigma for d in scales] == want and min(want) > 0
     assert any("step blur" in n and f"{want[-1]:.2f}" in n for n in notices)
     # a painting given smaller than it is taken (style_upscale): the finest scale, which
-    # enlarges it 96/48×, blurs at least as that enlargement asks; the coarse one shrinks it
+    # enlarges it 96/52×, blurs at least as that enlargement asks; the coarse one shrinks it
     small = [Style(load_image("scenes/styles/starry_night.jpg")[::10, ::10])]  # 52 x 32
     up, _, _ = prepare(spot, small, tiny.replace(style_upscale=True))
     assert up[-1].step_sigma == pytest.approx(pyramid.ENLARGED_STEP * 96 / 52)
